@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The one GPU job: build the extension with CUDA kernels, run the whole test
+# suite (CUDA cases included) and the benchmarks, and write a report.
+#   bash scripts/gpu_check.sh [REPORT_DIR]     (default: benchmarks/results/latest)
+# Meant for the device machine (device tool: `run`), where $OUT collects the
+# report; runs anywhere with a CUDA GPU.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+report=${1:-${OUT:-benchmarks/results/latest}}
+mkdir -p "$report"
+export PYTHONUNBUFFERED=1 MAX_JOBS=${MAX_JOBS:-16}
+status=0
+
+{
+  echo "# igev_ext GPU check"
+  echo "date: $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+  echo "commit: $(git rev-parse --short HEAD 2>/dev/null || echo unknown)$(git diff --quiet 2>/dev/null || echo ' (with uncommitted changes)')"
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | sed 's/^/gpu: /'
+  python3 -c "import torch; print('torch:', torch.__version__, 'CUDA', torch.version.cuda)"
+  nvcc --version | tail -1 | sed 's/^/nvcc: /'
+} | tee "$report/environment.txt"
+
+echo "== build" | tee "$report/build.log"
+bash scripts/setup.sh >>"$report/build.log" 2>&1 || { status=1; tail -40 "$report/build.log"; exit 1; }
+tail -1 "$report/build.log"
+
+echo "== tests"
+python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | tail -25
+[ "${PIPESTATUS[0]}" -eq 0 ] || status=1
+
+if [ "${SKIP_BENCH:-0}" != 1 ]; then
+  echo "== benchmarks"
+  python3 -m igevpp.cli bench --device cuda --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
+  [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
+fi
+echo "== gpu_check exit status: $status"
+exit $status

@@ -1,0 +1,23 @@
+import os
+
+# Every native op fills its outputs with NaN before its kernel runs (csrc/output_tensor.h),
+# so an element a kernel fails to write shows up as NaN in the comparisons.
+os.environ.setdefault("IGEV_EXT_POISON_OUTPUTS", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+DEVICES = [
+    "cpu",
+    pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")),
+]
+
+
+@pytest.fixture(params=DEVICES)
+def device(request):
+    return torch.device(request.param)
+
+
+@pytest.fixture
+def generator():
+    return torch.Generator().manual_seed(20261212)
