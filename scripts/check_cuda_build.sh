@@ -11,8 +11,10 @@ torch_spec=${IGEV_EXT_CUDA_TORCH:-torch==2.14.1}
 command -v nvcc >/dev/null || { echo "check_cuda_build: nvcc not found" >&2; exit 1; }
 if ! "$venv/bin/python" -c "import torch, ninja, setuptools; assert torch.version.cuda" 2>/dev/null; then
   echo "check_cuda_build: creating $venv with $torch_spec"
+  mkdir -p "$HOME/.cache/igev-ext"
   python3 -m venv "$venv"
-  "$venv/bin/pip" install -q "$torch_spec" numpy ninja setuptools
+  "$venv/bin/pip" install -q "$torch_spec" numpy ninja setuptools >"$HOME/.cache/igev-ext/cuda-venv.log" 2>&1 ||
+    { tail -20 "$HOME/.cache/igev-ext/cuda-venv.log"; exit 1; }
 fi
 site=$("$venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 # The pip CUDA wheels carry the headers (cusparse.h, ...) and a versioned libcudart only.

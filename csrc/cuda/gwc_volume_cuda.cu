@@ -55,9 +55,9 @@ __global__ void __launch_bounds__(kForwardThreads)
     gwc_volume_forward_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
                                    scalar_t* __restrict__ volume, int64_t C, int64_t H, int64_t W, int64_t D,
                                    int64_t G, acc_t inv_cg, bool vector_store) {
-  __shared__ __align__(16) acc_t s_left[kForwardChunkC][kForwardTileW];
+  __shared__ __align__(32) acc_t s_left[kForwardChunkC][kForwardTileW];
   // s_right[.][x] holds right-feature pixel r_start + x.
-  __shared__ __align__(16) acc_t s_right[kForwardChunkC][kForwardTileW + kForwardTileD];
+  __shared__ __align__(32) acc_t s_right[kForwardChunkC][kForwardTileW + kForwardTileD];
 
   const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to (b*G + g)*H + h
   const int64_t g = (blockIdx.x / H) % G;
