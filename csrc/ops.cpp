@@ -9,4 +9,10 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "gwc_volume_backward(Tensor grad_volume, Tensor left, Tensor right, int max_disp, "
       "int num_groups) -> (Tensor, Tensor)");
+  // SPEC.md §2: Y[b,o,j,h,w] = sum_{c,t} weight[o,c,t] * V[b,c,k*j+t,h,w], V the max_disp-bin volume above,
+  // k = weight.size(2); weight is [O, G, k] or the nn.Conv3d layout [O, G, k, 1, 1].
+  m.def("patch_volume(Tensor left, Tensor right, Tensor weight, int max_disp, int num_groups) -> Tensor");
+  m.def(
+      "patch_volume_backward(Tensor grad, Tensor left, Tensor right, Tensor weight, int max_disp, "
+      "int num_groups) -> (Tensor, Tensor, Tensor)");
 }

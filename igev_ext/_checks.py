@@ -42,3 +42,56 @@ def check_gwc_volume_args(left: torch.Tensor, right: torch.Tensor, max_disp: int
     check_feature_pair("gwc_volume", left, right)
     check_positive_int("gwc_volume", "max_disp", max_disp)
     check_groups("gwc_volume", left.shape[1], num_groups, left.shape)
+
+
+def check_patch_weight(op: str, weight: torch.Tensor, features: torch.Tensor, num_groups: int,
+                       patch_size=None) -> None:
+    """Checks a patch weight is ``[O, G, k]`` or ``[O, G, k, 1, 1]`` (``k == patch_size`` when given)."""
+    if not isinstance(weight, torch.Tensor):
+        raise TypeError(f"{op}: weight must be a torch.Tensor, got {type(weight).__name__}")
+    shape = tuple(weight.shape)
+    if not (weight.dim() == 3 or (weight.dim() == 5 and shape[3:] == (1, 1))):
+        raise ValueError(f"{op}: weight must be [O, G, k] or [O, G, k, 1, 1], got shape {shape}")
+    if not weight.is_floating_point():
+        raise TypeError(f"{op}: weight must be a floating-point tensor, got dtype {weight.dtype}")
+    if weight.device != features.device:
+        raise ValueError(f"{op}: weight must be on the features' device {features.device}, got {weight.device}")
+    if shape[0] < 1 or shape[1] != num_groups or shape[2] < 1:
+        raise ValueError(f"{op}: weight must be [O, num_groups = {num_groups}, k], got shape {shape}")
+    if patch_size is not None and shape[2] != patch_size:
+        raise ValueError(f"{op}: weight of shape {shape} has patch size {shape[2]}, its range needs {patch_size}")
+
+
+def check_patch_volume_args(left, right, weight, max_disp: int, num_groups: int) -> None:
+    check_gwc_volume_args(left, right, max_disp, num_groups)
+    check_patch_weight("patch_volume", weight, left, num_groups)
+    if max_disp % weight.shape[2] != 0:
+        raise ValueError(f"patch_volume: max_disp = {max_disp} must be a multiple of the patch size "
+                         f"k = {weight.shape[2]} (weight shape {tuple(weight.shape)})")
+
+
+def check_multi_range_args(left, right, weights, ranges, num_groups: int) -> list:
+    """Checks the multi-range arguments; returns each range's patch size ``k = range / ranges[0]``."""
+    op = "multi_range_volumes"
+    check_feature_pair(op, left, right)
+    check_groups(op, left.shape[1], num_groups, left.shape)
+    ranges = tuple(ranges)
+    if not ranges:
+        raise ValueError(f"{op}: ranges must not be empty")
+    for value in ranges:
+        check_positive_int(op, "each range", value)
+    if any(b <= a for a, b in zip(ranges, ranges[1:])):
+        raise ValueError(f"{op}: ranges must be strictly increasing, got {ranges}")
+    bins = ranges[0]
+    for value in ranges:
+        if value % bins != 0:
+            raise ValueError(f"{op}: range {value} is not a whole multiple of the smallest range {bins} "
+                             f"(ranges {ranges}): its patch size would be {value / bins:g}")
+    sizes = [value // bins for value in ranges]
+    weights = tuple(weights)
+    if len(weights) != len(ranges) - 1:
+        raise ValueError(f"{op}: expected one weight per range after the first ({len(ranges) - 1} for ranges "
+                         f"{ranges}), got {len(weights)}")
+    for value, k, weight in zip(ranges[1:], sizes[1:], weights):
+        check_patch_weight(f"{op} (range {value})", weight, left, num_groups, patch_size=k)
+    return sizes

@@ -14,7 +14,7 @@
 
 #include "../gwc_volume_checks.h"
 #include "../output_tensor.h"
-#include "vectorized_axpy.h"
+#include "vectorized_loops.h"
 
 namespace igev_ext {
 namespace {

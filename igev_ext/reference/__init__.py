@@ -1,5 +1,6 @@
 """Pure-torch references of every op: the oracle the kernels are tested against, and the fallback."""
 
 from .gwc_volume import gwc_volume
+from .patch_volume import multi_range_volumes, patch_volume
 
-__all__ = ["gwc_volume"]
+__all__ = ["gwc_volume", "multi_range_volumes", "patch_volume"]
