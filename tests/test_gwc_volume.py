@@ -6,6 +6,8 @@ import torch
 import igev_ext
 from igev_ext import reference
 
+from helpers import TOLERANCES, assert_close, features
+
 # (B, C, H, W, D, G): W < D, W = 1, C = G, B > 1, odd sizes, Cg > 16 (several channel chunks).
 SHAPES = [
     (1, 8, 3, 5, 7, 4),
@@ -16,21 +18,6 @@ SHAPES = [
     (1, 40, 2, 33, 9, 2),
     (2, 96, 3, 41, 48, 8),
 ]
-
-TOLERANCES = {  # relative to the output's scale
-    torch.float64: 1e-12,
-    torch.float32: 1e-5,
-    torch.float16: 2e-3,
-    torch.bfloat16: 1.6e-2,
-}
-
-
-def features(shape, dtype, device, generator):
-    batch, channels, height, width = shape[:4]
-    left = torch.randn(batch, channels, height, width, generator=generator, dtype=torch.float64)
-    right = torch.randn(batch, channels, height, width, generator=generator, dtype=torch.float64)
-    return left.to(device, dtype), right.to(device, dtype)
-
 
 def oracle(left, right, max_disp, num_groups):
     """float64 formula, independent of the reference's loop: shift right by d, multiply, group-mean."""
@@ -43,13 +30,6 @@ def oracle(left, right, max_disp, num_groups):
         product = (left * shifted).reshape(batch, num_groups, channels // num_groups, height, width)
         volume[:, :, d, :, d:] = product.mean(dim=2)[..., d:]
     return volume
-
-
-def assert_close(actual, expected, dtype):
-    scale = max(expected.abs().max().item(), 1.0)
-    error = (actual.double().cpu() - expected.double().cpu()).abs().max().item()
-    assert not torch.isnan(actual).any(), "NaN in output: an element was not written"
-    assert error <= TOLERANCES[dtype] * scale, f"max abs error {error} > {TOLERANCES[dtype]} * {scale}"
 
 
 @pytest.mark.parametrize("shape", SHAPES)

@@ -1,0 +1,214 @@
+"""patch_volume / multi_range_volumes: the fused kernels against the reference (SPEC.md §2)."""
+
+import re
+
+import pytest
+import torch
+
+import igev_ext
+from igev_ext import reference
+
+from helpers import TOLERANCES, assert_close, features
+
+# (B, C, H, W, G, ranges, O): the IGEV++ ranges with W < 192 and W % 4 != 0, B > 1; other patch sizes;
+# O != G; Cg > 16.
+CASES = [
+    (2, 16, 3, 37, 8, (48, 96, 192), 8),
+    (1, 8, 2, 50, 8, (48, 96, 192), 8),
+    (2, 12, 2, 13, 4, (4, 12, 20), 5),
+    (1, 40, 2, 9, 2, (3, 6), 3),
+    (3, 8, 1, 1, 8, (8, 16, 32), 8),
+]
+
+
+def make_weights(case, dtype, device, generator):
+    _, _, _, _, groups, ranges, out_channels = case
+    return [torch.randn(out_channels, groups, value // ranges[0], 1, 1, generator=generator, dtype=torch.float64)
+            .to(device, dtype) for value in ranges[1:]]
+
+
+def reference_outputs(left, right, weights, ranges, groups, grads=None):
+    """float64 reference on the CPU: outputs, and (with grads) the gradients of features and weights."""
+    inputs = [t.detach().double().cpu().requires_grad_() for t in (left, right, *weights)]
+    outputs = reference.multi_range_volumes(inputs[0], inputs[1], inputs[2:], ranges, groups)
+    if grads is None:
+        return outputs
+    return outputs, torch.autograd.grad(outputs, inputs, [g.double().cpu() for g in grads])
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("dtype", list(TOLERANCES))
+def test_forward_matches_reference(case, dtype, device, generator):
+    left, right = features(case, dtype, device, generator)
+    weights = make_weights(case, dtype, device, generator)
+    groups, ranges = case[4], case[5]
+    outputs = igev_ext.multi_range_volumes(left, right, weights, ranges, groups)
+    expected = reference_outputs(left, right, weights, ranges, groups)
+    assert len(outputs) == len(ranges)
+    for out, exp in zip(outputs, expected):
+        assert out.shape == exp.shape and out.dtype == dtype and out.is_contiguous()
+        assert_close(out, exp, dtype, tolerance=4 * TOLERANCES[dtype])
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("dtype", list(TOLERANCES))
+def test_backward_matches_reference(case, dtype, device, generator):
+    left, right = features(case, dtype, device, generator)
+    weights = [w.requires_grad_() for w in make_weights(case, dtype, device, generator)]
+    left.requires_grad_(), right.requires_grad_()
+    groups, ranges = case[4], case[5]
+    outputs = igev_ext.multi_range_volumes(left, right, weights, ranges, groups)
+    grads = [torch.randn(o.shape, generator=generator, dtype=torch.float64).to(device, dtype) for o in outputs]
+    actual = torch.autograd.grad(outputs, (left, right, *weights), grads)
+    _, expected = reference_outputs(left, right, weights, ranges, groups, grads)
+    for name, a, e in zip(["left", "right"] + [f"weight{i}" for i in range(len(weights))], actual, expected):
+        assert a.shape == e.shape and a.dtype == dtype, name
+        # Weight gradients sum B*J*H*W products: allow for the longer sums in the half types.
+        assert_close(a, e, dtype, tolerance=8 * TOLERANCES[dtype])
+
+
+def test_weight_layouts_and_dtypes_agree(generator):
+    left, right = features((1, 16, 2, 21), torch.float32, "cpu", generator)
+    weight5 = torch.randn(8, 8, 4, 1, 1, generator=generator)
+    from_5d = igev_ext.patch_volume(left, right, weight5, 32, 8)
+    from_3d = igev_ext.patch_volume(left, right, weight5.flatten(2), 32, 8)
+    from_double = igev_ext.patch_volume(left, right, weight5.double(), 32, 8)
+    assert torch.equal(from_5d, from_3d) and torch.equal(from_5d, from_double)
+    assert from_5d.shape == (1, 8, 8, 2, 21)
+    assert_close(from_5d, reference.patch_volume(left.double(), right.double(), weight5.double(), 32, 8),
+                 torch.float32)
+
+
+def test_gradcheck_float64_with_weights(device, generator):
+    case = (2, 8, 2, 11, 4, (4, 8, 16), 3)
+    left, right = features(case, torch.float64, device, generator)
+    weights = make_weights(case, torch.float64, device, generator)
+    inputs = [t.requires_grad_() for t in (left, right, *weights)]
+    assert torch.autograd.gradcheck(
+        lambda l, r, *w: igev_ext.multi_range_volumes(l, r, w, case[5], case[4]), inputs)
+
+
+def test_opcheck(device, generator):
+    left, right = features((2, 8, 3, 13), torch.float32, device, generator)
+    weight = torch.randn(8, 4, 2, 1, 1, generator=generator).to(device)
+    torch.library.opcheck(torch.ops.igev_ext.patch_volume.default,
+                          (left.requires_grad_(), right.requires_grad_(), weight.requires_grad_(), 12, 4))
+    grad = torch.randn(2, 8, 6, 3, 13, generator=generator).to(device)
+    torch.library.opcheck(torch.ops.igev_ext.patch_volume_backward.default,
+                          (grad, left.detach(), right.detach(), weight.detach(), 12, 4))
+
+
+def test_torch_compile_fullgraph(device, generator):
+    case = (1, 16, 2, 21, 8, (8, 16, 32), 8)
+    left, right = features(case, torch.float32, device, generator)
+    weights = make_weights(case, torch.float32, device, generator)
+    inputs = [t.requires_grad_() for t in (left, right, *weights)]
+
+    def loss(l, r, w0, w1):
+        small, medium, large = igev_ext.multi_range_volumes(l, r, (w0, w1), case[5], case[4])
+        return (small.tanh() * medium).sum() + large.square().sum()
+
+    compiled = torch.compile(loss, fullgraph=True)
+    eager = loss(*inputs)
+    eager_grads = torch.autograd.grad(eager, inputs)
+    value = compiled(*inputs)
+    grads = torch.autograd.grad(value, inputs)
+    torch.testing.assert_close(value, eager)
+    for g, e in zip(grads, eager_grads):
+        torch.testing.assert_close(g, e)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_backward_is_bitwise_repeatable(dtype, device, generator):
+    case = (2, 16, 3, 45, 8, (16, 32, 64), 8)
+    left, right = features(case, dtype, device, generator)
+    weights = make_weights(case, dtype, device, generator)
+    inputs = [t.requires_grad_() for t in (left, right, *weights)]
+    outputs = igev_ext.multi_range_volumes(left, right, weights, case[5], case[4])
+    grads = [torch.randn(o.shape, generator=generator).to(device, dtype) for o in outputs]
+    first = torch.autograd.grad(igev_ext.multi_range_volumes(left, right, weights, case[5], case[4]), inputs, grads)
+    second = torch.autograd.grad(igev_ext.multi_range_volumes(left, right, weights, case[5], case[4]), inputs, grads)
+    for a, b in zip(first, second):
+        assert torch.equal(a, b)
+
+
+def test_compat_with_the_official_modules(device, generator):
+    from igev_ext.compat import build_gwc_volume, build_multi_range_volumes
+
+    torch.manual_seed(0)
+    patch0 = torch.nn.Conv3d(8, 8, kernel_size=(2, 1, 1), stride=(2, 1, 1), bias=False).to(device)
+    patch1 = torch.nn.Conv3d(8, 8, kernel_size=(4, 1, 1), stride=(4, 1, 1), bias=False).to(device)
+    left, right = features((2, 16, 3, 29), torch.float32, device, generator)
+    volume = build_gwc_volume(left, right, 192, 8)  # the official model's steps
+    expected = (volume[:, :, :48], patch0(volume[:, :, :96]), patch1(volume))
+    for module_form in (True, False):
+        args = (patch0, patch1) if module_form else (patch0.weight, patch1.weight)
+        for out, exp in zip(build_multi_range_volumes(left, right, *args), expected):
+            torch.testing.assert_close(out, exp, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_cuda_never_allocates_the_full_volume(generator):
+    left, right = features((2, 96, 32, 96), torch.float32, "cuda", generator)
+    weights = make_weights((0, 0, 0, 0, 8, (48, 96, 192), 8), torch.float32, "cuda", generator)
+    inputs = [t.requires_grad_() for t in (left, right, *weights)]
+    full_volume_bytes = 2 * 8 * 192 * 32 * 96 * 4
+    torch.cuda.synchronize()
+    base = torch.cuda.memory_allocated()
+    torch.cuda.reset_peak_memory_stats()
+    outputs = igev_ext.multi_range_volumes(left, right, weights)
+    torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
+    torch.cuda.synchronize()
+    outputs_bytes = sum(o.numel() * 4 for o in outputs)
+    extra = torch.cuda.max_memory_allocated() - base
+    assert extra < full_volume_bytes, (extra, full_volume_bytes)
+    assert extra <= 3 * outputs_bytes + 64 * 2**20  # outputs, their gradients, small scratch
+
+
+BAD = [
+    ("weight rank", dict(weights=[torch.ones(8, 8)], ranges=(4, 8)), ValueError,
+     "weight must be [O, G, k] or [O, G, k, 1, 1], got shape (8, 8)"),
+    ("weight groups", dict(weights=[torch.ones(8, 4, 2)], ranges=(4, 8)), ValueError,
+     "weight must be [O, num_groups = 8, k], got shape (8, 4, 2)"),
+    ("weight patch size", dict(weights=[torch.ones(8, 8, 3)], ranges=(4, 8)), ValueError,
+     "has patch size 3, its range needs 2"),
+    ("range not divisible", dict(weights=[torch.ones(8, 8, 2)], ranges=(4, 10)), ValueError,
+     "range 10 is not a whole multiple of the smallest range 4"),
+    ("ranges not increasing", dict(weights=[torch.ones(8, 8, 1)], ranges=(8, 8)), ValueError,
+     "ranges must be strictly increasing, got (8, 8)"),
+    ("weight count", dict(weights=[], ranges=(4, 8)), ValueError, "expected one weight per range after the first"),
+    ("integer weight", dict(weights=[torch.ones(8, 8, 2, dtype=torch.int64)], ranges=(4, 8)), TypeError,
+     "weight must be a floating-point tensor"),
+    ("groups do not divide", dict(weights=[torch.ones(8, 8, 2)], ranges=(4, 8), channels=12), ValueError,
+     "C = 12 must be a positive multiple of num_groups = 8"),
+]
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
+def test_bad_inputs_raise(case):
+    _, args, error, message = case
+    left = torch.ones(1, args.get("channels", 16), 2, 9)
+    for op in (igev_ext.multi_range_volumes, reference.multi_range_volumes):
+        with pytest.raises(error, match=re.escape(message)):
+            op(left, left, args["weights"], args["ranges"], 8)
+
+
+def test_patch_volume_checks():
+    left = torch.ones(1, 16, 2, 9)
+    with pytest.raises(ValueError, match=re.escape("max_disp = 10 must be a multiple of the patch size k = 4")):
+        igev_ext.patch_volume(left, left, torch.ones(8, 8, 4), 10, 8)
+    with pytest.raises(RuntimeError, match="patch_volume: max_disp = 10 must be a multiple"):
+        torch.ops.igev_ext.patch_volume(left, left, torch.ones(8, 8, 4), 10, 8)
+    with pytest.raises(ValueError, match="weight must be on the features' device cpu, got meta"):
+        igev_ext.patch_volume(left, left, torch.ones(8, 8, 4, device="meta"), 8, 8)
+
+
+@pytest.mark.parametrize("shape", [(0, 16, 2, 9), (2, 16, 0, 9), (2, 16, 2, 0)])
+def test_empty_inputs(shape, device):
+    left = torch.randn(shape, device=device, requires_grad=True)
+    right = torch.randn(shape, device=device, requires_grad=True)
+    weights = [torch.randn(8, 8, 2, device=device, requires_grad=True)]
+    outputs = igev_ext.multi_range_volumes(left, right, weights, (4, 8), 8)
+    assert [tuple(o.shape) for o in outputs] == [(shape[0], 8, 4, shape[2], shape[3])] * 2
+    grads = torch.autograd.grad(sum(o.sum() for o in outputs), (left, right, *weights))
+    assert grads[2].shape == (8, 8, 2) and torch.all(grads[2] == 0)
