@@ -23,6 +23,33 @@ import igev_ext
 from igev_ext import reference
 
 
+def _randn(shape, generator, device, dtype, requires_grad=False):
+    return torch.randn(shape, generator=generator).to(device, dtype).requires_grad_(requires_grad)
+
+
+def _forward_backward(op, inputs, grads_of):
+    """A closure running ``op`` forward and backward; returns every input gradient, flattened."""
+    def run():
+        outputs = op()
+        outputs = outputs if isinstance(outputs, tuple) else (outputs,)
+        grads = torch.autograd.grad(outputs, inputs, grads_of(outputs))
+        return torch.cat([g.flatten() for g in grads])
+    return run
+
+
+def _fixed_grads(device, dtype):
+    """Output gradients drawn once per shape, so every call backpropagates the same values."""
+    cache = {}
+
+    def grads_of(outputs):
+        key = tuple(tuple(o.shape) for o in outputs)
+        if key not in cache:
+            generator = torch.Generator().manual_seed(1)
+            cache[key] = [_randn(o.shape, generator, device, dtype) for o in outputs]
+        return cache[key]
+    return grads_of
+
+
 @dataclasses.dataclass(frozen=True)
 class GwcCase:
     """A gwc_volume working point (SPEC.md §6)."""
@@ -35,16 +62,17 @@ class GwcCase:
     max_disp: int
     num_groups: int
     dtype: torch.dtype
+    op = "gwc_volume"
+    implementations = {"reference": reference.gwc_volume, "native": igev_ext.gwc_volume}
 
-    def inputs(self, device: str, requires_grad: bool, seed: int = 0):
-        generator = torch.Generator(device="cpu").manual_seed(seed)
+    def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        """A closure running one pass of ``implementation`` on fixed inputs; returns what is compared."""
+        op = self.implementations[implementation]
+        generator = torch.Generator().manual_seed(0)
         shape = (self.batch, self.channels, self.height, self.width)
-        left, right = (torch.randn(shape, generator=generator).to(device, self.dtype).requires_grad_(requires_grad)
-                       for _ in range(2))
-        return left, right
-
-    def output_shape(self):
-        return (self.batch, self.num_groups, self.max_disp, self.height, self.width)
+        left, right = (_randn(shape, generator, device, self.dtype, backward) for _ in range(2))
+        forward = lambda: op(left, right, self.max_disp, self.num_groups)  # noqa: E731
+        return _forward_backward(forward, (left, right), _fixed_grads(device, self.dtype)) if backward else forward
 
     def floor_bytes(self) -> int:
         """Bytes a forward must move at least: both inputs read once, the volume written once."""
@@ -57,35 +85,66 @@ class GwcCase:
                 f"G{self.num_groups}")
 
 
-def gwc_cases(device: str, quick: bool) -> list[GwcCase]:
-    small = GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32)
+@dataclasses.dataclass(frozen=True)
+class MultiRangeCase:
+    """A multi_range_volumes working point: IGEV++'s ranges (48, 96, 192) and 8 groups."""
+
+    name: str
+    batch: int
+    channels: int
+    height: int
+    width: int
+    dtype: torch.dtype
+    backward: tuple = (False, True)
+    ranges: tuple = (48, 96, 192)
+    num_groups: int = 8
+    op = "multi_range_volumes"
+    implementations = {"reference": reference.multi_range_volumes, "native": igev_ext.multi_range_volumes}
+
+    def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        op = self.implementations[implementation]
+        generator = torch.Generator().manual_seed(0)
+        shape = (self.batch, self.channels, self.height, self.width)
+        left, right = (_randn(shape, generator, device, self.dtype, backward) for _ in range(2))
+        # fp32 weights, as the model's parameters are under autocast.
+        weights = [_randn((self.num_groups, self.num_groups, r // self.ranges[0], 1, 1), generator, device,
+                          torch.float32, backward) for r in self.ranges[1:]]
+
+        def forward():
+            return tuple(op(left, right, weights, self.ranges, self.num_groups))
+
+        if backward:
+            return _forward_backward(forward, (left, right, *weights), _fixed_grads(device, self.dtype))
+        return lambda: torch.cat([o.flatten() for o in forward()])
+
+    def floor_bytes(self) -> int:
+        """Both inputs read once, the three 48-bin volumes written once."""
+        element = torch.empty((), dtype=self.dtype).element_size()
+        inputs = 2 * self.batch * self.channels * self.height * self.width
+        outputs = len(self.ranges) * self.batch * self.num_groups * self.ranges[0] * self.height * self.width
+        return element * (inputs + outputs)
+
+    def describe(self) -> str:
+        return f"B{self.batch} C{self.channels} {self.height}x{self.width} ranges {'/'.join(map(str, self.ranges))}"
+
+
+def cases(device: str, quick: bool) -> list:
+    """Every benchmarked (op, working point) for ``device``; ``quick``: small shapes only."""
     if quick:
-        return [small]
+        return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
+                MultiRangeCase("small", 2, 32, 16, 64, torch.float32)]
     if device == "cpu":
-        return [small, GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32)]
+        return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
+                GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
+                MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32)]
     return [
         GwcCase("train", 8, 96, 64, 192, 192, 8, torch.float32),
         GwcCase("train", 8, 96, 64, 192, 192, 8, torch.bfloat16),
         GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
+        MultiRangeCase("train", 8, 96, 64, 192, torch.float32),
+        MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
+        MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
     ]
-
-
-IMPLEMENTATIONS = {"reference": reference.gwc_volume, "native": igev_ext.gwc_volume}
-
-
-def gwc_runner(case: GwcCase, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
-    """A closure running one pass of ``implementation`` on fixed inputs; returns what is compared."""
-    op = IMPLEMENTATIONS[implementation]
-    left, right = case.inputs(device, requires_grad=backward)
-    if not backward:
-        return lambda: op(left, right, case.max_disp, case.num_groups)
-    grad = torch.randn(case.output_shape(), generator=torch.Generator().manual_seed(1)).to(device, case.dtype)
-
-    def forward_backward():
-        volume = op(left, right, case.max_disp, case.num_groups)
-        return torch.cat([g.flatten() for g in torch.autograd.grad(volume, (left, right), grad)])
-
-    return forward_backward
 
 
 def _sync(device: str):
@@ -141,27 +200,29 @@ def copy_bandwidth_gbs(device: str) -> Optional[float]:
     return 2 * 2**30 / (ms * 1e-3) / 1e9
 
 
-def run_gwc_volume(device: str, quick: bool, bandwidth: Optional[float]) -> list[dict]:
+def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
     rows = []
-    for case in gwc_cases(device, quick):
-        for backward in (False, True):
-            row = {"op": "gwc_volume", "case": case.name, "shape": case.describe(),
-                   "dtype": str(case.dtype).replace("torch.", ""),
-                   "pass": "fwd+bwd" if backward else "fwd"}
-            results = {}
-            for implementation in ("reference", "native"):
-                fn = gwc_runner(case, implementation, backward, device)
-                row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
-                row[f"{implementation}_ms"] = time_ms(fn, device)
-                results[implementation] = fn().detach()
-                del fn
-            row["speedup"] = row["reference_ms"] / row["native_ms"]
-            row["max_abs_err"] = (results["native"].double() - results["reference"].double()).abs().max().item()
-            if bandwidth is not None and not backward:
-                row["floor_ms"] = case.floor_bytes() / (bandwidth * 1e9) * 1e3
-                row["native_over_floor"] = row["native_ms"] / row["floor_ms"]
-            rows.append(row)
-            del results
+    for backward in getattr(case, "backward", (False, True)):
+        row = {"op": case.op, "case": case.name, "shape": case.describe(),
+               "dtype": str(case.dtype).replace("torch.", ""), "pass": "fwd+bwd" if backward else "fwd"}
+        results = {}
+        for implementation in ("reference", "native"):
+            fn = case.runner(implementation, backward, device)
+            row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
+            row[f"{implementation}_ms"] = time_ms(fn, device)
+            results[implementation] = fn().detach()
+            del fn
+        row["speedup"] = row["reference_ms"] / row["native_ms"]
+        if row["reference_peak_mib"] is not None:
+            row["memory_ratio"] = row["native_peak_mib"] / row["reference_peak_mib"]
+        row["max_abs_err"] = (results["native"].double() - results["reference"].double()).abs().max().item()
+        if bandwidth is not None and not backward:
+            row["floor_ms"] = case.floor_bytes() / (bandwidth * 1e9) * 1e3
+            row["native_over_floor"] = row["native_ms"] / row["floor_ms"]
+        rows.append(row)
+        del results
+        if device == "cuda":
+            torch.cuda.empty_cache()
     return rows
 
 
@@ -169,7 +230,7 @@ COLUMNS = [  # (header, key, format)
     ("op", "op", "{}"), ("case", "case", "{}"), ("shape", "shape", "{}"), ("dtype", "dtype", "{}"),
     ("pass", "pass", "{}"), ("ref ms", "reference_ms", "{:.3f}"), ("native ms", "native_ms", "{:.3f}"),
     ("speedup", "speedup", "{:.1f}x"), ("ref MiB", "reference_peak_mib", "{:.0f}"),
-    ("native MiB", "native_peak_mib", "{:.0f}"), ("max abs err", "max_abs_err", "{:.1e}"),
+    ("native MiB", "native_peak_mib", "{:.0f}"), ("mem ratio", "memory_ratio", "{:.2f}"), ("max abs err", "max_abs_err", "{:.1e}"),
     ("floor ms", "floor_ms", "{:.3f}"), ("x floor", "native_over_floor", "{:.2f}"),
 ]
 
@@ -207,7 +268,7 @@ def main(device: str = "auto", json_path: Optional[str] = None, quick: bool = Fa
     bandwidth = copy_bandwidth_gbs(device)
     env = environment(device, bandwidth)
     print(" | ".join(f"{k}: {v:.0f}" if isinstance(v, float) else f"{k}: {v}" for k, v in env.items()))
-    rows = run_gwc_volume(device, quick, bandwidth)
+    rows = [row for case in cases(device, quick) for row in run_case(case, device, bandwidth)]
     print(format_table(rows))
     if json_path:
         text = json.dumps({"environment": env, "rows": rows}, indent=2)
