@@ -34,17 +34,22 @@ IGEV_EXT_TARGET_CLONES inline void scale_accumulate(double* __restrict a, double
   for (int64_t i = 0; i < n; ++i) a[i] += s * x[i];
 }
 
-// Sequential sum (no reassociation without -ffast-math): the same order on every run.
-IGEV_EXT_TARGET_CLONES inline float dot(const float* __restrict x, const float* __restrict y, int64_t n) {
-  float sum = 0;
-  for (int64_t i = 0; i < n; ++i) sum += x[i] * y[i];
+// Eight interleaved partial sums combined in a fixed order: vectorisable without
+// reassociation, so the result is the same on every run and thread count.
+template <typename T>
+IGEV_EXT_TARGET_CLONES inline T dot_lanes(const T* __restrict x, const T* __restrict y, int64_t n) {
+  constexpr int kLanes = 8;
+  T lanes[kLanes] = {};
+  int64_t i = 0;
+  for (; i + kLanes <= n; i += kLanes)
+    for (int l = 0; l < kLanes; ++l) lanes[l] += x[i + l] * y[i + l];
+  for (int l = 0; i < n; ++i, ++l) lanes[l] += x[i] * y[i];
+  T sum = 0;
+  for (int l = 0; l < kLanes; ++l) sum += lanes[l];
   return sum;
 }
 
-IGEV_EXT_TARGET_CLONES inline double dot(const double* __restrict x, const double* __restrict y, int64_t n) {
-  double sum = 0;
-  for (int64_t i = 0; i < n; ++i) sum += x[i] * y[i];
-  return sum;
-}
+inline float dot(const float* x, const float* y, int64_t n) { return dot_lanes(x, y, n); }
+inline double dot(const double* x, const double* y, int64_t n) { return dot_lanes(x, y, n); }
 
 }  // namespace igev_ext::cpu
