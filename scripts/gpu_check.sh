@@ -33,5 +33,10 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   python3 -m igevpp.cli bench --device cuda --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
+if [ "${SKIP_PROFILE:-0}" != 1 ]; then
+  echo "== kernel profile (benchmarks/profile_ops.py; full table in $report/profile.txt)"
+  python3 benchmarks/profile_ops.py --device cuda > "$report/profile.txt" 2>&1 || status=1
+  grep -E "^==|igev_ext|gwc|patch|correlation" "$report/profile.txt" | cut -c1-160 | head -60
+fi
 echo "== gpu_check exit status: $status"
 exit $status

@@ -136,11 +136,13 @@ def test_compat_with_the_official_modules(device, generator):
     from igev_ext.compat import build_gwc_volume, build_multi_range_volumes
 
     torch.manual_seed(0)
+    torch.backends.cudnn.allow_tf32 = False  # the oracle's conv3d in true fp32 (cuDNN defaults to TF32)
     patch0 = torch.nn.Conv3d(8, 8, kernel_size=(2, 1, 1), stride=(2, 1, 1), bias=False).to(device)
     patch1 = torch.nn.Conv3d(8, 8, kernel_size=(4, 1, 1), stride=(4, 1, 1), bias=False).to(device)
     left, right = features((2, 16, 3, 29), torch.float32, device, generator)
     volume = build_gwc_volume(left, right, 192, 8)  # the official model's steps
     expected = (volume[:, :, :48], patch0(volume[:, :, :96]), patch1(volume))
+    torch.backends.cudnn.allow_tf32 = True
     for module_form in (True, False):
         args = (patch0, patch1) if module_form else (patch0.weight, patch1.weight)
         for out, exp in zip(build_multi_range_volumes(left, right, *args), expected):
@@ -149,20 +151,30 @@ def test_compat_with_the_official_modules(device, generator):
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 def test_cuda_never_allocates_the_full_volume(generator):
+    """Forward allocates its outputs only; backward the feature gradients and a few per-row partials."""
     left, right = features((2, 96, 32, 96), torch.float32, "cuda", generator)
     weights = make_weights((0, 0, 0, 0, 8, (48, 96, 192), 8), torch.float32, "cuda", generator)
     inputs = [t.requires_grad_() for t in (left, right, *weights)]
     full_volume_bytes = 2 * 8 * 192 * 32 * 96 * 4
+    feature_bytes = left.numel() * 4
+
     torch.cuda.synchronize()
     base = torch.cuda.memory_allocated()
     torch.cuda.reset_peak_memory_stats()
     outputs = igev_ext.multi_range_volumes(left, right, weights)
-    torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
     torch.cuda.synchronize()
     outputs_bytes = sum(o.numel() * 4 for o in outputs)
+    assert torch.cuda.max_memory_allocated() - base <= outputs_bytes + 2**20
+
+    grads = [torch.ones_like(o) for o in outputs]
+    torch.cuda.synchronize()
+    base = torch.cuda.memory_allocated()
+    torch.cuda.reset_peak_memory_stats()
+    torch.autograd.grad(outputs, inputs, grads)
+    torch.cuda.synchronize()
     extra = torch.cuda.max_memory_allocated() - base
-    assert extra < full_volume_bytes, (extra, full_volume_bytes)
-    assert extra <= 3 * outputs_bytes + 64 * 2**20  # outputs, their gradients, small scratch
+    # Up to three per-op gradients of each feature map and their running sums, plus scratch.
+    assert extra <= 8 * feature_bytes + 2**20 < full_volume_bytes, (extra, full_volume_bytes)
 
 
 BAD = [

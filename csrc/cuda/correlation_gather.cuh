@@ -14,13 +14,17 @@
 
 #include <limits>
 
+#include "staging.cuh"
+
 namespace igev_ext {
 namespace {
 
-constexpr int kGatherTileW = 128;  // one pixel per thread along x
-constexpr int kGatherChunkD = 16;  // disparities staged per pass
-constexpr int kGatherChunkC = 16;  // channels per block: blockDim.y threads x 4 channels
+constexpr int kGatherLanesW = 16;                 // threads along x, 4 pixels each
+constexpr int kGatherTileW = 4 * kGatherLanesW;   // 64 pixels per block
+constexpr int kGatherChunkD = 16;                 // disparities staged per pass, used in quads
 constexpr int kGatherChannelsPerThread = 4;
+constexpr int kGatherChunkC = 16;                 // channels per block: blockDim.y <= 4 threads x 4 channels
+constexpr int kGatherSourceW = kGatherTileW + kGatherChunkD;
 
 __host__ __device__ inline int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
@@ -30,13 +34,16 @@ inline void check_cuda_grid(int64_t x, int64_t y, int64_t z, const char* op) {
 }
 
 // Gradient: `bins` (D of the implicit volume) and `operator()(b, g, d, h, w)` -> gV[b,g,d,h,w] as acc_t.
+// Each thread owns 4 consecutive pixels x 4 channels; per quad of disparities it reads the four
+// gradient rows and, per channel, one aligned 8-wide window of the source (2 x 16-byte loads).
 template <typename scalar_t, typename acc_t, bool kGradRight, typename Gradient>
-__global__ void __launch_bounds__(kGatherTileW* kGatherChunkC / kGatherChannelsPerThread)
+__global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannelsPerThread)
     correlation_gather_cuda_kernel(Gradient gradient, const scalar_t* __restrict__ source,
                                    scalar_t* __restrict__ grad_out, int64_t C, int64_t H, int64_t W, int64_t G,
-                                   acc_t inv_cg) {
-  __shared__ acc_t s_grad[kGatherChunkD][kGatherTileW];
-  __shared__ acc_t s_source[kGatherChunkC][kGatherTileW + kGatherChunkD];
+                                   acc_t inv_cg, bool vector) {
+  __shared__ __align__(32) acc_t s_grad[kGatherChunkD][kGatherTileW];
+  // s_source[.][y] holds source pixel start + y of the current pass.
+  __shared__ __align__(32) acc_t s_source[kGatherChunkC][kGatherSourceW];
 
   const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to (b*G + g)*H + h
   const int64_t g = (blockIdx.x / H) % G;
@@ -46,13 +53,15 @@ __global__ void __launch_bounds__(kGatherTileW* kGatherChunkC / kGatherChannelsP
   const int64_t Cg = C / G, HW = H * W;
   const int nc = static_cast<int>(::min(static_cast<int64_t>(kGatherChunkC), Cg - c_block));
   const int tx = threadIdx.x, ty = threadIdx.y;
-  const int tid = ty * kGatherTileW + tx, threads = kGatherTileW * blockDim.y;
+  const int tid = ty * kGatherLanesW + tx, threads = kGatherLanesW * blockDim.y;
   const int64_t Dv = ::min(gradient.bins, W);  // slices d >= W carry no gradient
   const scalar_t* source_row = source + ((b * C + g * Cg + c_block) * H + h) * W;  // (b, g*Cg + c_block, h, 0)
 
-  acc_t acc[kGatherChannelsPerThread];
+  acc_t acc[kGatherChannelsPerThread][4];
 #pragma unroll
-  for (int i = 0; i < kGatherChannelsPerThread; ++i) acc[i] = acc_t(0);
+  for (int i = 0; i < kGatherChannelsPerThread; ++i)
+#pragma unroll
+    for (int k = 0; k < 4; ++k) acc[i][k] = acc_t(0);
 
   for (int64_t d0 = 0; d0 < Dv; d0 += kGatherChunkD) {
     for (int i = tid; i < kGatherChunkD * kGatherTileW; i += threads) {
@@ -63,31 +72,53 @@ __global__ void __launch_bounds__(kGatherTileW* kGatherChunkC / kGatherChannelsP
       const bool valid = d < Dv && w < W && (kGradRight || w >= d);
       s_grad[dd][x] = valid ? gradient(b, g, d, h, w) : acc_t(0);
     }
-    // s_source[.][y] holds source pixel start + y.
-    const int64_t start = kGradRight ? w0 + d0 : w0 - d0 - (kGatherChunkD - 1);
-    for (int i = tid; i < kGatherChunkC * (kGatherTileW + kGatherChunkD); i += threads) {
-      const int cc = i / (kGatherTileW + kGatherChunkD), y = i % (kGatherTileW + kGatherChunkD);
-      const int64_t w = start + y;
-      s_source[cc][y] = (cc < nc && w >= 0 && w < W) ? static_cast<acc_t>(source_row[cc * HW + w]) : acc_t(0);
-    }
+    const int64_t start = kGradRight ? w0 + d0 : w0 - d0 - kGatherChunkD;
+    stage_rows(&s_source[0][0], kGatherSourceW, source_row, HW, nc, start, kGatherSourceW, W, vector, tid,
+               threads);
     __syncthreads();
 #pragma unroll
-    for (int dd = 0; dd < kGatherChunkD; ++dd) {
-      const acc_t gv = s_grad[dd][tx];
-      const int y = kGradRight ? tx + dd : tx - dd + (kGatherChunkD - 1);
+    for (int q = 0; q < kGatherChunkD / 4; ++q) {  // disparities d0 + 4q + dd, dd < 4
+      acc_t gq[4][4];
 #pragma unroll
-      for (int i = 0; i < kGatherChannelsPerThread; ++i)
-        acc[i] += gv * s_source[ty * kGatherChannelsPerThread + i][y];
+      for (int dd = 0; dd < 4; ++dd) load4(gq[dd], &s_grad[4 * q + dd][4 * tx]);
+      // dL: window[m] = S[x0 - (d0 + 4q) - 4 + m]; dR: window[m] = S[x0 + d0 + 4q + m].
+      const int y = kGradRight ? 4 * tx + 4 * q : 4 * tx - 4 * q + kGatherChunkD - 4;
+#pragma unroll
+      for (int i = 0; i < kGatherChannelsPerThread; ++i) {
+        const int cc = ty * kGatherChannelsPerThread + i;
+        if (cc < nc) {  // only the last thread row of a small group has idle channels
+          acc_t window[8];
+          load4(window, &s_source[cc][y]);
+          load4(window + 4, &s_source[cc][y + 4]);
+#pragma unroll
+          for (int dd = 0; dd < 4; ++dd)
+#pragma unroll
+            for (int k = 0; k < 4; ++k)
+              acc[i][k] += gq[dd][k] * window[kGradRight ? k + dd : k - dd + 4];
+        }
+      }
     }
     __syncthreads();
   }
 
-  const int64_t w = w0 + tx;
-  if (w >= W) return;
+  const int64_t x0 = w0 + 4 * tx;
+  if (x0 >= W) return;
 #pragma unroll
   for (int i = 0; i < kGatherChannelsPerThread; ++i) {
     const int cc = ty * kGatherChannelsPerThread + i;
-    if (cc < nc) grad_out[(b * C + g * Cg + c_block + cc) * HW + h * W + w] = static_cast<scalar_t>(acc[i] * inv_cg);
+    if (cc < nc) {
+      scalar_t* out = grad_out + (b * C + g * Cg + c_block + cc) * HW + h * W + x0;
+      Pack4<scalar_t> p;
+#pragma unroll
+      for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(acc[i][k] * inv_cg);
+      if (vector) {
+        *reinterpret_cast<Pack4<scalar_t>*>(out) = p;
+      } else {
+#pragma unroll
+        for (int k = 0; k < 4; ++k)
+          if (x0 + k < W) out[k] = p.v[k];
+      }
+    }
   }
 }
 
@@ -100,16 +131,20 @@ void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left,
   const int64_t rows = B * num_groups * H, tiles_w = ceil_div(W, kGatherTileW), tiles_c = ceil_div(Cg, kGatherChunkC);
   check_cuda_grid(rows, tiles_w, tiles_c, op);
   const dim3 grid(static_cast<unsigned>(rows), static_cast<unsigned>(tiles_w), static_cast<unsigned>(tiles_c));
-  const dim3 block(kGatherTileW,
+  const dim3 block(kGatherLanesW,
                    static_cast<unsigned>(ceil_div(std::min<int64_t>(Cg, kGatherChunkC), kGatherChannelsPerThread)));
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
+  const int64_t element = left.element_size();
+  const bool vector = W % 4 == 0 && aligned4(left.const_data_ptr(), element) &&
+                      aligned4(right.const_data_ptr(), element) && aligned4(grad_left.const_data_ptr(), element) &&
+                      aligned4(grad_right.const_data_ptr(), element);
   correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient><<<grid, block, 0, stream>>>(
       gradient, right.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      inv_cg);
+      inv_cg, vector);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
   correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient><<<grid, block, 0, stream>>>(
       gradient, left.const_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      inv_cg);
+      inv_cg, vector);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 

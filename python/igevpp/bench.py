@@ -115,7 +115,7 @@ class MultiRangeCase:
 
         if backward:
             return _forward_backward(forward, (left, right, *weights), _fixed_grads(device, self.dtype))
-        return lambda: torch.cat([o.flatten() for o in forward()])
+        return forward
 
     def floor_bytes(self) -> int:
         """Both inputs read once, the three 48-bin volumes written once."""
@@ -200,6 +200,11 @@ def copy_bandwidth_gbs(device: str) -> Optional[float]:
     return 2 * 2**30 / (ms * 1e-3) / 1e9
 
 
+def _flat(result) -> torch.Tensor:
+    parts = result if isinstance(result, tuple) else (result,)
+    return torch.cat([p.detach().flatten() for p in parts])
+
+
 def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
     rows = []
     for backward in getattr(case, "backward", (False, True)):
@@ -210,7 +215,7 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
             fn = case.runner(implementation, backward, device)
             row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
             row[f"{implementation}_ms"] = time_ms(fn, device)
-            results[implementation] = fn().detach()
+            results[implementation] = _flat(fn())
             del fn
         row["speedup"] = row["reference_ms"] / row["native_ms"]
         if row["reference_peak_mib"] is not None:
