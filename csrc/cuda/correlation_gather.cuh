@@ -33,7 +33,8 @@ inline void check_cuda_grid(int64_t x, int64_t y, int64_t z, const char* op) {
               ": input too large for one launch (grid ", x, " x ", y, " x ", z, ")");
 }
 
-// Gradient: `bins` (D of the implicit volume) and `operator()(b, g, d, h, w)` -> gV[b,g,d,h,w] as acc_t.
+// Gradient: `bins` (D of the implicit volume) and `load4(v, b, g, d, h, w, W)`, which sets
+// v[k] = gV[b,g,d,h,w+k] as acc_t for w + k < W (w % 4 == 0) and leaves the rest.
 // Each thread owns 4 consecutive pixels x 4 channels; per quad of disparities it reads the four
 // gradient rows and, per channel, one aligned 8-wide window of the source (2 x 16-byte loads).
 template <typename scalar_t, typename acc_t, bool kGradRight, typename Gradient>
@@ -64,13 +65,21 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
     for (int k = 0; k < 4; ++k) acc[i][k] = acc_t(0);
 
   for (int64_t d0 = 0; d0 < Dv; d0 += kGatherChunkD) {
-    for (int i = tid; i < kGatherChunkD * kGatherTileW; i += threads) {
-      const int dd = i / kGatherTileW, x = i % kGatherTileW;
+    // Row dd holds gV[d][w0 + x] (dL; zero where x < d) or the diagonal gV[d][w0 + x + d] (dR), read
+    // in aligned quads of 4 pixels: kQuads cover the 64 pixels from any start.
+    constexpr int kQuads = kGatherTileW / 4 + 1;
+    for (int i = tid; i < kGatherChunkD * kQuads; i += threads) {
+      const int dd = i / kQuads, q = i % kQuads;
       const int64_t d = d0 + dd;
-      // dR reads the diagonal gV[d][x + d]; dL reads gV[d][x], whose entries with x < d are constant zeros.
-      const int64_t w = kGradRight ? w0 + x + d : w0 + x;
-      const bool valid = d < Dv && w < W && (kGradRight || w >= d);
-      s_grad[dd][x] = valid ? gradient(b, g, d, h, w) : acc_t(0);
+      const int64_t row_start = kGradRight ? w0 + d : w0;  // pixel of s_grad[dd][0]
+      const int64_t w = (row_start & ~int64_t(3)) + 4 * q;
+      acc_t v[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+      if (d < Dv && w < W) gradient.load4(v, b, g, d, h, w, W);
+#pragma unroll
+      for (int k = 0; k < 4; ++k) {
+        const int64_t x = w + k - row_start;
+        if (x >= 0 && x < kGatherTileW) s_grad[dd][x] = (kGradRight || w + k >= d) ? v[k] : acc_t(0);
+      }
     }
     const int64_t start = kGradRight ? w0 + d0 : w0 - d0 - kGatherChunkD;
     stage_rows(&s_source[0][0], kGatherSourceW, source_row, HW, nc, start, kGatherSourceW, W, vector, tid,
@@ -131,8 +140,8 @@ void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left,
   const int64_t rows = B * num_groups * H, tiles_w = ceil_div(W, kGatherTileW), tiles_c = ceil_div(Cg, kGatherChunkC);
   check_cuda_grid(rows, tiles_w, tiles_c, op);
   const dim3 grid(static_cast<unsigned>(rows), static_cast<unsigned>(tiles_w), static_cast<unsigned>(tiles_c));
-  const dim3 block(kGatherLanesW,
-                   static_cast<unsigned>(ceil_div(std::min<int64_t>(Cg, kGatherChunkC), kGatherChannelsPerThread)));
+  // Four thread rows even for small groups: the idle rows still share the staging.
+  const dim3 block(kGatherLanesW, kGatherChunkC / kGatherChannelsPerThread);
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
   const int64_t element = left.element_size();
   const bool vector = W % 4 == 0 && aligned4(left.const_data_ptr(), element) &&

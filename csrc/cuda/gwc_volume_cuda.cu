@@ -88,11 +88,12 @@ __global__ void __launch_bounds__(kForwardThreads)
       }
     }
 
+    scalar_t* line = volume + (((b * G + g) * D + d_first) * H + h) * W;  // line (b, g, d_first, h, :)
 #pragma unroll
-    for (int j = 0; j < 8; ++j) {
+    for (int j = 0; j < 8; ++j, line += HW) {
       const int64_t d = d_first + j;
       if (d < D && w_first < W) {
-        scalar_t* out = volume + (((b * G + g) * D + d) * H + h) * W;  // line (b, g, d, h, :)
+        scalar_t* out = line;
         Pack4<scalar_t> p;
 #pragma unroll
         for (int k = 0; k < 4; ++k)
@@ -113,9 +114,10 @@ __global__ void __launch_bounds__(kForwardThreads)
 template <typename scalar_t, typename acc_t>
 struct StoredVolumeGradient {
   const scalar_t* grad;
-  int64_t G, bins, H, W;
-  __device__ acc_t operator()(int64_t b, int64_t g, int64_t d, int64_t h, int64_t w) const {
-    return static_cast<acc_t>(grad[(((b * G + g) * bins + d) * H + h) * W + w]);
+  int64_t G, bins, H;
+  bool vector;  // W % 4 == 0 and grad aligned: 4-wide loads
+  __device__ void load4(acc_t* v, int64_t b, int64_t g, int64_t d, int64_t h, int64_t w, int64_t W) const {
+    load4_converted(v, grad + (((b * G + g) * bins + d) * H + h) * W + w, W - w, vector);
   }
 };
 
@@ -159,8 +161,9 @@ std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cuda(const at::Tensor& gr
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const StoredVolumeGradient<scalar_t, acc_t> gradient{g.const_data_ptr<scalar_t>(), num_groups, max_disp,
-                                                         l.size(2), l.size(3)};
+    const StoredVolumeGradient<scalar_t, acc_t> gradient{
+        g.const_data_ptr<scalar_t>(), num_groups, max_disp, l.size(2),
+        l.size(3) % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
     launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
                                                "gwc_volume_backward");
   });

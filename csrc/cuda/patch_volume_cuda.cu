@@ -21,6 +21,7 @@
 #include "../output_tensor.h"
 #include "../patch_volume_checks.h"
 #include "correlation_gather.cuh"
+#include "staging.cuh"
 
 namespace igev_ext {
 namespace {
@@ -125,13 +126,20 @@ template <typename scalar_t, typename acc_t>
 struct PatchVolumeGradient {
   const scalar_t* grad;
   const acc_t* weight;
-  int64_t O, G, J, k, H, W, bins;
-  __device__ acc_t operator()(int64_t b, int64_t c, int64_t d, int64_t h, int64_t w) const {
+  int64_t O, G, J, k, H, bins;
+  bool vector;  // W % 4 == 0 and grad aligned: 4-wide loads
+  __device__ void load4(acc_t* v, int64_t b, int64_t c, int64_t d, int64_t h, int64_t w, int64_t W) const {
     const int64_t j = d / k, t = d % k;
-    acc_t sum = acc_t(0);
-    for (int64_t o = 0; o < O; ++o)
-      sum += weight[(o * G + c) * k + t] * static_cast<acc_t>(grad[(((b * O + o) * J + j) * H + h) * W + w]);
-    return sum;
+    acc_t sum[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+    for (int64_t o = 0; o < O; ++o) {
+      acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+      load4_converted(g, grad + (((b * O + o) * J + j) * H + h) * W + w, W - w, vector);
+      const acc_t wt = weight[(o * G + c) * k + t];
+#pragma unroll
+      for (int i = 0; i < 4; ++i) sum[i] += wt * g[i];
+    }
+#pragma unroll
+    for (int i = 0; i < 4; ++i) v[i] = sum[i];
   }
 };
 
@@ -188,8 +196,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
       return;
     }
     const auto g = grad.contiguous(), l = left.contiguous(), r = right.contiguous();
-    const PatchVolumeGradient<scalar_t, acc_t> gradient{g.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-                                                        O, num_groups, J, k, H, W, max_disp};
+    const PatchVolumeGradient<scalar_t, acc_t> gradient{
+        g.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(), O, num_groups, J, k, H, max_disp,
+        W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
     launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
                                                "patch_volume_backward");
     auto partials = at::empty({B * H, O, num_groups, k}, wt.options());

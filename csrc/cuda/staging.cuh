@@ -43,6 +43,21 @@ __device__ __forceinline__ void stage_rows(acc_t* dst, int dst_stride, const sca
   }
 }
 
+// dst[k] = src[k] as acc_t for k < min(4, available); a single 4-wide load when `vector` and 4 are there.
+template <typename scalar_t, typename acc_t>
+__device__ __forceinline__ void load4_converted(acc_t* dst, const scalar_t* __restrict__ src, int64_t available,
+                                                bool vector) {
+  if (vector && available >= 4) {
+    const Pack4<scalar_t> p = *reinterpret_cast<const Pack4<scalar_t>*>(src);
+#pragma unroll
+    for (int k = 0; k < 4; ++k) dst[k] = static_cast<acc_t>(p.v[k]);
+  } else {
+#pragma unroll
+    for (int k = 0; k < 4; ++k)
+      if (k < available) dst[k] = static_cast<acc_t>(src[k]);
+  }
+}
+
 inline bool aligned4(const void* ptr, int64_t element_size) {
   return reinterpret_cast<uintptr_t>(ptr) % (4 * element_size) == 0;
 }
