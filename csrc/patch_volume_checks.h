@@ -27,4 +27,16 @@ inline void check_patch_volume_inputs(const at::Tensor& left, const at::Tensor& 
               " must be a multiple of the patch size k = ", w.size(2), " (weight shape ", weight.sizes(), ")");
 }
 
+inline void check_patch_volume_grad(const at::Tensor& grad, const at::Tensor& left, const at::Tensor& weight,
+                                    int64_t max_disp) {
+  const auto w = patch_weight_3d(weight);
+  const std::vector<int64_t> expected{left.size(0), w.size(0), max_disp / w.size(2), left.size(2), left.size(3)};
+  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), "patch_volume_backward: grad must have shape ",
+              at::IntArrayRef(expected), ", got ", grad.sizes());
+  TORCH_CHECK(grad.scalar_type() == left.scalar_type(), "patch_volume_backward: grad must have dtype ",
+              left.scalar_type(), ", got ", grad.scalar_type());
+  TORCH_CHECK(grad.device() == left.device(), "patch_volume_backward: grad must be on ", left.device(), ", got ",
+              grad.device());
+}
+
 }  // namespace igev_ext

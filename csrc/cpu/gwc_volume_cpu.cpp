@@ -14,21 +14,11 @@
 
 #include "../gwc_volume_checks.h"
 #include "../output_tensor.h"
+#include "row_buffers.h"
 #include "vectorized_loops.h"
 
 namespace igev_ext {
 namespace {
-
-// Copies rows [first, first + rows) of stride `stride` (each `width` long) into
-// a dense accumulation-type buffer.
-template <typename scalar_t, typename acc_t>
-void load_rows(acc_t* dst, const scalar_t* src, int64_t rows, int64_t stride, int64_t width) {
-  for (int64_t r = 0; r < rows; ++r) {
-    const scalar_t* s = src + r * stride;
-    acc_t* d = dst + r * width;
-    for (int64_t w = 0; w < width; ++w) d[w] = static_cast<acc_t>(s[w]);
-  }
-}
 
 template <typename scalar_t>
 void gwc_volume_forward_cpu_kernel(const at::Tensor& left, const at::Tensor& right, at::Tensor& volume,
@@ -46,8 +36,8 @@ void gwc_volume_forward_cpu_kernel(const at::Tensor& left, const at::Tensor& rig
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       // Feature (b, c, h, :) starts at ((b*C + c)*H + h)*W.
-      load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);
-      load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
+      cpu::load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);
+      cpu::load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
       for (int64_t g = 0; g < G; ++g) {
         for (int64_t d = 0; d < D; ++d) {
           // Output line (b, g, d, h, :) starts at (((b*G + g)*D + d)*H + h)*W.
@@ -86,9 +76,9 @@ void gwc_volume_backward_cpu_kernel(const at::Tensor& grad_volume, const at::Ten
       const int64_t b = bh / H, h = bh % H;
       for (int64_t g = 0; g < G; ++g) {
         const int64_t feature_row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
-        load_rows(lrow.data(), L + feature_row, Cg, H * W, W);
-        load_rows(rrow.data(), R + feature_row, Cg, H * W, W);
-        load_rows(grow.data(), GV + (((b * G + g) * D) * H + h) * W, Dv, H * W, W);  // (b, g, d, h, :)
+        cpu::load_rows(lrow.data(), L + feature_row, Cg, H * W, W);
+        cpu::load_rows(rrow.data(), R + feature_row, Cg, H * W, W);
+        cpu::load_rows(grow.data(), GV + (((b * G + g) * D) * H + h) * W, Dv, H * W, W);  // (b, g, d, h, :)
         for (int64_t c = 0; c < Cg; ++c) {
           std::fill(dl.begin(), dl.end(), acc_t(0));
           std::fill(dr.begin(), dr.end(), acc_t(0));

@@ -14,16 +14,11 @@
 
 #include "../output_tensor.h"
 #include "../patch_volume_checks.h"
+#include "row_buffers.h"
 #include "vectorized_loops.h"
 
 namespace igev_ext {
 namespace {
-
-template <typename scalar_t, typename acc_t>
-void load_rows(acc_t* dst, const scalar_t* src, int64_t rows, int64_t stride, int64_t width) {
-  for (int64_t r = 0; r < rows; ++r)
-    for (int64_t w = 0; w < width; ++w) dst[r * width + w] = static_cast<acc_t>(src[r * stride + w]);
-}
 
 // vd[i] = V[c][d][d + i] = mean over group c of L[ch][d + i] * R[ch][i], i < W - d.
 template <typename acc_t>
@@ -53,8 +48,8 @@ void patch_volume_forward_cpu_kernel(const at::Tensor& left, const at::Tensor& r
     std::vector<acc_t> lrow(C * W), rrow(C * W), acc(O * J * W), vd(W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);  // (b, c, h, :)
-      load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
+      cpu::load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);  // (b, c, h, :)
+      cpu::load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
       std::fill(acc.begin(), acc.end(), acc_t(0));  // acc[(o*J + j)*W + w]
       for (int64_t c = 0; c < G; ++c) {
         for (int64_t d = 0; d < Dv; ++d) {
@@ -95,13 +90,12 @@ void patch_volume_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& 
     std::vector<acc_t> lrow(C * W), rrow(C * W), grow(O * J * W), dl(C * W), dr(C * W), vd(W), dvd(W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);
-      load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
-      load_rows(grow.data(), GY + (b * O * J * H + h) * W, O * J, H * W, W);  // (b, o, j, h, :)
+      cpu::load_rows(lrow.data(), L + (b * C * H + h) * W, C, H * W, W);
+      cpu::load_rows(rrow.data(), R + (b * C * H + h) * W, C, H * W, W);
+      cpu::load_rows(grow.data(), GY + (b * O * J * H + h) * W, O * J, H * W, W);  // (b, o, j, h, :)
       std::fill(dl.begin(), dl.end(), acc_t(0));
       std::fill(dr.begin(), dr.end(), acc_t(0));
-      acc_t* dw = partials + bh * O * G * k;
-      std::fill(dw, dw + O * G * k, acc_t(0));
+      acc_t* dw = partials + bh * O * G * k;  // zero-initialised by the caller
       for (int64_t c = 0; c < G; ++c) {
         for (int64_t d = 0; d < Dv; ++d) {
           const int64_t j = d / k, t = d % k, n = W - d;
@@ -153,11 +147,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cpu(
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
   const auto w3 = patch_weight_3d(weight);
   const int64_t B = left.size(0), H = left.size(2), O = w3.size(0), k = w3.size(2);
-  const std::vector<int64_t> grad_shape{B, O, max_disp / k, H, left.size(3)};
-  TORCH_CHECK(grad.sizes() == at::IntArrayRef(grad_shape), "patch_volume_backward: grad must have shape ",
-              at::IntArrayRef(grad_shape), ", got ", grad.sizes());
-  TORCH_CHECK(grad.scalar_type() == left.scalar_type(), "patch_volume_backward: grad must have dtype ",
-              left.scalar_type(), ", got ", grad.scalar_type());
+  check_patch_volume_grad(grad, left, weight, max_disp);
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   at::Tensor grad_weight;

@@ -179,11 +179,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
   const auto w3 = patch_weight_3d(weight);
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3);
   const int64_t O = w3.size(0), k = w3.size(2), J = max_disp / k;
-  const std::vector<int64_t> grad_shape{B, O, J, H, W};
-  TORCH_CHECK(grad.sizes() == at::IntArrayRef(grad_shape), "patch_volume_backward: grad must have shape ",
-              at::IntArrayRef(grad_shape), ", got ", grad.sizes());
-  TORCH_CHECK(grad.scalar_type() == left.scalar_type(), "patch_volume_backward: grad must have dtype ",
-              left.scalar_type(), ", got ", grad.scalar_type());
+  check_patch_volume_grad(grad, left, weight, max_disp);
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   at::Tensor grad_weight;
