@@ -262,7 +262,7 @@ def environment(device: str, bandwidth: Optional[float]) -> dict:
 
 
 def main(device: str = "auto", json_path: Optional[str] = None, quick: bool = False,
-         threads: Optional[int] = None) -> int:
+         threads: Optional[int] = None, ops: Optional[list] = None) -> int:
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda" and not torch.cuda.is_available():
@@ -273,7 +273,11 @@ def main(device: str = "auto", json_path: Optional[str] = None, quick: bool = Fa
     bandwidth = copy_bandwidth_gbs(device)
     env = environment(device, bandwidth)
     print(" | ".join(f"{k}: {v:.0f}" if isinstance(v, float) else f"{k}: {v}" for k, v in env.items()))
-    rows = [row for case in cases(device, quick) for row in run_case(case, device, bandwidth)]
+    selected = [case for case in cases(device, quick) if not ops or case.op in ops]
+    if not selected:
+        print(f"igev bench: no benchmark matches --ops {' '.join(ops)}", file=sys.stderr)
+        return 2
+    rows = [row for case in selected for row in run_case(case, device, bandwidth)]
     print(format_table(rows))
     if json_path:
         text = json.dumps({"environment": env, "rows": rows}, indent=2)

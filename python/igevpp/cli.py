@@ -7,7 +7,8 @@ import sys
 def _bench(args) -> int:
     from . import bench
 
-    return bench.main(device=args.device, json_path=args.json, quick=args.quick, threads=args.threads)
+    return bench.main(device=args.device, json_path=args.json, quick=args.quick, threads=args.threads,
+                      ops=args.ops)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH ('-' for stdout)")
     bench.add_argument("--quick", action="store_true", help="small shapes only (a few seconds)")
     bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's default)")
+    bench.add_argument("--ops", nargs="+", metavar="OP", help="only these ops (e.g. gwc_volume multi_range_volumes)")
     bench.set_defaults(run=_bench)
     return parser
 
