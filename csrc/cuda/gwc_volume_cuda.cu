@@ -73,8 +73,6 @@ __global__ void __launch_bounds__(kForwardThreads)
         stage_rows(&s_right[0][0], kForwardTileW + kForwardTileD, right_row + c0 * HW, HW, nc,
                    w0 - d0 - kForwardTileD, kForwardTileW + kForwardTileD, W, vector, tid, kForwardThreads);
         __syncthreads();
-        // Unrolled so the next channels' shared-memory loads issue under this channel's FMAs.
-#pragma unroll 4
         for (int cc = 0; cc < nc; ++cc) {
           acc_t l[4], r[12];
           load4(l, &s_left[cc][4 * wq]);
