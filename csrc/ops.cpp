@@ -15,4 +15,15 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "patch_volume_backward(Tensor grad, Tensor left, Tensor right, Tensor weight, int max_disp, "
       "int num_groups) -> (Tensor, Tensor, Tensor)");
+  // SPEC.md §4: per volume [B, C, D, H, W], its `levels` pyramid (avg-pool 2 along D) sampled at
+  // disp * scale / 2^l + t, t = -radius..radius -> [B, levels*C*(2r+1), H, W] fp32, channel (l*C + c)*T + t + r.
+  m.def(
+      "geo_volume_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius) -> Tensor[]");
+  m.def(
+      "geo_volume_lookup_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius) -> Tensor[]");
+  // The stored all-pairs correlation [B, H, W, W2] and its pyramid (avg-pool 2 along W2) sampled at
+  // w / 2^l - disp / 2^l + t -> [B, levels*(2r+1), H, W] fp32, channel l*T + t + r.
+  m.def("corr_lookup(Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+  m.def("corr_lookup_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
 }

@@ -44,10 +44,12 @@ else:
     )
 
 
-# Device types the loaded library has kernels for, looked up once (dynamo traces a dict lookup).
-_KERNEL_DEVICES = frozenset(
-    device for device, key in (("cpu", "CPU"), ("cuda", "CUDA"))
-    if _NATIVE and torch._C._dispatch_has_kernel_for_dispatch_key("igev_ext::gwc_volume", key))
+_OPS = ("gwc_volume", "patch_volume", "geo_volume_lookup", "corr_lookup")
+
+# (op, device type) pairs the loaded library has kernels for, looked up once (dynamo traces a set lookup).
+_KERNELS = frozenset(
+    (op, device) for op in _OPS for device, key in (("cpu", "CPU"), ("cuda", "CUDA"))
+    if _NATIVE and torch._C._dispatch_has_kernel_for_dispatch_key(f"igev_ext::{op}", key))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,12 +61,14 @@ class BackendInfo:
         cpu_kernels: the library has CPU kernels.
         cuda_kernels: the library was built with CUDA kernels.
         load_error: why the library is not in use, or ``None``.
+        kernels: the ``(op, device type)`` pairs with a native kernel, e.g. ``("gwc_volume", "cuda")``.
     """
 
     active: str
     cpu_kernels: bool
     cuda_kernels: bool
     load_error: Optional[str]
+    kernels: frozenset = frozenset()
 
     def __str__(self) -> str:
         if self.active == "reference":
@@ -75,19 +79,19 @@ class BackendInfo:
 
 def backend() -> BackendInfo:
     """Reports which backend runs the ops and which device kernels were built."""
-    return BackendInfo("native" if _NATIVE else "reference", "cpu" in _KERNEL_DEVICES,
-                       "cuda" in _KERNEL_DEVICES, _LOAD_ERROR)
+    return BackendInfo("native" if _NATIVE else "reference", ("gwc_volume", "cpu") in _KERNELS,
+                       ("gwc_volume", "cuda") in _KERNELS, _LOAD_ERROR, _KERNELS)
 
 
-_warned_devices: set[str] = set()
+_warned: set = set()
 
 
-def implementation(device: torch.device) -> ModuleType | object:
-    """The namespace whose functions run the ops for tensors on ``device``."""
-    if device.type in _KERNEL_DEVICES:
+def implementation(op: str, device: torch.device) -> ModuleType | object:
+    """The namespace whose ``op`` runs for tensors on ``device``: the native ops or the reference."""
+    if (op, device.type) in _KERNELS:
         return torch.ops.igev_ext
-    if _NATIVE and device.type not in _warned_devices:
-        _warned_devices.add(device.type)
-        warnings.warn(f"igev_ext: no native kernels for {device.type} tensors in this build; "
+    if _NATIVE and (op, device.type) not in _warned:
+        _warned.add((op, device.type))
+        warnings.warn(f"igev_ext: no native {op} kernel for {device.type} tensors in this build; "
                       "running the pure-torch reference.", RuntimeWarning, stacklevel=3)
     return reference

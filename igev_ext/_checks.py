@@ -95,3 +95,57 @@ def check_multi_range_args(left, right, weights, ranges, num_groups: int) -> lis
     for value, k, weight in zip(ranges[1:], sizes[1:], weights):
         check_patch_weight(f"{op} (range {value})", weight, left, num_groups, patch_size=k)
     return sizes
+
+
+def check_geometry_args(volumes, disp, scales, levels, radius) -> None:
+    """Checks the geometry lookup's volumes ``[B, C, D, H, W]`` against ``disp [B, 1, H, W]``."""
+    op = "geo_volume_lookup"
+    if not isinstance(disp, torch.Tensor) or disp.dim() != 4 or disp.shape[1] != 1:
+        raise ValueError(f"{op}: disp must be [B, 1, H, W], got shape "
+                         f"{tuple(disp.shape) if isinstance(disp, torch.Tensor) else type(disp).__name__}")
+    if not disp.is_floating_point():
+        raise TypeError(f"{op}: disp must be a floating-point tensor, got dtype {disp.dtype}")
+    volumes, scales, levels = tuple(volumes), tuple(scales), tuple(levels)
+    if not volumes or not (len(volumes) == len(scales) == len(levels)):
+        raise ValueError(f"{op}: volumes, scales and levels must be non-empty and of one length, got "
+                         f"{len(volumes)}, {len(scales)} and {len(levels)}")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"{op}: radius must be an int >= 0, got {radius!r}")
+    batch, _, height, width = disp.shape
+    for i, (volume, count) in enumerate(zip(volumes, levels)):
+        if not isinstance(volume, torch.Tensor) or volume.dim() != 5:
+            raise ValueError(f"{op}: volumes[{i}] must be [B, C, D, H, W], got shape "
+                             f"{tuple(volume.shape) if isinstance(volume, torch.Tensor) else type(volume).__name__}")
+        if not volume.is_floating_point():
+            raise TypeError(f"{op}: volumes[{i}] must be floating point, got dtype {volume.dtype}")
+        b, _, _, h, w = volume.shape
+        if (b, h, w) != (batch, height, width):
+            raise ValueError(f"{op}: volumes[{i}] of shape {tuple(volume.shape)} does not match disp of shape "
+                             f"{tuple(disp.shape)} in B, H, W")
+        if volume.device != disp.device:
+            raise ValueError(f"{op}: volumes[{i}] is on {volume.device}, disp on {disp.device}")
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ValueError(f"{op}: levels[{i}] must be an int >= 1, got {count!r}")
+
+
+def check_corr_args(corr, disp, levels, radius) -> None:
+    """Checks a stored all-pairs correlation ``[B, H, W, W2]`` against ``disp [B, 1, H, W]``."""
+    op = "corr_lookup"
+    if not isinstance(disp, torch.Tensor) or disp.dim() != 4 or disp.shape[1] != 1:
+        raise ValueError(f"{op}: disp must be [B, 1, H, W], got shape "
+                         f"{tuple(disp.shape) if isinstance(disp, torch.Tensor) else type(disp).__name__}")
+    if not isinstance(corr, torch.Tensor) or corr.dim() != 4:
+        raise ValueError(f"{op}: corr must be [B, H, W, W2], got shape "
+                         f"{tuple(corr.shape) if isinstance(corr, torch.Tensor) else type(corr).__name__}")
+    if not corr.is_floating_point() or not disp.is_floating_point():
+        raise TypeError(f"{op}: corr and disp must be floating point, got {corr.dtype} and {disp.dtype}")
+    batch, _, height, width = disp.shape
+    if tuple(corr.shape[:3]) != (batch, height, width):
+        raise ValueError(f"{op}: corr of shape {tuple(corr.shape)} does not match disp of shape "
+                         f"{tuple(disp.shape)} in B, H, W")
+    if corr.device != disp.device:
+        raise ValueError(f"{op}: corr is on {corr.device}, disp on {disp.device}")
+    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 1:
+        raise ValueError(f"{op}: levels must be an int >= 1, got {levels!r}")
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"{op}: radius must be an int >= 0, got {radius!r}")

@@ -65,3 +65,63 @@ def _patch_volume_backward(ctx, grad):
 
 torch.library.register_autograd("igev_ext::patch_volume", _patch_volume_backward,
                                 setup_context=_patch_volume_setup_context)
+
+
+def _lookup_dtype(source):
+    """Lookups are fp32, fp64 for fp64 sources."""
+    return torch.float64 if source.dtype == torch.float64 else torch.float32
+
+
+@torch.library.register_fake("igev_ext::geo_volume_lookup")
+def _geo_volume_lookup_fake(volumes, disp, scales, levels, radius):
+    return [v.new_empty((v.shape[0], count * v.shape[1] * (2 * radius + 1), v.shape[3], v.shape[4]),
+                        dtype=_lookup_dtype(v)) for v, count in zip(volumes, levels)]
+
+
+@torch.library.register_fake("igev_ext::geo_volume_lookup_backward")
+def _geo_volume_lookup_backward_fake(grads, volumes, disp, scales, levels, radius):
+    return [torch.empty_like(v, memory_format=torch.contiguous_format) for v in volumes]
+
+
+def _geo_volume_lookup_setup_context(ctx, inputs, output):
+    volumes, disp, scales, levels, radius = inputs
+    ctx.save_for_backward(disp, *volumes)
+    ctx.scales, ctx.levels, ctx.radius = scales, levels, radius
+
+
+def _geo_volume_lookup_backward(ctx, grads):
+    disp, *volumes = ctx.saved_tensors
+    grads = [g if g is not None else torch.zeros_like(o)
+             for g, o in zip(grads, _geo_volume_lookup_fake(volumes, disp, ctx.scales, ctx.levels, ctx.radius))]
+    grad_volumes = torch.ops.igev_ext.geo_volume_lookup_backward(grads, volumes, disp, ctx.scales, ctx.levels,
+                                                                 ctx.radius)
+    return grad_volumes, None, None, None, None
+
+
+torch.library.register_autograd("igev_ext::geo_volume_lookup", _geo_volume_lookup_backward,
+                                setup_context=_geo_volume_lookup_setup_context)
+
+
+@torch.library.register_fake("igev_ext::corr_lookup")
+def _corr_lookup_fake(corr, disp, levels, radius):
+    batch, height, width, _ = corr.shape
+    return corr.new_empty((batch, levels * (2 * radius + 1), height, width), dtype=_lookup_dtype(corr))
+
+
+@torch.library.register_fake("igev_ext::corr_lookup_backward")
+def _corr_lookup_backward_fake(grad, corr, disp, levels, radius):
+    return torch.empty_like(corr, memory_format=torch.contiguous_format)
+
+
+def _corr_lookup_setup_context(ctx, inputs, output):
+    corr, disp, levels, radius = inputs
+    ctx.save_for_backward(corr, disp)
+    ctx.levels, ctx.radius = levels, radius
+
+
+def _corr_lookup_backward(ctx, grad):
+    corr, disp = ctx.saved_tensors
+    return torch.ops.igev_ext.corr_lookup_backward(grad, corr, disp, ctx.levels, ctx.radius), None, None, None
+
+
+torch.library.register_autograd("igev_ext::corr_lookup", _corr_lookup_backward, setup_context=_corr_lookup_setup_context)

@@ -5,7 +5,7 @@ Swap them into existing IGEV code, e.g. ``from igev_ext.compat import build_gwc_
 
 import torch
 
-from .ops import gwc_volume, multi_range_volumes
+from .ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
 
 
 def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxdisp: int,
@@ -61,4 +61,35 @@ def _patch_weight(patch, name: str) -> torch.Tensor:
                     f"got {type(patch).__name__}")
 
 
-__all__ = ["build_gwc_volume", "build_multi_range_volumes"]
+class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
+    """IGEV++'s ``core/geometry.py: Combined_Geo_Encoding_Volume``, backed by the lookup ops.
+
+    Same constructor and call, same outputs (``geo_feat0, geo_feat1, geo_feat2, init_corr``, fp32),
+    without the permuted fp32 copies of the volumes, the stored pyramid or the host-syncing assert.
+    ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV++ passes them); the lookup
+    uses each pixel's own column, so its values are not read.
+    """
+
+    def __init__(self, geo_volume0, geo_volume1, geo_volume2, init_fmap1, init_fmap2, radius=4, num_levels=2):
+        self._encoding = CombinedGeoEncoding((geo_volume0, geo_volume1, geo_volume2), init_fmap1, init_fmap2,
+                                             radius=radius, num_levels=num_levels)
+
+    def __call__(self, disp, coords):
+        batch, _, height, width = disp.shape
+        if coords.numel() != batch * height * width:
+            raise ValueError(f"Combined_Geo_Encoding_Volume: coords of shape {tuple(coords.shape)} must hold one "
+                             f"x-coordinate per pixel of disp {tuple(disp.shape)}")
+        return self._encoding(disp)
+
+
+class Geo_Encoding_Volume:  # noqa: N801  (the official name)
+    """RT-IGEV's ``core_rt/geometry.py: Geo_Encoding_Volume``, backed by the lookup op."""
+
+    def __init__(self, geo_volume, num_levels=2, radius=4):
+        self._encoding = GeoEncoding(geo_volume, num_levels=num_levels, radius=radius)
+
+    def __call__(self, disp):
+        return self._encoding(disp)
+
+
+__all__ = ["Combined_Geo_Encoding_Volume", "Geo_Encoding_Volume", "build_gwc_volume", "build_multi_range_volumes"]

@@ -19,7 +19,7 @@ def test_bench_quick_json(tmp_path):
     report = json.loads(out.read_text())
     assert report["environment"]["device"] == "cpu" and report["environment"]["torch"]
     rows = report["rows"]
-    assert {(r["op"], r["pass"]) for r in rows} == {(op, p) for op in ("gwc_volume", "multi_range_volumes")
+    assert {(r["op"], r["pass"]) for r in rows} == {(op, p) for op in ("gwc_volume", "multi_range_volumes", "geometry_lookup")
                                                     for p in ("fwd", "fwd+bwd")}
     for row in rows:
         assert row["reference_ms"] > 0 and row["native_ms"] > 0

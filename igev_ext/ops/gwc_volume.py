@@ -25,4 +25,4 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
             non-float dtype, ``C % num_groups != 0`` or a non-positive ``max_disp``/``num_groups``.
     """
     check_gwc_volume_args(left, right, max_disp, num_groups)
-    return _backend.implementation(left.device).gwc_volume(left, right, max_disp, num_groups)
+    return _backend.implementation("gwc_volume", left.device).gwc_volume(left, right, max_disp, num_groups)

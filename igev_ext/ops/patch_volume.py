@@ -30,7 +30,7 @@ def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, 
         Tensor[B, O, max_disp // k, H, W]: In the features' dtype, contiguous.
     """
     check_patch_volume_args(left, right, weight, max_disp, num_groups)
-    return _backend.implementation(left.device).patch_volume(left, right, weight, max_disp, num_groups)
+    return _backend.implementation("patch_volume", left.device).patch_volume(left, right, weight, max_disp, num_groups)
 
 
 def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequence[torch.Tensor],

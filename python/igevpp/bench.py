@@ -128,15 +128,62 @@ class MultiRangeCase:
         return f"B{self.batch} C{self.channels} {self.height}x{self.width} ranges {'/'.join(map(str, self.ranges))}"
 
 
+@dataclasses.dataclass(frozen=True)
+class LookupCase:
+    """IGEV++'s geometry encoding: construction, then ``iterations`` lookups, at one working point."""
+
+    name: str
+    batch: int
+    height: int
+    width: int
+    iterations: int
+    dtype: torch.dtype = torch.float32
+    channels: int = 96
+    op = "geometry_lookup"
+
+    def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        generator = torch.Generator().manual_seed(0)
+        shape = (self.batch, 8, 48, self.height, self.width)
+        volumes = [_randn(shape, generator, device, self.dtype, backward) for _ in range(3)]
+        features = [_randn((self.batch, self.channels, self.height, self.width), generator, device, self.dtype,
+                           backward) for _ in range(2)]
+        # A smooth disparity field, as the GRU iterations see it.
+        ramp = torch.linspace(2, 0.6 * self.width, self.width).view(1, 1, 1, self.width)
+        disp = (ramp + torch.rand((self.batch, 1, self.height, self.width), generator=generator)).to(device)
+
+        def forward():
+            if implementation == "native":
+                encoding = igev_ext.CombinedGeoEncoding(volumes, *features)
+                return tuple(f for _ in range(self.iterations) for f in encoding(disp))
+            corr = reference.all_pairs_correlation(*features)
+            return tuple(f for _ in range(self.iterations) for f in reference.geo_volume_lookup(
+                volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4) + [reference.corr_lookup(corr, disp, 2, 4)])
+
+        if backward:
+            return _forward_backward(forward, (*volumes, *features), _fixed_grads(device, torch.float32))
+        return forward
+
+    def floor_bytes(self) -> Optional[int]:
+        """No single byte floor: construction and iterations mix reads of different reuse."""
+        return None
+
+    def describe(self) -> str:
+        return f"B{self.batch} {self.height}x{self.width}, {self.iterations} iterations"
+
+
 def cases(device: str, quick: bool) -> list:
     """Every benchmarked (op, working point) for ``device``; ``quick``: small shapes only."""
     if quick:
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
-                MultiRangeCase("small", 2, 32, 16, 64, torch.float32)]
+                MultiRangeCase("small", 2, 32, 16, 64, torch.float32),
+                LookupCase("small", 1, 16, 48, 2)]
     if device == "cpu":
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
                 GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
-                MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32)]
+                MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
+                LookupCase("kitti", 1, 96, 312, 4)]
+    lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("kitti", 1, 96, 312, 32)]
+    native_lookup = ("geo_volume_lookup", device) in igev_ext.backend().kernels
     return [
         GwcCase("train", 8, 96, 64, 192, 192, 8, torch.float32),
         GwcCase("train", 8, 96, 64, 192, 192, 8, torch.bfloat16),
@@ -144,7 +191,7 @@ def cases(device: str, quick: bool) -> list:
         MultiRangeCase("train", 8, 96, 64, 192, torch.float32),
         MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
         MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
-    ]
+    ] + (lookups if native_lookup else [])  # no CUDA lookup kernels yet: nothing to compare
 
 
 def _sync(device: str):
@@ -221,7 +268,7 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
         if row["reference_peak_mib"] is not None:
             row["memory_ratio"] = row["native_peak_mib"] / row["reference_peak_mib"]
         row["max_abs_err"] = (results["native"].double() - results["reference"].double()).abs().max().item()
-        if bandwidth is not None and not backward:
+        if bandwidth is not None and not backward and case.floor_bytes() is not None:
             row["floor_ms"] = case.floor_bytes() / (bandwidth * 1e9) * 1e3
             row["native_over_floor"] = row["native_ms"] / row["floor_ms"]
         rows.append(row)

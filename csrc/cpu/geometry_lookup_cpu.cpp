@@ -1,0 +1,242 @@
+// Geometry lookups of the GRU iterations on the CPU (SPEC.md §4).
+//
+// geo_volume_lookup: every volume [B, C, D, H, W] is read in place (any layout
+// and float dtype, no permuted or fp32 copy, no stored pyramid): pixel (b,h,w)
+// samples its own disparity line V[b, :, :, h, w] at disp * scale / 2^l + t.
+// corr_lookup: the stored all-pairs correlation [B, H, W, W2], line
+// corr[b, h, w, :] sampled at w / 2^l - disp / 2^l + t.
+// Each pixel owns its line, so the backward writes each line's gradient whole
+// from a per-pixel fp32 buffer: deterministic, no atomics.
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/Parallel.h>
+#include <ATen/ops/empty.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <vector>
+
+#include "../geometry_checks.h"
+#include "../output_tensor.h"
+#include "linear_sampling.h"
+
+namespace igev_ext {
+namespace {
+
+// Lookups return (and sample in) fp32, fp64 for fp64 sources so float64 gradchecks are exact.
+at::ScalarType lookup_dtype(const at::Tensor& source) {
+  return source.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
+}
+
+// out[b, (l*C + c)*T + t + r, h, w] = sample of level l of V[b, c, :, h, w] at x0 / 2^l + t, x0 = disp * scale.
+// Loops run w innermost: neighbouring pixels sample neighbouring addresses V[b, c, d, h, w..] for similar d.
+template <typename scalar_t>
+void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Tensor& disp, double scale,
+                                          int64_t levels, int64_t radius, at::Tensor& out) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = volume.size(0), C = volume.size(1), D = volume.size(2), H = volume.size(3), W = volume.size(4);
+  const int64_t T = 2 * radius + 1, OC = out.size(1);
+  const auto s = volume.strides();
+  const scalar_t* V = volume.const_data_ptr<scalar_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();  // [B, 1, H, W] contiguous, accumulation type
+  acc_t* Y = out.mutable_data_ptr<acc_t>();
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> base(W);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t l = 0; l < levels; ++l) {
+        for (int64_t w = 0; w < W; ++w)
+          base[w] = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(int64_t(1) << l);
+        for (int64_t c = 0; c < C; ++c) {
+          const scalar_t* plane = V + b * s[0] + c * s[1] + h * s[3];  // V[b, c, :, h, :]
+          for (int64_t t = -radius; t <= radius; ++t) {
+            acc_t* y = Y + ((b * OC + (l * C + c) * T + t + radius) * H + h) * W;
+            for (int64_t w = 0; w < W; ++w) {
+              const auto read = [&](int64_t d) { return static_cast<acc_t>(plane[d * s[2] + w * s[4]]); };
+              y[w] = cpu::sample_level<acc_t>(read, D, l, base[w] + static_cast<acc_t>(t));
+            }
+          }
+        }
+      }
+    }
+  });
+}
+
+// dV[b, c, :, h, :] of one row (b, h) and channel c is summed in a [D, W] buffer in a fixed order, then written.
+template <typename scalar_t>
+void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, double scale,
+                                           int64_t levels, int64_t radius, at::Tensor& grad_volume) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = grad_volume.size(0), C = grad_volume.size(1), D = grad_volume.size(2);
+  const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = 2 * radius + 1, OC = grad.size(1);
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  scalar_t* GV = grad_volume.mutable_data_ptr<scalar_t>();  // contiguous [B, C, D, H, W]
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> plane(D * W), line(D);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t c = 0; c < C; ++c) {
+        std::fill(plane.begin(), plane.end(), acc_t(0));  // plane[d * W + w]
+        for (int64_t w = 0; w < W; ++w) {
+          std::fill(line.begin(), line.end(), acc_t(0));
+          const acc_t x0 = X[bh * W + w] * static_cast<acc_t>(scale);
+          for (int64_t l = 0; l < levels; ++l) {
+            const acc_t base = x0 / static_cast<acc_t>(int64_t(1) << l);
+            for (int64_t t = -radius; t <= radius; ++t) {
+              const acc_t g = G[((b * OC + (l * C + c) * T + t + radius) * H + h) * W + w];
+              cpu::sample_level_backward<acc_t>(line.data(), D, l, base + static_cast<acc_t>(t), g);
+            }
+          }
+          for (int64_t d = 0; d < D; ++d) plane[d * W + w] = line[d];
+        }
+        for (int64_t d = 0; d < D; ++d) {
+          scalar_t* out = GV + (((b * C + c) * D + d) * H + h) * W;
+          for (int64_t w = 0; w < W; ++w) out[w] = static_cast<scalar_t>(plane[d * W + w]);
+        }
+      }
+    }
+  });
+}
+
+// out[b, l*T + t + r, h, w] = sample of level l of corr[b, h, w, :] at w / 2^l - disp / 2^l + t.
+template <typename scalar_t>
+void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius,
+                                    at::Tensor& out) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = 2 * radius + 1;
+  const auto s = corr.strides();
+  const scalar_t* K = corr.const_data_ptr<scalar_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  acc_t* Y = out.mutable_data_ptr<acc_t>();
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t w = 0; w < W; ++w) {
+        const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
+        const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
+        for (int64_t l = 0; l < levels; ++l) {
+          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          for (int64_t t = -radius; t <= radius; ++t)
+            Y[((b * levels * T + l * T + t + radius) * H + h) * W + w] =
+                cpu::sample_level<acc_t>(read, W2, l, base + static_cast<acc_t>(t));
+        }
+      }
+    }
+  });
+}
+
+template <typename scalar_t>
+void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, int64_t levels, int64_t radius,
+                                     at::Tensor& grad_corr) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = grad_corr.size(0), H = grad_corr.size(1), W = grad_corr.size(2), W2 = grad_corr.size(3);
+  const int64_t T = 2 * radius + 1;
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  scalar_t* GK = grad_corr.mutable_data_ptr<scalar_t>();  // contiguous [B, H, W, W2]
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> line(W2);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t w = 0; w < W; ++w) {
+        std::fill(line.begin(), line.end(), acc_t(0));
+        for (int64_t l = 0; l < levels; ++l) {
+          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          for (int64_t t = -radius; t <= radius; ++t)
+            cpu::sample_level_backward<acc_t>(line.data(), W2, l, base + static_cast<acc_t>(t),
+                                       G[((b * levels * T + l * T + t + radius) * H + h) * W + w]);
+        }
+        scalar_t* out = GK + (bh * W + w) * W2;
+        for (int64_t v = 0; v < W2; ++v) out[v] = static_cast<scalar_t>(line[v]);
+      }
+    }
+  });
+}
+
+std::vector<at::Tensor> geo_volume_lookup_forward_cpu(at::TensorList volumes, const at::Tensor& disp,
+                                                      at::ArrayRef<double> scales, at::IntArrayRef levels,
+                                                      int64_t radius) {
+  check_geo_volumes(volumes, disp, scales, levels, radius);
+  std::vector<at::Tensor> outputs;
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    auto out = empty_output({v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)},
+                            v.options().dtype(lookup_dtype(v)));
+    const auto x = disp.to(lookup_dtype(v)).contiguous();
+    if (out.numel() > 0)
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cpu", [&] {
+        geo_volume_lookup_forward_cpu_kernel<scalar_t>(v, x, scales[i], levels[i], radius, out);
+      });
+    outputs.push_back(out);
+  }
+  return outputs;
+}
+
+std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at::TensorList volumes,
+                                                       const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                       at::IntArrayRef levels, int64_t radius) {
+  check_geo_volumes(volumes, disp, scales, levels, radius);
+  TORCH_CHECK(grads.size() == volumes.size(), "geo_volume_lookup_backward: expected ", volumes.size(),
+              " gradients, got ", grads.size());
+  std::vector<at::Tensor> grad_volumes;
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    const std::vector<int64_t> expected{v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)};
+    TORCH_CHECK(grads[i].sizes() == at::IntArrayRef(expected), "geo_volume_lookup_backward: grads[", i,
+                "] must have shape ", at::IntArrayRef(expected), ", got ", grads[i].sizes());
+    auto grad_volume = empty_output(v.sizes(), v.options());
+    if (grad_volume.numel() > 0) {
+      const auto g = grads[i].to(lookup_dtype(v)).contiguous();
+      const auto x = disp.to(lookup_dtype(v)).contiguous();
+      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cpu",
+                                      [&] {
+                                        geo_volume_lookup_backward_cpu_kernel<scalar_t>(g, x, scales[i], levels[i],
+                                                                                       radius, grad_volume);
+                                      });
+    }
+    grad_volumes.push_back(grad_volume);
+  }
+  return grad_volumes;
+}
+
+at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius) {
+  check_corr(corr, disp, levels, radius);
+  auto out = empty_output({corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)},
+                          corr.options().dtype(lookup_dtype(corr)));
+  if (out.numel() == 0) return out;
+  const auto x = disp.to(lookup_dtype(corr)).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_forward_cpu", [&] {
+    corr_lookup_forward_cpu_kernel<scalar_t>(corr, x, levels, radius, out);
+  });
+  return out;
+}
+
+at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
+                                    int64_t levels, int64_t radius) {
+  check_corr(corr, disp, levels, radius);
+  const std::vector<int64_t> expected{corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)};
+  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), "corr_lookup_backward: grad must have shape ",
+              at::IntArrayRef(expected), ", got ", grad.sizes());
+  auto grad_corr = empty_output(corr.sizes(), corr.options());
+  if (grad_corr.numel() == 0) return grad_corr;
+  const auto x = disp.to(lookup_dtype(corr)).contiguous();
+  const auto g = grad.to(lookup_dtype(corr)).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cpu", [&] {
+    corr_lookup_backward_cpu_kernel<scalar_t>(g, x, levels, radius, grad_corr);
+  });
+  return grad_corr;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
+  m.impl("geo_volume_lookup", &geo_volume_lookup_forward_cpu);
+  m.impl("geo_volume_lookup_backward", &geo_volume_lookup_backward_cpu);
+  m.impl("corr_lookup", &corr_lookup_forward_cpu);
+  m.impl("corr_lookup_backward", &corr_lookup_backward_cpu);
+}
+
+}  // namespace igev_ext

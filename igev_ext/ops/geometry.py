@@ -1,0 +1,115 @@
+from typing import List, Optional, Sequence
+
+import torch
+
+from .. import _backend
+from .._checks import check_corr_args, check_geometry_args
+
+
+def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
+                      levels: Sequence[int], radius: int = 4) -> List[torch.Tensor]:
+    """Samples geometry volumes and their pyramids around the current disparity (SPEC.md §4).
+
+    For volume ``v`` and level ``l < levels[v]`` (level ``l`` is ``avg_pool`` by 2 along the
+    disparity axis, ``l`` times, floor for odd lengths), pixel ``(b, h, w)`` reads its own line
+    ``v[b, :, :, h, w]`` at ``disp * scales[v] / 2**l + t``, ``t = -radius..radius``, by linear
+    interpolation with zero padding (``grid_sample(align_corners=True)``). IGEV++:
+    ``volumes=(small, medium, large), scales=(1, 1/2, 1/4), levels=(2, 1, 1)`` give
+    ``geo_feat0, geo_feat1, geo_feat2``; RT-IGEV: one volume, scale 1, 2 levels. Volumes are read
+    in place, in any layout and float dtype; no pyramid is stored. The gradient flows to the
+    volumes (each pixel owns its line: deterministic), not to ``disp``.
+
+    Args:
+        volumes (sequence of Tensor[B, C_v, D_v, H, W]): The geometry volumes.
+        disp (Tensor[B, 1, H, W]): Current disparity (detached; any float dtype, used in fp32).
+        scales (sequence of float): Position scale of each volume (its disparity interval's inverse).
+        levels (sequence of int): Pyramid levels of each volume, >= 1.
+        radius (int): Taps ``-radius..radius`` (default 4: 9 taps).
+
+    Returns:
+        list of Tensor[B, levels_v * C_v * (2r+1), H, W]: fp32; channel ``(l*C_v + c)*(2r+1) + t + r``.
+    """
+    check_geometry_args(volumes, disp, scales, levels, radius)
+    impl = _backend.implementation("geo_volume_lookup", disp.device)
+    return impl.geo_volume_lookup(list(volumes), disp.detach(), [float(s) for s in scales], list(levels), radius)
+
+
+def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius: int = 4) -> torch.Tensor:
+    """Samples the stored all-pairs correlation and its pyramid around the match of each pixel.
+
+    Level ``l`` pools ``corr[b, h, w, :]`` by 2, ``l`` times; pixel ``(b, h, w)`` reads it at
+    ``w / 2**l - disp / 2**l + t`` (IGEV++'s ``init_corr``, IGEV-Stereo's correlation features).
+
+    Args:
+        corr (Tensor[B, H, W, W2]): From :func:`all_pairs_correlation` (fp32).
+        disp (Tensor[B, 1, H, W]): Current disparity (detached).
+        levels (int): Pyramid levels (default 2).
+        radius (int): Taps ``-radius..radius`` (default 4).
+
+    Returns:
+        Tensor[B, levels * (2r+1), H, W]: fp32; channel ``l*(2r+1) + t + r``.
+    """
+    check_corr_args(corr, disp, levels, radius)
+    return _backend.implementation("corr_lookup", disp.device).corr_lookup(corr, disp.detach(), levels, radius)
+
+
+def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]``, fp32 batched matmul.
+
+    Args:
+        left (Tensor[B, C, H, W]): Left features.
+        right (Tensor[B, C, H, W2]): Right features.
+
+    Returns:
+        Tensor[B, H, W, W2]: fp32, contiguous.
+    """
+    with torch.autocast(left.device.type, enabled=False):  # fp32 even under AMP (SPEC.md §4)
+        left32 = left.float().permute(0, 2, 3, 1)   # [B, H, W, C]
+        right32 = right.float().permute(0, 2, 1, 3)  # [B, H, C, W2]
+        return torch.matmul(left32, right32)
+
+
+class CombinedGeoEncoding:
+    """IGEV++'s geometry encoding: three volumes, two small-volume levels and the correlation.
+
+    Built once per forward (the all-pairs correlation is computed here, in fp32); called once per
+    GRU iteration with the current disparity, it returns ``geo_feat0 [B, 144, H, W]``,
+    ``geo_feat1 [B, 72, H, W]``, ``geo_feat2 [B, 72, H, W]`` and ``init_corr [B, 18, H, W]`` (for
+    8-channel volumes, radius 4), all fp32, with the official positions and channel order.
+
+    Args:
+        volumes (three Tensor[B, C, D, H, W]): Small, medium, large geometry volumes (intervals
+            1, 2, 4), any float dtype, read in place.
+        left, right (Tensor[B, C, H, W]): Matching features for the all-pairs correlation.
+        radius (int): Taps per side (default 4).
+        num_levels (int): Levels of the small volume and of the correlation (default 2).
+    """
+
+    def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
+                 num_levels: int = 2):
+        if len(volumes) != 3:
+            raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
+        self.volumes = tuple(volumes)
+        self.corr = all_pairs_correlation(left, right)
+        self.radius, self.num_levels = radius, num_levels
+
+    def __call__(self, disp: torch.Tensor):
+        geo_feat0, geo_feat1, geo_feat2 = geo_volume_lookup(self.volumes, disp, (1.0, 0.5, 0.25),
+                                                            (self.num_levels, 1, 1), self.radius)
+        return geo_feat0, geo_feat1, geo_feat2, corr_lookup(self.corr, disp, self.num_levels, self.radius)
+
+
+class GeoEncoding:
+    """RT-IGEV's geometry encoding: one volume and its pyramid; ``(disp) -> [B, levels*C*(2r+1), H, W]``.
+
+    Args:
+        volume (Tensor[B, C, D, H, W]): The geometry volume, read in place.
+        num_levels (int): Pyramid levels (default 2).
+        radius (int): Taps per side (default 4).
+    """
+
+    def __init__(self, volume: torch.Tensor, num_levels: int = 2, radius: int = 4):
+        self.volume, self.num_levels, self.radius = volume, num_levels, radius
+
+    def __call__(self, disp: torch.Tensor) -> torch.Tensor:
+        return geo_volume_lookup((self.volume,), disp, (1.0,), (self.num_levels,), self.radius)[0]

@@ -1,0 +1,81 @@
+"""Pure-torch geometry lookups with the official semantics (SPEC.md §4).
+
+``bilinear_sampler`` below is the official one (``core/utils/utils.py``) without its
+host-syncing assert: ``F.grid_sample(align_corners=True, padding_mode='zeros')`` on an
+``[N, C, 1, len]`` image at pixel positions.
+"""
+
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from .._checks import check_corr_args, check_geometry_args
+
+
+def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+    """Samples ``img [N, C, 1, len]`` at x pixel positions ``coords[..., 0]`` (``coords [N, 1, T, 2]``)."""
+    width = img.shape[-1]
+    xgrid, ygrid = coords.split([1, 1], dim=-1)
+    xgrid = 2 * xgrid / (width - 1) - 1
+    return F.grid_sample(img, torch.cat([xgrid, ygrid], dim=-1), align_corners=True)
+
+
+def _taps(radius: int, device) -> torch.Tensor:
+    return torch.linspace(-radius, radius, 2 * radius + 1, device=device).view(1, 1, 2 * radius + 1, 1)
+
+
+def _lookup(line: torch.Tensor, positions: torch.Tensor, batch: int, height: int, width: int) -> torch.Tensor:
+    """``line [B*H*W, C, 1, len]`` sampled at ``positions [B*H*W, 1, T, 1]`` -> ``[B, C*T, H, W]``.
+
+    fp32 as the official ``.float()``; fp64 lines stay fp64 (the native ops do the same).
+    """
+    coords = torch.cat([positions, torch.zeros_like(positions)], dim=-1).to(line.dtype)
+    out = bilinear_sampler(line, coords).view(batch, height, width, -1)
+    return out.permute(0, 3, 1, 2).contiguous().to(torch.float64 if line.dtype == torch.float64 else torch.float32)
+
+
+def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
+                      levels: Sequence[int], radius: int = 4) -> list:
+    """Per volume ``[B, C, D, H, W]``: its ``levels`` pyramid (avg-pool 2 along D) sampled at
+    ``disp * scale / 2**l + t``, ``t = -radius..radius``; ``[B, levels*C*(2r+1), H, W]`` fp32 each."""
+    check_geometry_args(volumes, disp, scales, levels, radius)
+    batch, _, height, width = disp.shape
+    disp = disp.detach().reshape(batch * height * width, 1, 1, 1)
+    disp = disp.double() if disp.dtype == torch.float64 else disp.float()
+    taps = _taps(radius, disp.device).to(disp.dtype)
+    outputs = []
+    for volume, scale, count in zip(volumes, scales, levels):
+        channels, bins = volume.shape[1], volume.shape[2]
+        line = volume.permute(0, 3, 4, 1, 2).reshape(batch * height * width, channels, 1, bins)
+        pyramid = []
+        for level in range(count):
+            if level > 0:
+                line = F.avg_pool2d(line, [1, 2], stride=[1, 2])
+            pyramid.append(_lookup(line, disp * scale / 2**level + taps, batch, height, width))
+        outputs.append(torch.cat(pyramid, dim=1))
+    return outputs
+
+
+def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (no scaling)."""
+    return torch.einsum("bchw,bchv->bhwv", left.float(), right.float()).contiguous()
+
+
+def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int = 4) -> torch.Tensor:
+    """All-pairs correlation ``[B, H, W, W2]`` and its pyramid (avg-pool 2 along W2) sampled at
+    ``w / 2**l - disp / 2**l + t``; ``[B, levels*(2r+1), H, W]`` fp32."""
+    check_corr_args(corr, disp, levels, radius)
+    batch, _, height, width = disp.shape
+    disp = disp.detach().reshape(batch * height * width, 1, 1, 1)
+    disp = disp.double() if disp.dtype == torch.float64 else disp.float()
+    x = torch.arange(width, device=disp.device, dtype=disp.dtype).view(1, 1, width).expand(batch, height, width)
+    x = x.reshape(batch * height * width, 1, 1, 1)
+    taps = _taps(radius, disp.device).to(disp.dtype)
+    line = corr.reshape(batch * height * width, 1, 1, corr.shape[-1])
+    pyramid = []
+    for level in range(levels):
+        if level > 0:
+            line = F.avg_pool2d(line, [1, 2], stride=[1, 2])
+        pyramid.append(_lookup(line, x / 2**level - disp / 2**level + taps, batch, height, width))
+    return torch.cat(pyramid, dim=1)

@@ -1,0 +1,212 @@
+"""Geometry lookups (SPEC.md §4): native CPU kernels against float64 math and the reference."""
+
+import re
+
+import pytest
+import torch
+
+import igev_ext
+from igev_ext import reference
+from igev_ext.compat import Combined_Geo_Encoding_Volume, Geo_Encoding_Volume
+
+# CUDA kernels of the lookups do not exist yet: their CUDA path runs the reference (and warns).
+pytestmark = pytest.mark.filterwarnings("ignore:igev_ext. no native")
+
+
+def oracle_level(line: torch.Tensor, level: int, x: torch.Tensor) -> torch.Tensor:
+    """float64 SPEC.md §4 sampling. line [N, C, L]; x [N, T] -> [N, C, T]."""
+    line = line.double()
+    for _ in range(level):
+        length = line.shape[-1] // 2
+        line = (line[..., 0:2 * length:2] + line[..., 1:2 * length:2]) / 2
+    length = line.shape[-1]
+    x = x.double()
+    i0 = torch.floor(x)
+    a = x - i0
+    out = torch.zeros(line.shape[0], line.shape[1], x.shape[1], dtype=torch.float64)
+    for offset, weight in ((0, 1 - a), (1, a)):
+        index = (i0 + offset).long()
+        valid = (index >= 0) & (index < length)
+        gathered = torch.gather(line, 2, index.clamp(0, max(length - 1, 0)).unsqueeze(1).expand(-1, line.shape[1], -1)) \
+            if length > 0 else torch.zeros_like(out)
+        out += torch.where(valid.unsqueeze(1), gathered * weight.unsqueeze(1), torch.zeros_like(out))
+    return out
+
+
+def oracle_geo(volume, disp, scale, levels, radius):
+    batch, channels, bins, height, width = volume.shape
+    lines = volume.double().permute(0, 3, 4, 1, 2).reshape(-1, channels, bins)
+    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    base = disp.double().reshape(-1, 1) * scale
+    outs = [oracle_level(lines, level, base / 2**level + taps) for level in range(levels)]
+    out = torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1)
+    return out.permute(0, 3, 1, 2)
+
+
+def oracle_corr(corr, disp, levels, radius):
+    batch, height, width, width2 = corr.shape
+    lines = corr.double().reshape(-1, 1, width2)
+    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    x = torch.arange(width, dtype=torch.float64).view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
+    d = disp.double().reshape(-1, 1)
+    outs = [oracle_level(lines, level, x / 2**level - d / 2**level + taps) for level in range(levels)]
+    return torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1).permute(0, 3, 1, 2)
+
+
+def disparities(shape, generator, kind):
+    batch, _, height, width = shape
+    if kind == "in range":
+        return torch.rand(shape, generator=generator) * 40
+    if kind == "negative":
+        return -torch.rand(shape, generator=generator) * 6
+    if kind == "integer":
+        return torch.randint(0, 40, shape, generator=generator).float()
+    if kind == "far":
+        return 4 * 48 + 10 + torch.rand(shape, generator=generator) * 50
+    raise ValueError(kind)
+
+
+@pytest.mark.parametrize("kind", ["in range", "negative", "integer", "far"])
+@pytest.mark.parametrize("width", [5, 13])
+def test_geo_volume_lookup_matches_float64_math(kind, width, device, generator):
+    shape = (2, 1, 3, width)
+    volumes = [torch.randn(2, 8, bins, 3, width, generator=generator).to(device) for bins in (48, 24, 12)]
+    disp = disparities(shape, generator, kind).to(device)
+    outputs = igev_ext.geo_volume_lookup(volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4)
+    assert [tuple(o.shape) for o in outputs] == [(2, 144, 3, width), (2, 72, 3, width), (2, 72, 3, width)]
+    for out, volume, scale, levels in zip(outputs, volumes, (1.0, 0.5, 0.25), (2, 1, 1)):
+        assert out.dtype == torch.float32 and out.is_contiguous()
+        expected = oracle_geo(volume.cpu(), disp.cpu(), scale, levels, 4)
+        torch.testing.assert_close(out.cpu().double(), expected, rtol=0, atol=2e-5)
+    if kind == "far":
+        assert torch.all(outputs[0][:, :72] == 0)
+
+
+@pytest.mark.parametrize("kind", ["in range", "negative", "integer", "far"])
+def test_corr_lookup_matches_float64_math(kind, device, generator):
+    left, right = (torch.randn(2, 16, 3, 7, generator=generator).to(device) for _ in range(2))
+    corr = igev_ext.all_pairs_correlation(left, right)
+    torch.testing.assert_close(corr, reference.all_pairs_correlation(left, right), rtol=1e-5, atol=1e-5)
+    disp = disparities((2, 1, 3, 7), generator, kind).to(device) / 8
+    out = igev_ext.corr_lookup(corr, disp, 2, 4)
+    assert out.shape == (2, 18, 3, 7) and out.dtype == torch.float32
+    torch.testing.assert_close(out.cpu().double(), oracle_corr(corr.cpu(), disp.cpu(), 2, 4), rtol=0, atol=2e-5)
+
+
+def test_reference_is_the_official_grid_sample_path(generator):
+    volume = torch.randn(2, 8, 48, 3, 11, generator=generator)
+    disp = torch.rand(2, 1, 3, 11, generator=generator) * 50 - 3
+    out = reference.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0]
+    torch.testing.assert_close(out.double(), oracle_geo(volume, disp, 1.0, 2, 4), rtol=0, atol=2e-5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32])
+def test_half_volumes_are_read_in_place(dtype, device, generator):
+    volume = torch.randn(2, 8, 48, 3, 9, generator=generator).to(device, dtype)
+    strided = volume.permute(0, 3, 4, 1, 2).contiguous().permute(0, 3, 4, 1, 2)  # a non-contiguous layout
+    disp = torch.rand(2, 1, 3, 9, generator=generator).to(device) * 40
+    out = igev_ext.geo_volume_lookup([strided], disp, (1.0,), (2,), 4)[0]
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out.cpu().double(), oracle_geo(volume.cpu().double(), disp.cpu(), 1.0, 2, 4),
+                               rtol=0, atol=1e-5)
+
+
+def test_compat_classes_over_several_iterations(device, generator):
+    """IGEV++ and RT-IGEV call patterns: one object, several iterations, gradients accumulate."""
+    volumes = [torch.randn(2, 8, bins, 4, 6, generator=generator).to(device).requires_grad_()
+               for bins in (48, 48, 48)]
+    left, right = (torch.randn(2, 16, 4, 6, generator=generator).to(device).requires_grad_() for _ in range(2))
+    coords = torch.arange(6, device=device).float().reshape(1, 1, 6, 1).repeat(2, 4, 1, 1)
+    native = Combined_Geo_Encoding_Volume(*volumes, left, right, radius=4)
+    rt_native = Geo_Encoding_Volume(volumes[0], num_levels=2, radius=4)
+    corr = reference.all_pairs_correlation(left, right)
+    disp = torch.rand(2, 1, 4, 6, generator=generator).to(device) * 30
+    native_loss, reference_loss = 0, 0
+    for iteration in range(3):
+        feats = native(disp, coords)
+        expected = reference.geo_volume_lookup(volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4) + [
+            reference.corr_lookup(corr, disp, 2, 4)]
+        for f, e in zip(feats, expected):
+            torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(rt_native(disp), expected[0], rtol=1e-5, atol=1e-5)
+        native_loss = native_loss + sum((f * (k + 1)).sum() for k, f in enumerate(feats))
+        reference_loss = reference_loss + sum((e * (k + 1)).sum() for k, e in enumerate(expected))
+        disp = disp + torch.randn(disp.shape, generator=generator).to(device)
+    inputs = (*volumes, left, right)
+    for g, e in zip(torch.autograd.grad(native_loss, inputs), torch.autograd.grad(reference_loss, inputs)):
+        torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-4)
+
+
+def test_gradcheck_float64(device, generator):
+    volume = torch.randn(2, 3, 20, 2, 5, generator=generator, dtype=torch.float64).to(device).requires_grad_()
+    corr = torch.randn(2, 2, 5, 9, generator=generator, dtype=torch.float64).to(device).requires_grad_()
+    disp = (torch.rand(2, 1, 2, 5, generator=generator, dtype=torch.float64) * 16 - 2).to(device)
+    assert torch.autograd.gradcheck(lambda v: igev_ext.geo_volume_lookup([v], disp, (0.5,), (2,), 3)[0], (volume,))
+    assert torch.autograd.gradcheck(lambda c: igev_ext.corr_lookup(c, disp / 4, 2, 2), (corr,))
+
+
+def test_opcheck(generator):
+    volumes = [torch.randn(1, 4, 16, 2, 5, generator=generator).requires_grad_() for _ in range(2)]
+    disp = torch.rand(1, 1, 2, 5, generator=generator) * 10
+    torch.library.opcheck(torch.ops.igev_ext.geo_volume_lookup.default, (volumes, disp, [1.0, 0.5], [2, 1], 4))
+    corr = torch.randn(1, 2, 5, 8, generator=generator).requires_grad_()
+    torch.library.opcheck(torch.ops.igev_ext.corr_lookup.default, (corr, disp, 2, 4))
+
+
+def test_torch_compile_fullgraph(generator):
+    volume = torch.randn(1, 8, 24, 3, 7, generator=generator).requires_grad_()
+    corr = torch.randn(1, 3, 7, 7, generator=generator).requires_grad_()
+    disp = torch.rand(1, 1, 3, 7, generator=generator) * 20
+
+    def loss(v, c, d):
+        geo = igev_ext.geo_volume_lookup([v], d, (1.0,), (2,), 4)[0]
+        return (geo.tanh().sum() + igev_ext.corr_lookup(c, d / 4, 2, 4).square().sum())
+
+    compiled = torch.compile(loss, fullgraph=True)
+    value, eager = compiled(volume, corr, disp), loss(volume, corr, disp)
+    torch.testing.assert_close(value, eager)
+    for g, e in zip(torch.autograd.grad(value, (volume, corr)), torch.autograd.grad(eager, (volume, corr))):
+        torch.testing.assert_close(g, e)
+
+
+def test_backward_is_bitwise_repeatable(generator):
+    volume = torch.randn(2, 8, 48, 3, 9, generator=generator, dtype=torch.bfloat16).requires_grad_()
+    disp = torch.rand(2, 1, 3, 9, generator=generator) * 40
+    grad = torch.randn(2, 144, 3, 9, generator=generator)
+    first = torch.autograd.grad(igev_ext.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0], volume, grad)[0]
+    second = torch.autograd.grad(igev_ext.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0], volume, grad)[0]
+    assert torch.equal(first, second)
+
+
+BAD = [
+    ("disp rank", lambda v, d: igev_ext.geo_volume_lookup([v], d[0], (1.0,), (2,), 4), ValueError,
+     "disp must be [B, 1, H, W], got shape (1, 3, 5)"),
+    ("volume B/H/W", lambda v, d: igev_ext.geo_volume_lookup([v[..., :4]], d, (1.0,), (2,), 4), ValueError,
+     "does not match disp of shape (2, 1, 3, 5) in B, H, W"),
+    ("radius", lambda v, d: igev_ext.geo_volume_lookup([v], d, (1.0,), (2,), -1), ValueError,
+     "radius must be an int >= 0, got -1"),
+    ("levels", lambda v, d: igev_ext.geo_volume_lookup([v], d, (1.0,), (0,), 4), ValueError,
+     "levels[0] must be an int >= 1, got 0"),
+    ("lengths", lambda v, d: igev_ext.geo_volume_lookup([v, v], d, (1.0,), (2,), 4), ValueError,
+     "must be non-empty and of one length, got 2, 1 and 1"),
+    ("volume rank", lambda v, d: igev_ext.geo_volume_lookup([v[0]], d, (1.0,), (2,), 4), ValueError,
+     "volumes[0] must be [B, C, D, H, W]"),
+    ("corr shape", lambda v, d: igev_ext.corr_lookup(torch.ones(2, 3, 4, 5), d, 2, 4), ValueError,
+     "corr of shape (2, 3, 4, 5) does not match disp of shape (2, 1, 3, 5)"),
+    ("corr levels", lambda v, d: igev_ext.corr_lookup(torch.ones(2, 3, 5, 5), d, 0, 4), ValueError,
+     "levels must be an int >= 1, got 0"),
+]
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
+def test_bad_inputs_raise(case):
+    _, call, error, message = case
+    with pytest.raises(error, match=re.escape(message)):
+        call(torch.ones(2, 8, 12, 3, 5), torch.ones(2, 1, 3, 5))
+
+
+def test_native_lookup_checks_too():
+    with pytest.raises(RuntimeError, match="geo_volume_lookup: volumes\\[0\\] must be \\[B, C, D, H, W\\] matching"):
+        torch.ops.igev_ext.geo_volume_lookup([torch.ones(2, 8, 12, 3, 4)], torch.ones(2, 1, 3, 5), [1.0], [2], 4)
+    with pytest.raises(RuntimeError, match="corr_lookup: radius must be >= 0"):
+        torch.ops.igev_ext.corr_lookup(torch.ones(2, 3, 5, 5), torch.ones(2, 1, 3, 5), 2, -1)
