@@ -6,6 +6,11 @@
 
 namespace igev_ext {
 
+// Lookups return (and sample in) fp32, fp64 for fp64 sources so float64 gradchecks are exact.
+inline at::ScalarType lookup_dtype(const at::Tensor& source) {
+  return source.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
+}
+
 inline void check_disp(const at::Tensor& disp, const char* op) {
   TORCH_CHECK(disp.dim() == 4 && disp.size(1) == 1, op, ": disp must be [B, 1, H, W], got shape ", disp.sizes());
   TORCH_CHECK(at::isFloatingType(disp.scalar_type()), op, ": disp must be floating point, got ", disp.scalar_type());
@@ -42,6 +47,24 @@ inline void check_corr(const at::Tensor& corr, const at::Tensor& disp, int64_t l
   TORCH_CHECK(corr.device() == disp.device(), "corr_lookup: corr is on ", corr.device(), ", disp on ", disp.device());
   TORCH_CHECK(levels >= 1, "corr_lookup: levels must be >= 1, got ", levels);
   TORCH_CHECK(radius >= 0, "corr_lookup: radius must be >= 0, got ", radius);
+}
+
+inline void check_corr_features(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
+                                int64_t levels, int64_t radius) {
+  check_disp(disp, "feature_corr_lookup");
+  TORCH_CHECK(left.dim() == 4 && right.dim() == 4 && left.size(0) == disp.size(0) && left.size(2) == disp.size(2) &&
+                  left.size(3) == disp.size(3) && right.size(0) == left.size(0) && right.size(1) == left.size(1) &&
+                  right.size(2) == left.size(2),
+              "feature_corr_lookup: left [B, C, H, W] and right [B, C, H, W2] must match disp ", disp.sizes(),
+              ", got ", left.sizes(), " and ", right.sizes());
+  TORCH_CHECK(at::isFloatingType(left.scalar_type()) && left.scalar_type() == right.scalar_type(),
+              "feature_corr_lookup: left and right must share one floating dtype, got ", left.scalar_type(), " and ",
+              right.scalar_type());
+  TORCH_CHECK(left.device() == disp.device() && right.device() == disp.device(),
+              "feature_corr_lookup: left, right and disp must share one device, got ", left.device(), ", ",
+              right.device(), " and ", disp.device());
+  TORCH_CHECK(levels >= 1, "feature_corr_lookup: levels must be >= 1, got ", levels);
+  TORCH_CHECK(radius >= 0, "feature_corr_lookup: radius must be >= 0, got ", radius);
 }
 
 }  // namespace igev_ext

@@ -3,18 +3,20 @@
 Ops (each a drop-in for its reference in :mod:`igev_ext.reference`):
     gwc_volume: group-wise correlation volume.
     patch_volume, multi_range_volumes: IGEV++'s adaptive patch-matching volumes, fused.
-    geo_volume_lookup, corr_lookup (and CombinedGeoEncoding, GeoEncoding): the per-iteration
-        geometry lookups of IGEV++ / RT-IGEV (CPU kernels; CUDA runs the reference for now).
+    geo_volume_lookup, corr_lookup, feature_corr_lookup (and CombinedGeoEncoding, GeoEncoding):
+        the per-iteration geometry lookups of IGEV++ / RT-IGEV (CPU kernels; CUDA runs the
+        reference for now).
 
 :func:`backend` says whether the compiled kernels or the pure-torch references run.
 """
 
 from . import reference
 from ._backend import BackendInfo, backend
-from .ops import (CombinedGeoEncoding, GeoEncoding, all_pairs_correlation, corr_lookup, geo_volume_lookup,
-                  gwc_volume, multi_range_volumes, patch_volume)
+from .ops import (CombinedGeoEncoding, GeoEncoding, all_pairs_correlation, corr_lookup, feature_corr_lookup,
+                  geo_volume_lookup, gwc_volume, multi_range_volumes, patch_volume)
 from . import compat
 
 __version__ = "0.1.0"
 __all__ = ["BackendInfo", "CombinedGeoEncoding", "GeoEncoding", "all_pairs_correlation", "backend", "compat",
-           "corr_lookup", "geo_volume_lookup", "gwc_volume", "multi_range_volumes", "patch_volume", "reference"]
+           "corr_lookup", "feature_corr_lookup", "geo_volume_lookup", "gwc_volume", "multi_range_volumes",
+           "patch_volume", "reference"]

@@ -97,55 +97,83 @@ def check_multi_range_args(left, right, weights, ranges, num_groups: int) -> lis
     return sizes
 
 
+def _shape(value):
+    return tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+
+
+def check_disp(op: str, disp) -> None:
+    if not isinstance(disp, torch.Tensor) or disp.dim() != 4 or disp.shape[1] != 1:
+        raise ValueError(f"{op}: disp must be [B, 1, H, W], got shape {_shape(disp)}")
+    if not disp.is_floating_point():
+        raise TypeError(f"{op}: disp must be a floating-point tensor, got dtype {disp.dtype}")
+
+
+def check_level_count(op: str, name: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{op}: {name} must be an int >= 1, got {value!r}")
+
+
+def check_radius(op: str, radius) -> None:
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"{op}: radius must be an int >= 0, got {radius!r}")
+
+
+def check_matches_disp(op: str, name: str, tensor: torch.Tensor, bhw, disp: torch.Tensor) -> None:
+    """Checks ``tensor``'s (B, H, W) sizes ``bhw`` and device against ``disp [B, 1, H, W]``."""
+    batch, _, height, width = disp.shape
+    if tuple(bhw) != (batch, height, width):
+        raise ValueError(f"{op}: {name} of shape {tuple(tensor.shape)} does not match disp of shape "
+                         f"{tuple(disp.shape)} in B, H, W")
+    if tensor.device != disp.device:
+        raise ValueError(f"{op}: {name} is on {tensor.device}, disp on {disp.device}")
+
+
 def check_geometry_args(volumes, disp, scales, levels, radius) -> None:
     """Checks the geometry lookup's volumes ``[B, C, D, H, W]`` against ``disp [B, 1, H, W]``."""
     op = "geo_volume_lookup"
-    if not isinstance(disp, torch.Tensor) or disp.dim() != 4 or disp.shape[1] != 1:
-        raise ValueError(f"{op}: disp must be [B, 1, H, W], got shape "
-                         f"{tuple(disp.shape) if isinstance(disp, torch.Tensor) else type(disp).__name__}")
-    if not disp.is_floating_point():
-        raise TypeError(f"{op}: disp must be a floating-point tensor, got dtype {disp.dtype}")
+    check_disp(op, disp)
     volumes, scales, levels = tuple(volumes), tuple(scales), tuple(levels)
     if not volumes or not (len(volumes) == len(scales) == len(levels)):
         raise ValueError(f"{op}: volumes, scales and levels must be non-empty and of one length, got "
                          f"{len(volumes)}, {len(scales)} and {len(levels)}")
-    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
-        raise ValueError(f"{op}: radius must be an int >= 0, got {radius!r}")
-    batch, _, height, width = disp.shape
+    check_radius(op, radius)
     for i, (volume, count) in enumerate(zip(volumes, levels)):
         if not isinstance(volume, torch.Tensor) or volume.dim() != 5:
-            raise ValueError(f"{op}: volumes[{i}] must be [B, C, D, H, W], got shape "
-                             f"{tuple(volume.shape) if isinstance(volume, torch.Tensor) else type(volume).__name__}")
+            raise ValueError(f"{op}: volumes[{i}] must be [B, C, D, H, W], got shape {_shape(volume)}")
         if not volume.is_floating_point():
             raise TypeError(f"{op}: volumes[{i}] must be floating point, got dtype {volume.dtype}")
         b, _, _, h, w = volume.shape
-        if (b, h, w) != (batch, height, width):
-            raise ValueError(f"{op}: volumes[{i}] of shape {tuple(volume.shape)} does not match disp of shape "
-                             f"{tuple(disp.shape)} in B, H, W")
-        if volume.device != disp.device:
-            raise ValueError(f"{op}: volumes[{i}] is on {volume.device}, disp on {disp.device}")
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-            raise ValueError(f"{op}: levels[{i}] must be an int >= 1, got {count!r}")
+        check_matches_disp(op, f"volumes[{i}]", volume, (b, h, w), disp)
+        check_level_count(op, f"levels[{i}]", count)
 
 
 def check_corr_args(corr, disp, levels, radius) -> None:
     """Checks a stored all-pairs correlation ``[B, H, W, W2]`` against ``disp [B, 1, H, W]``."""
     op = "corr_lookup"
-    if not isinstance(disp, torch.Tensor) or disp.dim() != 4 or disp.shape[1] != 1:
-        raise ValueError(f"{op}: disp must be [B, 1, H, W], got shape "
-                         f"{tuple(disp.shape) if isinstance(disp, torch.Tensor) else type(disp).__name__}")
+    check_disp(op, disp)
     if not isinstance(corr, torch.Tensor) or corr.dim() != 4:
-        raise ValueError(f"{op}: corr must be [B, H, W, W2], got shape "
-                         f"{tuple(corr.shape) if isinstance(corr, torch.Tensor) else type(corr).__name__}")
-    if not corr.is_floating_point() or not disp.is_floating_point():
-        raise TypeError(f"{op}: corr and disp must be floating point, got {corr.dtype} and {disp.dtype}")
-    batch, _, height, width = disp.shape
-    if tuple(corr.shape[:3]) != (batch, height, width):
-        raise ValueError(f"{op}: corr of shape {tuple(corr.shape)} does not match disp of shape "
-                         f"{tuple(disp.shape)} in B, H, W")
-    if corr.device != disp.device:
-        raise ValueError(f"{op}: corr is on {corr.device}, disp on {disp.device}")
-    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 1:
-        raise ValueError(f"{op}: levels must be an int >= 1, got {levels!r}")
-    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
-        raise ValueError(f"{op}: radius must be an int >= 0, got {radius!r}")
+        raise ValueError(f"{op}: corr must be [B, H, W, W2], got shape {_shape(corr)}")
+    if not corr.is_floating_point():
+        raise TypeError(f"{op}: corr must be floating point, got dtype {corr.dtype}")
+    check_matches_disp(op, "corr", corr, corr.shape[:3], disp)
+    check_level_count(op, "levels", levels)
+    check_radius(op, radius)
+
+
+def check_feature_corr_args(left, right, disp, levels, radius) -> None:
+    """Checks features ``[B, C, H, W]`` / ``[B, C, H, W2]`` for an on-the-fly correlation lookup."""
+    op = "feature_corr_lookup"
+    check_disp(op, disp)
+    for name, tensor in (("left", left), ("right", right)):
+        if not isinstance(tensor, torch.Tensor) or tensor.dim() != 4:
+            raise ValueError(f"{op}: {name} must be [B, C, H, W], got shape {_shape(tensor)}")
+        if not tensor.is_floating_point():
+            raise TypeError(f"{op}: {name} must be floating point, got dtype {tensor.dtype}")
+    if left.dtype != right.dtype:
+        raise TypeError(f"{op}: left and right must have the same dtype, got {left.dtype} and {right.dtype}")
+    if tuple(left.shape[:3]) != tuple(right.shape[:3]):
+        raise ValueError(f"{op}: left {tuple(left.shape)} and right {tuple(right.shape)} must agree in B, C, H")
+    check_matches_disp(op, "left", left, (left.shape[0], left.shape[2], left.shape[3]), disp)
+    check_matches_disp(op, "right", right, (right.shape[0], right.shape[2], left.shape[3]), disp)
+    check_level_count(op, "levels", levels)
+    check_radius(op, radius)

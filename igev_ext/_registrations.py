@@ -125,3 +125,32 @@ def _corr_lookup_backward(ctx, grad):
 
 
 torch.library.register_autograd("igev_ext::corr_lookup", _corr_lookup_backward, setup_context=_corr_lookup_setup_context)
+
+
+@torch.library.register_fake("igev_ext::feature_corr_lookup")
+def _feature_corr_lookup_fake(left, right, disp, levels, radius):
+    batch, _, height, width = left.shape
+    return left.new_empty((batch, levels * (2 * radius + 1), height, width), dtype=_lookup_dtype(left))
+
+
+@torch.library.register_fake("igev_ext::feature_corr_lookup_backward")
+def _feature_corr_lookup_backward_fake(grad, left, right, disp, levels, radius):
+    return (torch.empty_like(left, memory_format=torch.contiguous_format),
+            torch.empty_like(right, memory_format=torch.contiguous_format))
+
+
+def _feature_corr_lookup_setup_context(ctx, inputs, output):
+    left, right, disp, levels, radius = inputs
+    ctx.save_for_backward(left, right, disp)
+    ctx.levels, ctx.radius = levels, radius
+
+
+def _feature_corr_lookup_backward(ctx, grad):
+    left, right, disp = ctx.saved_tensors
+    grad_left, grad_right = torch.ops.igev_ext.feature_corr_lookup_backward(grad, left, right, disp, ctx.levels,
+                                                                            ctx.radius)
+    return grad_left, grad_right, None, None, None
+
+
+torch.library.register_autograd("igev_ext::feature_corr_lookup", _feature_corr_lookup_backward,
+                                setup_context=_feature_corr_lookup_setup_context)

@@ -210,3 +210,57 @@ def test_native_lookup_checks_too():
         torch.ops.igev_ext.geo_volume_lookup([torch.ones(2, 8, 12, 3, 4)], torch.ones(2, 1, 3, 5), [1.0], [2], 4)
     with pytest.raises(RuntimeError, match="corr_lookup: radius must be >= 0"):
         torch.ops.igev_ext.corr_lookup(torch.ones(2, 3, 5, 5), torch.ones(2, 1, 3, 5), 2, -1)
+
+
+@pytest.mark.parametrize("kind", ["in range", "negative", "far"])
+@pytest.mark.parametrize("widths", [(7, 7), (6, 11), (13, 5)])
+def test_feature_mode_equals_stored_mode(kind, widths, device, generator):
+    width, width2 = widths
+    left = torch.randn(2, 16, 3, width, generator=generator).to(device).requires_grad_()
+    right = torch.randn(2, 16, 3, width2, generator=generator).to(device).requires_grad_()
+    disp = disparities((2, 1, 3, width), generator, kind).to(device) / 8
+    on_the_fly = igev_ext.feature_corr_lookup(left, right, disp, 2, 4)
+    stored = igev_ext.corr_lookup(igev_ext.all_pairs_correlation(left, right), disp, 2, 4)
+    torch.testing.assert_close(on_the_fly, stored, rtol=1e-5, atol=1e-5)
+    expected = oracle_corr(reference.all_pairs_correlation(left, right).detach().cpu(), disp.cpu(), 2, 4)
+    torch.testing.assert_close(on_the_fly.detach().cpu().double(), expected, rtol=0, atol=5e-5)
+    grad = torch.randn(on_the_fly.shape, generator=generator).to(device)
+    for a, b in zip(torch.autograd.grad(on_the_fly, (left, right), grad),
+                    torch.autograd.grad(stored, (left, right), grad)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_feature_mode_gradcheck_opcheck_and_compile(generator):
+    left = torch.randn(2, 5, 2, 6, generator=generator, dtype=torch.float64).requires_grad_()
+    right = torch.randn(2, 5, 2, 9, generator=generator, dtype=torch.float64).requires_grad_()
+    disp = torch.rand(2, 1, 2, 6, generator=generator, dtype=torch.float64) * 5 - 1
+    assert torch.autograd.gradcheck(lambda l, r: igev_ext.feature_corr_lookup(l, r, disp, 2, 2), (left, right))
+    torch.library.opcheck(torch.ops.igev_ext.feature_corr_lookup.default, (left.float(), right.float(),
+                                                                           disp.float(), 2, 4))
+    compiled = torch.compile(lambda l, r, d: igev_ext.feature_corr_lookup(l, r, d, 2, 4).sum(), fullgraph=True)
+    torch.testing.assert_close(compiled(left.float(), right.float(), disp.float()),
+                               igev_ext.feature_corr_lookup(left.float(), right.float(), disp.float(), 2, 4).sum())
+
+
+def test_combined_encoding_feature_mode_matches_stored(device, generator):
+    volumes = [torch.randn(1, 8, 48, 4, 10, generator=generator).to(device) for _ in range(3)]
+    left, right = (torch.randn(1, 16, 4, 10, generator=generator).to(device) for _ in range(2))
+    disp = torch.rand(1, 1, 4, 10, generator=generator).to(device) * 30
+    stored = igev_ext.CombinedGeoEncoding(volumes, left, right)(disp)
+    on_the_fly = igev_ext.CombinedGeoEncoding(volumes, left, right, corr_mode="features")(disp)
+    for a, b in zip(stored, on_the_fly):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="corr_mode must be 'stored' or 'features', got 'lazy'"):
+        igev_ext.CombinedGeoEncoding(volumes, left, right, corr_mode="lazy")
+
+
+def test_feature_mode_bad_inputs():
+    disp = torch.ones(2, 1, 3, 5)
+    with pytest.raises(ValueError, match=re.escape("left (2, 8, 3, 5) and right (2, 4, 3, 5) must agree in B, C, H")):
+        igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 4, 3, 5), disp)
+    with pytest.raises(ValueError, match=re.escape("left of shape (2, 8, 3, 6) does not match disp")):
+        igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 6), torch.ones(2, 8, 3, 6), disp)
+    with pytest.raises(TypeError, match="left and right must have the same dtype"):
+        igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5).double(), disp)
+    with pytest.raises(RuntimeError, match="feature_corr_lookup: levels must be >= 1"):
+        torch.ops.igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5), disp, 0, 4)

@@ -23,10 +23,6 @@
 namespace igev_ext {
 namespace {
 
-// Lookups return (and sample in) fp32, fp64 for fp64 sources so float64 gradchecks are exact.
-at::ScalarType lookup_dtype(const at::Tensor& source) {
-  return source.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
-}
 
 // out[b, (l*C + c)*T + t + r, h, w] = sample of level l of V[b, c, :, h, w] at x0 / 2^l + t, x0 = disp * scale.
 // Loops run w innermost: neighbouring pixels sample neighbouring addresses V[b, c, d, h, w..] for similar d.

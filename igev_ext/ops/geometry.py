@@ -3,7 +3,7 @@ from typing import List, Optional, Sequence
 import torch
 
 from .. import _backend
-from .._checks import check_corr_args, check_geometry_args
+from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
@@ -53,6 +53,30 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius:
     return _backend.implementation("corr_lookup", disp.device).corr_lookup(corr, disp.detach(), levels, radius)
 
 
+def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int = 2,
+                        radius: int = 4) -> torch.Tensor:
+    """:func:`corr_lookup` with the correlation computed on the fly from the features.
+
+    Equals ``corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)`` but never
+    stores anything O(H * W * W2): each pixel correlates its left feature with the 2r + 2 right
+    bins its taps touch, level ``l`` against ``right`` average-pooled ``l`` times along width.
+    Gradients flow to both feature maps (deterministic: one fixed-order pass per image row).
+
+    Args:
+        left (Tensor[B, C, H, W]): Left matching features.
+        right (Tensor[B, C, H, W2]): Right matching features.
+        disp (Tensor[B, 1, H, W]): Current disparity (detached).
+        levels (int): Pyramid levels (default 2).
+        radius (int): Taps ``-radius..radius`` (default 4).
+
+    Returns:
+        Tensor[B, levels * (2r+1), H, W]: fp32 (fp64 for fp64 features).
+    """
+    check_feature_corr_args(left, right, disp, levels, radius)
+    impl = _backend.implementation("feature_corr_lookup", disp.device)
+    return impl.feature_corr_lookup(left, right, disp.detach(), levels, radius)
+
+
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]``, fp32 batched matmul.
 
@@ -61,12 +85,11 @@ def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tens
         right (Tensor[B, C, H, W2]): Right features.
 
     Returns:
-        Tensor[B, H, W, W2]: fp32, contiguous.
+        Tensor[B, H, W, W2]: fp32 (fp64 for fp64 features), contiguous.
     """
+    dtype = torch.float64 if left.dtype == torch.float64 else torch.float32
     with torch.autocast(left.device.type, enabled=False):  # fp32 even under AMP (SPEC.md §4)
-        left32 = left.float().permute(0, 2, 3, 1)   # [B, H, W, C]
-        right32 = right.float().permute(0, 2, 1, 3)  # [B, H, C, W2]
-        return torch.matmul(left32, right32)
+        return torch.matmul(left.to(dtype).permute(0, 2, 3, 1), right.to(dtype).permute(0, 2, 1, 3))
 
 
 class CombinedGeoEncoding:
@@ -83,20 +106,32 @@ class CombinedGeoEncoding:
         left, right (Tensor[B, C, H, W]): Matching features for the all-pairs correlation.
         radius (int): Taps per side (default 4).
         num_levels (int): Levels of the small volume and of the correlation (default 2).
+        corr_mode (str): ``"stored"`` builds the ``[B, H, W, W]`` correlation once (fp32 matmul);
+            ``"features"`` computes the sampled bins from the features every call and stores nothing
+            O(H * W^2) (for large images, e.g. Middlebury full resolution).
     """
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
-                 num_levels: int = 2):
+                 num_levels: int = 2, corr_mode: str = "stored"):
         if len(volumes) != 3:
             raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
+        if corr_mode not in ("stored", "features"):
+            raise ValueError(f"CombinedGeoEncoding: corr_mode must be 'stored' or 'features', got {corr_mode!r}")
         self.volumes = tuple(volumes)
-        self.corr = all_pairs_correlation(left, right)
-        self.radius, self.num_levels = radius, num_levels
+        self.radius, self.num_levels, self.corr_mode = radius, num_levels, corr_mode
+        if corr_mode == "stored":
+            self.corr = all_pairs_correlation(left, right)
+        else:
+            self.left, self.right = left, right
 
     def __call__(self, disp: torch.Tensor):
         geo_feat0, geo_feat1, geo_feat2 = geo_volume_lookup(self.volumes, disp, (1.0, 0.5, 0.25),
                                                             (self.num_levels, 1, 1), self.radius)
-        return geo_feat0, geo_feat1, geo_feat2, corr_lookup(self.corr, disp, self.num_levels, self.radius)
+        if self.corr_mode == "stored":
+            init_corr = corr_lookup(self.corr, disp, self.num_levels, self.radius)
+        else:
+            init_corr = feature_corr_lookup(self.left, self.right, disp, self.num_levels, self.radius)
+        return geo_feat0, geo_feat1, geo_feat2, init_corr
 
 
 class GeoEncoding:

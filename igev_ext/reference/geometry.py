@@ -58,8 +58,9 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
 
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-    """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (no scaling)."""
-    return torch.einsum("bchw,bchv->bhwv", left.float(), right.float()).contiguous()
+    """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (fp64 stays fp64)."""
+    dtype = torch.float64 if left.dtype == torch.float64 else torch.float32
+    return torch.einsum("bchw,bchv->bhwv", left.to(dtype), right.to(dtype)).contiguous()
 
 
 def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int = 4) -> torch.Tensor:
@@ -79,3 +80,9 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
             line = F.avg_pool2d(line, [1, 2], stride=[1, 2])
         pyramid.append(_lookup(line, x / 2**level - disp / 2**level + taps, batch, height, width))
     return torch.cat(pyramid, dim=1)
+
+
+def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int,
+                        radius: int = 4) -> torch.Tensor:
+    """:func:`corr_lookup` of the stored ``all_pairs_correlation(left, right)``: what the on-the-fly mode equals."""
+    return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)

@@ -1,0 +1,198 @@
+// Correlation lookup with the all-pairs correlation computed on the fly from
+// the features (SPEC.md §4): corr_l[b,h,w,j] = sum_c L[b,c,h,w] * R_l[b,c,h,j],
+// R_l the right features average-pooled l times along width (by linearity this
+// is pooling the correlation), sampled at w / 2^l - disp / 2^l + t. Only the
+// 2r + 2 bins a pixel's taps touch are correlated; nothing O(H * W * W2) is stored.
+// Work is split over rows (b, h); each row is handled in a fixed order by one
+// thread, so the scattered right-feature gradient needs no atomics.
+#include <ATen/Dispatch.h>
+#include <ATen/OpMathType.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "../geometry_checks.h"
+#include "../output_tensor.h"
+#include "vectorized_loops.h"
+
+namespace igev_ext {
+namespace {
+
+// The row's features transposed to [w][c] in the accumulation type, and the right pyramid:
+// right[l] is [W2 >> l][C], bin j the mean of level l-1 bins 2j, 2j+1.
+template <typename scalar_t, typename acc_t>
+struct RowFeatures {
+  int64_t C, W, W2;
+  std::vector<acc_t> left;
+  std::vector<std::vector<acc_t>> right;
+
+  RowFeatures(int64_t C_, int64_t W_, int64_t W2_, int64_t levels) : C(C_), W(W_), W2(W2_), left(C_ * W_) {
+    right.resize(levels);
+    for (int64_t l = 0; l < levels; ++l) right[l].resize((W2_ >> l) * C_);
+  }
+
+  void load(const at::Tensor& L, const at::Tensor& R, int64_t b, int64_t h) {
+    const auto sl = L.strides(), sr = R.strides();
+    const scalar_t* lp = L.const_data_ptr<scalar_t>() + b * sl[0] + h * sl[2];
+    const scalar_t* rp = R.const_data_ptr<scalar_t>() + b * sr[0] + h * sr[2];
+    for (int64_t c = 0; c < C; ++c) {
+      for (int64_t w = 0; w < W; ++w) left[w * C + c] = static_cast<acc_t>(lp[c * sl[1] + w * sl[3]]);
+      for (int64_t w = 0; w < W2; ++w) right[0][w * C + c] = static_cast<acc_t>(rp[c * sr[1] + w * sr[3]]);
+    }
+    for (size_t l = 1; l < right.size(); ++l)
+      for (int64_t j = 0; j < (W2 >> l); ++j)
+        for (int64_t c = 0; c < C; ++c)
+          right[l][j * C + c] = (right[l - 1][2 * j * C + c] + right[l - 1][(2 * j + 1) * C + c]) / acc_t(2);
+  }
+};
+
+// Position of tap t at level l for pixel w, split into bin i and weight a; false when no bin is touched.
+template <typename acc_t>
+bool tap_position(acc_t base, int64_t t, int64_t& i, acc_t& a) {
+  const acc_t x = base + static_cast<acc_t>(t);
+  if (!(std::fabs(x) < acc_t(1e15))) return false;
+  const acc_t f = std::floor(x);
+  i = static_cast<int64_t>(f);
+  a = x - f;
+  return true;
+}
+
+template <typename scalar_t>
+void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
+                                            int64_t levels, int64_t radius, at::Tensor& out) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
+  const int64_t T = 2 * radius + 1;
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  acc_t* Y = out.mutable_data_ptr<acc_t>();
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      row.load(left, right, b, h);
+      for (int64_t w = 0; w < W; ++w) {
+        const acc_t* l = row.left.data() + w * C;
+        for (int64_t lv = 0; lv < levels; ++lv) {
+          const int64_t bins = W2 >> lv;
+          const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          const auto corr = [&](int64_t j) {
+            return (j >= 0 && j < bins) ? cpu::dot(l, row.right[lv].data() + j * C, C) : acc_t(0);
+          };
+          for (int64_t t = -radius; t <= radius; ++t) {
+            int64_t i;
+            acc_t a;
+            acc_t value = acc_t(0);
+            if (tap_position(base, t, i, a)) value = (acc_t(1) - a) * corr(i) + a * corr(i + 1);
+            Y[((b * levels * T + lv * T + t + radius) * H + h) * W + w] = value;
+          }
+        }
+      }
+    }
+  });
+}
+
+template <typename scalar_t>
+void feature_corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& left, const at::Tensor& right,
+                                             const at::Tensor& disp, int64_t levels, int64_t radius,
+                                             at::Tensor& grad_left, at::Tensor& grad_right) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
+  const int64_t T = 2 * radius + 1;
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  scalar_t* GL = grad_left.mutable_data_ptr<scalar_t>();   // contiguous [B, C, H, W]
+  scalar_t* GR = grad_right.mutable_data_ptr<scalar_t>();  // contiguous [B, C, H, W2]
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
+    std::vector<acc_t> dl(W * C), dr_level(W2 * C), dr(W2 * C);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      row.load(left, right, b, h);
+      std::fill(dl.begin(), dl.end(), acc_t(0));
+      std::fill(dr.begin(), dr.end(), acc_t(0));
+      for (int64_t lv = 0; lv < levels; ++lv) {
+        const int64_t bins = W2 >> lv;
+        const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
+        std::fill(dr_level.begin(), dr_level.begin() + bins * C, acc_t(0));
+        for (int64_t w = 0; w < W; ++w) {
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          // d corr_l[w][j] = g * weight: dL[w] += that * R_l[j], dR_l[j] += that * L[w].
+          const auto add = [&](int64_t j, acc_t coefficient) {
+            if (j < 0 || j >= bins) return;
+            cpu::scale_accumulate(dl.data() + w * C, coefficient, row.right[lv].data() + j * C, C);
+            cpu::scale_accumulate(dr_level.data() + j * C, coefficient, row.left.data() + w * C, C);
+          };
+          for (int64_t t = -radius; t <= radius; ++t) {
+            int64_t i;
+            acc_t a;
+            if (!tap_position(base, t, i, a)) continue;
+            const acc_t g = G[((b * levels * T + lv * T + t + radius) * H + h) * W + w];
+            add(i, (acc_t(1) - a) * g);
+            add(i + 1, a * g);
+          }
+        }
+        // Level-l bin j is the mean of right pixels 2^l j .. 2^l (j + 1) - 1.
+        const int64_t span = int64_t(1) << lv;
+        for (int64_t j = 0; j < bins; ++j)
+          for (int64_t m = 0; m < span; ++m)
+            cpu::scale_accumulate(dr.data() + (j * span + m) * C, acc_t(1) / size, dr_level.data() + j * C, C);
+      }
+      for (int64_t c = 0; c < C; ++c) {
+        for (int64_t w = 0; w < W; ++w) GL[((b * C + c) * H + h) * W + w] = static_cast<scalar_t>(dl[w * C + c]);
+        for (int64_t w = 0; w < W2; ++w) GR[((b * C + c) * H + h) * W2 + w] = static_cast<scalar_t>(dr[w * C + c]);
+      }
+    }
+  });
+}
+
+at::Tensor feature_corr_lookup_forward_cpu(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
+                                           int64_t levels, int64_t radius) {
+  check_corr_features(left, right, disp, levels, radius);
+  auto out = empty_output({left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)},
+                          left.options().dtype(lookup_dtype(left)));
+  if (out.numel() == 0) return out;
+  const auto x = disp.to(lookup_dtype(left)).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_forward_cpu",
+                                  [&] {
+                                    feature_corr_lookup_forward_cpu_kernel<scalar_t>(left, right, x, levels, radius,
+                                                                                     out);
+                                  });
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& left,
+                                                                    const at::Tensor& right, const at::Tensor& disp,
+                                                                    int64_t levels, int64_t radius) {
+  check_corr_features(left, right, disp, levels, radius);
+  const std::vector<int64_t> expected{left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)};
+  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), "feature_corr_lookup_backward: grad must have shape ",
+              at::IntArrayRef(expected), ", got ", grad.sizes());
+  auto grad_left = empty_output(left.sizes(), left.options());
+  auto grad_right = empty_output(right.sizes(), right.options());
+  if (grad_left.numel() == 0 || grad_right.numel() == 0) {
+    grad_left.zero_();
+    grad_right.zero_();
+    return {grad_left, grad_right};
+  }
+  const auto x = disp.to(lookup_dtype(left)).contiguous();
+  const auto g = grad.to(lookup_dtype(left)).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_backward_cpu",
+                                  [&] {
+                                    feature_corr_lookup_backward_cpu_kernel<scalar_t>(g, left, right, x, levels, radius,
+                                                                                      grad_left, grad_right);
+                                  });
+  return {grad_left, grad_right};
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
+  m.impl("feature_corr_lookup", &feature_corr_lookup_forward_cpu);
+  m.impl("feature_corr_lookup_backward", &feature_corr_lookup_backward_cpu);
+}
+
+}  // namespace igev_ext
