@@ -25,32 +25,51 @@ namespace {
 
 
 // out[b, (l*C + c)*T + t + r, h, w] = sample of level l of V[b, c, :, h, w] at x0 / 2^l + t, x0 = disp * scale.
-// Loops run w innermost: neighbouring pixels sample neighbouring addresses V[b, c, d, h, w..] for similar d.
+// The 2r + 1 taps of a pixel share one fractional weight and 2r + 2 consecutive bins: each bin is read
+// (and pooled) once. Loops run w innermost, so neighbouring pixels read neighbouring addresses.
 template <typename scalar_t>
 void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Tensor& disp, double scale,
                                           int64_t levels, int64_t radius, at::Tensor& out) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = volume.size(0), C = volume.size(1), D = volume.size(2), H = volume.size(3), W = volume.size(4);
-  const int64_t T = 2 * radius + 1, OC = out.size(1);
+  const int64_t T = 2 * radius + 1, OC = out.size(1), HW = H * W;
   const auto s = volume.strides();
   const scalar_t* V = volume.const_data_ptr<scalar_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();  // [B, 1, H, W] contiguous, accumulation type
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> base(W);
+    std::vector<int64_t> first(W);  // bin of tap -r
+    std::vector<acc_t> weight(W), window(T + 1);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       for (int64_t l = 0; l < levels; ++l) {
-        for (int64_t w = 0; w < W; ++w)
-          base[w] = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(int64_t(1) << l);
+        const int64_t bins = D >> l, size = int64_t(1) << l;
+        for (int64_t w = 0; w < W; ++w) {
+          const acc_t x = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(size) -
+                          static_cast<acc_t>(radius);
+          if (cpu::outside_any_line(x)) {  // no bin touched: every tap reads zeros
+            first[w] = -bins - T - 1;
+            weight[w] = acc_t(0);
+            continue;
+          }
+          const acc_t f = std::floor(x);
+          first[w] = static_cast<int64_t>(f);
+          weight[w] = x - f;
+        }
         for (int64_t c = 0; c < C; ++c) {
           const scalar_t* plane = V + b * s[0] + c * s[1] + h * s[3];  // V[b, c, :, h, :]
-          for (int64_t t = -radius; t <= radius; ++t) {
-            acc_t* y = Y + ((b * OC + (l * C + c) * T + t + radius) * H + h) * W;
-            for (int64_t w = 0; w < W; ++w) {
-              const auto read = [&](int64_t d) { return static_cast<acc_t>(plane[d * s[2] + w * s[4]]); };
-              y[w] = cpu::sample_level<acc_t>(read, D, l, base[w] + static_cast<acc_t>(t));
+          acc_t* y = Y + ((b * OC + l * C * T + c * T) * H + h) * W;  // out[b, (l*C + c)*T, h, :]
+          for (int64_t w = 0; w < W; ++w) {
+            const scalar_t* line = plane + w * s[4];
+            for (int64_t k = 0; k <= T; ++k) {
+              const int64_t j = first[w] + k;
+              acc_t sum = acc_t(0);
+              if (j >= 0 && j < bins)
+                for (int64_t m = 0; m < size; ++m) sum += static_cast<acc_t>(line[(j * size + m) * s[2]]);
+              window[k] = sum / static_cast<acc_t>(size);
             }
+            const acc_t a = weight[w];
+            for (int64_t t = 0; t < T; ++t) y[t * HW + w] = (acc_t(1) - a) * window[t] + a * window[t + 1];
           }
         }
       }
@@ -65,26 +84,37 @@ void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Ten
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = grad_volume.size(0), C = grad_volume.size(1), D = grad_volume.size(2);
   const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = 2 * radius + 1, OC = grad.size(1);
+  const int64_t HW = H * W;
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   scalar_t* GV = grad_volume.mutable_data_ptr<scalar_t>();  // contiguous [B, C, D, H, W]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> plane(D * W), line(D);
+    std::vector<acc_t> plane(D * W), window(T + 1);  // plane[d * W + w]
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       for (int64_t c = 0; c < C; ++c) {
-        std::fill(plane.begin(), plane.end(), acc_t(0));  // plane[d * W + w]
-        for (int64_t w = 0; w < W; ++w) {
-          std::fill(line.begin(), line.end(), acc_t(0));
-          const acc_t x0 = X[bh * W + w] * static_cast<acc_t>(scale);
-          for (int64_t l = 0; l < levels; ++l) {
-            const acc_t base = x0 / static_cast<acc_t>(int64_t(1) << l);
-            for (int64_t t = -radius; t <= radius; ++t) {
-              const acc_t g = G[((b * OC + (l * C + c) * T + t + radius) * H + h) * W + w];
-              cpu::sample_level_backward<acc_t>(line.data(), D, l, base + static_cast<acc_t>(t), g);
+        std::fill(plane.begin(), plane.end(), acc_t(0));
+        for (int64_t l = 0; l < levels; ++l) {
+          const int64_t bins = D >> l, size = int64_t(1) << l;
+          const acc_t* g = G + ((b * OC + l * C * T + c * T) * H + h) * W;  // grad[b, (l*C + c)*T, h, :]
+          for (int64_t w = 0; w < W; ++w) {
+            const acc_t x = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(size) -
+                            static_cast<acc_t>(radius);
+            if (cpu::outside_any_line(x)) continue;
+            const acc_t f = std::floor(x), a = x - f;
+            const int64_t first = static_cast<int64_t>(f);
+            std::fill(window.begin(), window.end(), acc_t(0));
+            for (int64_t t = 0; t < T; ++t) {
+              window[t] += (acc_t(1) - a) * g[t * HW + w];
+              window[t + 1] += a * g[t * HW + w];
+            }
+            for (int64_t k = 0; k <= T; ++k) {
+              const int64_t j = first + k;
+              if (j < 0 || j >= bins) continue;
+              const acc_t share = window[k] / static_cast<acc_t>(size);
+              for (int64_t m = 0; m < size; ++m) plane[(j * size + m) * W + w] += share;
             }
           }
-          for (int64_t d = 0; d < D; ++d) plane[d * W + w] = line[d];
         }
         for (int64_t d = 0; d < D; ++d) {
           scalar_t* out = GV + (((b * C + c) * D + d) * H + h) * W;
