@@ -12,11 +12,11 @@ Ops (each a drop-in for its reference in :mod:`igev_ext.reference`):
 
 from . import reference
 from ._backend import BackendInfo, backend
-from .ops import (CombinedGeoEncoding, GeoEncoding, all_pairs_correlation, corr_lookup, feature_corr_lookup,
-                  geo_volume_lookup, gwc_volume, multi_range_volumes, patch_volume)
+from .ops import (CombinedGeoEncoding, GeoEncoding, StereoGeoEncoding, all_pairs_correlation, corr_lookup,
+                  feature_corr_lookup, geo_volume_lookup, gwc_volume, multi_range_volumes, patch_volume)
 from . import compat
 
 __version__ = "0.1.0"
-__all__ = ["BackendInfo", "CombinedGeoEncoding", "GeoEncoding", "all_pairs_correlation", "backend", "compat",
+__all__ = ["BackendInfo", "CombinedGeoEncoding", "GeoEncoding", "StereoGeoEncoding", "all_pairs_correlation", "backend", "compat",
            "corr_lookup", "feature_corr_lookup", "geo_volume_lookup", "gwc_volume", "multi_range_volumes",
            "patch_volume", "reference"]

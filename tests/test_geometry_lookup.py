@@ -264,3 +264,22 @@ def test_feature_mode_bad_inputs():
         igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5).double(), disp)
     with pytest.raises(RuntimeError, match="feature_corr_lookup: levels must be >= 1"):
         torch.ops.igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5), disp, 0, 4)
+
+
+@pytest.mark.parametrize("corr_mode", ["stored", "features"])
+def test_igev_stereo_encoding_order(corr_mode, device, generator):
+    from igev_ext.compat.igev_stereo import Combined_Geo_Encoding_Volume as StereoCompat
+
+    volume = torch.randn(2, 8, 48, 3, 7, generator=generator).to(device)
+    left, right = (torch.randn(2, 16, 3, 7, generator=generator).to(device) for _ in range(2))
+    disp = torch.rand(2, 1, 3, 7, generator=generator).to(device) * 30
+    coords = torch.arange(7, device=device).float().reshape(1, 1, 7, 1).repeat(2, 3, 1, 1)
+    out = igev_ext.StereoGeoEncoding(volume, left, right, corr_mode=corr_mode)(disp)
+    assert out.shape == (2, 162, 3, 7)
+    geo = reference.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0]
+    corr = reference.corr_lookup(reference.all_pairs_correlation(left, right), disp, 2, 4)
+    expected = torch.cat([geo[:, :72], corr[:, :9], geo[:, 72:], corr[:, 9:]], dim=1)  # [geo L0, corr L0, geo L1, corr L1]
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(StereoCompat(left, right, volume)(disp, coords), expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="coords of shape"):
+        StereoCompat(left, right, volume)(disp, coords[:, :, :3])

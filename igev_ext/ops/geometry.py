@@ -115,23 +115,30 @@ class CombinedGeoEncoding:
                  num_levels: int = 2, corr_mode: str = "stored"):
         if len(volumes) != 3:
             raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
-        if corr_mode not in ("stored", "features"):
-            raise ValueError(f"CombinedGeoEncoding: corr_mode must be 'stored' or 'features', got {corr_mode!r}")
         self.volumes = tuple(volumes)
-        self.radius, self.num_levels, self.corr_mode = radius, num_levels, corr_mode
-        if corr_mode == "stored":
-            self.corr = all_pairs_correlation(left, right)
-        else:
-            self.left, self.right = left, right
+        self.radius, self.num_levels = radius, num_levels
+        self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
 
     def __call__(self, disp: torch.Tensor):
         geo_feat0, geo_feat1, geo_feat2 = geo_volume_lookup(self.volumes, disp, (1.0, 0.5, 0.25),
                                                             (self.num_levels, 1, 1), self.radius)
-        if self.corr_mode == "stored":
-            init_corr = corr_lookup(self.corr, disp, self.num_levels, self.radius)
-        else:
-            init_corr = feature_corr_lookup(self.left, self.right, disp, self.num_levels, self.radius)
+        init_corr = _correlation_features(self.corr, self.features, disp, self.num_levels, self.radius)
         return geo_feat0, geo_feat1, geo_feat2, init_corr
+
+
+def _correlation_source(left, right, corr_mode: str, owner: str):
+    """The stored correlation, or the features for the on-the-fly mode."""
+    if corr_mode == "stored":
+        return all_pairs_correlation(left, right), None
+    if corr_mode == "features":
+        return None, (left, right)
+    raise ValueError(f"{owner}: corr_mode must be 'stored' or 'features', got {corr_mode!r}")
+
+
+def _correlation_features(corr, features, disp, levels: int, radius: int) -> torch.Tensor:
+    if corr is not None:
+        return corr_lookup(corr, disp, levels, radius)
+    return feature_corr_lookup(*features, disp, levels, radius)
 
 
 class GeoEncoding:
@@ -148,3 +155,30 @@ class GeoEncoding:
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
         return geo_volume_lookup((self.volume,), disp, (1.0,), (self.num_levels,), self.radius)[0]
+
+
+class StereoGeoEncoding:
+    """IGEV-Stereo's geometry encoding: one volume and the correlation, interleaved per level.
+
+    ``(disp) -> [B, levels * (C*(2r+1) + (2r+1)), H, W]`` fp32, per level ``[volume, correlation]``
+    (162 channels for IGEV-Stereo's 8-channel volume, radius 4, 2 levels).
+
+    Args:
+        volume (Tensor[B, C, D, H, W]): The geometry volume, read in place.
+        left, right (Tensor[B, C', H, W]): Matching features for the all-pairs correlation.
+        radius (int): Taps per side (default 4).
+        num_levels (int): Levels of the volume and of the correlation (default 2).
+        corr_mode (str): ``"stored"`` or ``"features"``, as for :class:`CombinedGeoEncoding`.
+    """
+
+    def __init__(self, volume: torch.Tensor, left: torch.Tensor, right: torch.Tensor, radius: int = 4,
+                 num_levels: int = 2, corr_mode: str = "stored"):
+        self.volume, self.radius, self.num_levels = volume, radius, num_levels
+        self.corr, self.features = _correlation_source(left, right, corr_mode, "StereoGeoEncoding")
+
+    def __call__(self, disp: torch.Tensor) -> torch.Tensor:
+        geo = geo_volume_lookup((self.volume,), disp, (1.0,), (self.num_levels,), self.radius)[0]
+        corr = _correlation_features(self.corr, self.features, disp, self.num_levels, self.radius)
+        per_geo, per_corr = geo.shape[1] // self.num_levels, corr.shape[1] // self.num_levels
+        return torch.cat([part for level in range(self.num_levels) for part in (
+            geo[:, level * per_geo:(level + 1) * per_geo], corr[:, level * per_corr:(level + 1) * per_corr])], dim=1)

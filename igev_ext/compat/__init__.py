@@ -1,11 +1,12 @@
-"""Drop-in replacements with the official IGEV/IGEV++ names and signatures, backed by the ops.
+"""Drop-in replacements with the official IGEV++ / RT-IGEV names and signatures, backed by the ops.
 
-Swap them into existing IGEV code, e.g. ``from igev_ext.compat import build_gwc_volume``.
+Swap them into existing code, e.g. ``from igev_ext.compat import build_gwc_volume``. IGEV-Stereo's
+``Combined_Geo_Encoding_Volume`` (same name, another signature) is in :mod:`igev_ext.compat.igev_stereo`.
 """
 
 import torch
 
-from .ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
+from ..ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
 
 
 def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxdisp: int,
@@ -47,6 +48,13 @@ def build_multi_range_volumes(match_left: torch.Tensor, match_right: torch.Tenso
                                num_groups=weights[0].shape[1])
 
 
+def check_coords(op: str, coords, disp) -> None:
+    batch, _, height, width = disp.shape
+    if coords.numel() != batch * height * width:
+        raise ValueError(f"{op}: coords of shape {tuple(coords.shape)} must hold one x-coordinate per pixel of "
+                         f"disp {tuple(disp.shape)}")
+
+
 def _patch_weight(patch, name: str) -> torch.Tensor:
     if isinstance(patch, torch.Tensor):
         return patch
@@ -75,10 +83,7 @@ class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
                                              radius=radius, num_levels=num_levels)
 
     def __call__(self, disp, coords):
-        batch, _, height, width = disp.shape
-        if coords.numel() != batch * height * width:
-            raise ValueError(f"Combined_Geo_Encoding_Volume: coords of shape {tuple(coords.shape)} must hold one "
-                             f"x-coordinate per pixel of disp {tuple(disp.shape)}")
+        check_coords("Combined_Geo_Encoding_Volume", coords, disp)
         return self._encoding(disp)
 
 
