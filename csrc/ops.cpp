@@ -26,10 +26,18 @@ TORCH_LIBRARY(igev_ext, m) {
   // w / 2^l - disp / 2^l + t -> [B, levels*(2r+1), H, W] fp32, channel l*T + t + r.
   m.def("corr_lookup(Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
   m.def("corr_lookup_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+  // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
+  m.def(
+      "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius) -> Tensor");
+  m.def("corr_lookup_disp_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
   // The same lookup with the correlation computed on the fly from the features [B, C, H, W] / [B, C, H, W2]:
   // level l correlates against right pooled l times along width (linearity), nothing O(H*W*W2) is stored.
   m.def("feature_corr_lookup(Tensor left, Tensor right, Tensor disp, int levels, int radius) -> Tensor");
   m.def(
       "feature_corr_lookup_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, int radius) "
       "-> (Tensor, Tensor)");
+  m.def(
+      "feature_corr_lookup_disp_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, "
+      "int radius) -> Tensor");
 }

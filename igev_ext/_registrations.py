@@ -83,6 +83,21 @@ def _geo_volume_lookup_backward_fake(grads, volumes, disp, scales, levels, radiu
     return [torch.empty_like(v, memory_format=torch.contiguous_format) for v in volumes]
 
 
+@torch.library.register_fake("igev_ext::geo_volume_lookup_disp_backward")
+def _geo_volume_lookup_disp_backward_fake(grads, volumes, disp, scales, levels, radius):
+    return torch.empty_like(disp, memory_format=torch.contiguous_format)
+
+
+@torch.library.register_fake("igev_ext::corr_lookup_disp_backward")
+def _corr_lookup_disp_backward_fake(grad, corr, disp, levels, radius):
+    return torch.empty_like(disp, memory_format=torch.contiguous_format)
+
+
+@torch.library.register_fake("igev_ext::feature_corr_lookup_disp_backward")
+def _feature_corr_lookup_disp_backward_fake(grad, left, right, disp, levels, radius):
+    return torch.empty_like(disp, memory_format=torch.contiguous_format)
+
+
 def _geo_volume_lookup_setup_context(ctx, inputs, output):
     volumes, disp, scales, levels, radius = inputs
     ctx.save_for_backward(disp, *volumes)
@@ -95,7 +110,11 @@ def _geo_volume_lookup_backward(ctx, grads):
              for g, o in zip(grads, _geo_volume_lookup_fake(volumes, disp, ctx.scales, ctx.levels, ctx.radius))]
     grad_volumes = torch.ops.igev_ext.geo_volume_lookup_backward(grads, volumes, disp, ctx.scales, ctx.levels,
                                                                  ctx.radius)
-    return grad_volumes, None, None, None, None
+    grad_disp = None
+    if ctx.needs_input_grad[1]:
+        grad_disp = torch.ops.igev_ext.geo_volume_lookup_disp_backward(grads, volumes, disp, ctx.scales, ctx.levels,
+                                                                       ctx.radius)
+    return grad_volumes, grad_disp, None, None, None
 
 
 torch.library.register_autograd("igev_ext::geo_volume_lookup", _geo_volume_lookup_backward,
@@ -121,7 +140,10 @@ def _corr_lookup_setup_context(ctx, inputs, output):
 
 def _corr_lookup_backward(ctx, grad):
     corr, disp = ctx.saved_tensors
-    return torch.ops.igev_ext.corr_lookup_backward(grad, corr, disp, ctx.levels, ctx.radius), None, None, None
+    grad_disp = None
+    if ctx.needs_input_grad[1]:
+        grad_disp = torch.ops.igev_ext.corr_lookup_disp_backward(grad, corr, disp, ctx.levels, ctx.radius)
+    return torch.ops.igev_ext.corr_lookup_backward(grad, corr, disp, ctx.levels, ctx.radius), grad_disp, None, None
 
 
 torch.library.register_autograd("igev_ext::corr_lookup", _corr_lookup_backward, setup_context=_corr_lookup_setup_context)
@@ -149,7 +171,11 @@ def _feature_corr_lookup_backward(ctx, grad):
     left, right, disp = ctx.saved_tensors
     grad_left, grad_right = torch.ops.igev_ext.feature_corr_lookup_backward(grad, left, right, disp, ctx.levels,
                                                                             ctx.radius)
-    return grad_left, grad_right, None, None, None
+    grad_disp = None
+    if ctx.needs_input_grad[2]:
+        grad_disp = torch.ops.igev_ext.feature_corr_lookup_disp_backward(grad, left, right, disp, ctx.levels,
+                                                                         ctx.radius)
+    return grad_left, grad_right, grad_disp, None, None
 
 
 torch.library.register_autograd("igev_ext::feature_corr_lookup", _feature_corr_lookup_backward,

@@ -283,3 +283,31 @@ def test_igev_stereo_encoding_order(corr_mode, device, generator):
     torch.testing.assert_close(StereoCompat(left, right, volume)(disp, coords), expected, rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="coords of shape"):
         StereoCompat(left, right, volume)(disp, coords[:, :, :3])
+
+
+def test_disp_gradient_when_asked(device, generator):
+    """Off by default (the models detach disp); when on, gradchecked and equal to grid_sample's."""
+    volume = torch.randn(2, 3, 20, 2, 5, generator=generator, dtype=torch.float64).to(device)
+    left = torch.randn(2, 4, 2, 5, generator=generator, dtype=torch.float64).to(device)
+    right = torch.randn(2, 4, 2, 8, generator=generator, dtype=torch.float64).to(device)
+    corr = reference.all_pairs_correlation(left, right)
+    # Fractional positions away from bin edges, where the lookups are differentiable.
+    disp = (torch.randint(0, 12, (2, 1, 2, 5), generator=generator) + 0.3 +
+            0.4 * torch.rand(2, 1, 2, 5, generator=generator)).double().to(device).requires_grad_()
+    lookups = {
+        "geo": lambda d, **k: igev_ext.geo_volume_lookup([volume], d, (0.5,), (2,), 3, **k)[0],
+        "corr": lambda d, **k: igev_ext.corr_lookup(corr, d / 4, 2, 2, **k),
+        "features": lambda d, **k: igev_ext.feature_corr_lookup(left, right, d / 4, 2, 2, **k),
+    }
+    references = {
+        "geo": lambda d: reference.geo_volume_lookup([volume], d, (0.5,), (2,), 3)[0],
+        "corr": lambda d: reference.corr_lookup(corr, d / 4, 2, 2),
+        "features": lambda d: reference.feature_corr_lookup(left, right, d / 4, 2, 2),
+    }
+    for name, lookup in lookups.items():
+        assert not lookup(disp).requires_grad, name  # detached by default
+        assert torch.autograd.gradcheck(lambda d: lookup(d, disp_grad=True), (disp,)), name
+        grad = torch.randn(lookup(disp).shape, generator=generator, dtype=torch.float64).to(device)
+        native = torch.autograd.grad(lookup(disp, disp_grad=True), disp, grad)[0]
+        expected = torch.autograd.grad(references[name](disp), disp, grad)[0]
+        torch.testing.assert_close(native, expected, rtol=1e-6, atol=1e-6, msg=name)

@@ -149,6 +149,45 @@ void feature_corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::T
   });
 }
 
+// grad_disp[b, 0, h, w] = -sum_{l,t} g * (corr_l[i+1] - corr_l[i]) / 2^l.
+template <typename scalar_t>
+void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& left,
+                                                  const at::Tensor& right, const at::Tensor& disp, int64_t levels,
+                                                  int64_t radius, at::Tensor& grad_disp) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
+  const int64_t T = 2 * radius + 1;
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      row.load(left, right, b, h);
+      for (int64_t w = 0; w < W; ++w) {
+        const acc_t* l = row.left.data() + w * C;
+        acc_t sum = acc_t(0);
+        for (int64_t lv = 0; lv < levels; ++lv) {
+          const int64_t bins = W2 >> lv;
+          const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          const auto corr = [&](int64_t j) {
+            return (j >= 0 && j < bins) ? cpu::dot(l, row.right[lv].data() + j * C, C) : acc_t(0);
+          };
+          for (int64_t t = -radius; t <= radius; ++t) {
+            int64_t i;
+            acc_t a;
+            if (!tap_position(base, t, i, a)) continue;
+            sum -= G[((b * levels * T + lv * T + t + radius) * H + h) * W + w] * (corr(i + 1) - corr(i)) / size;
+          }
+        }
+        GD[bh * W + w] = sum;
+      }
+    }
+  });
+}
+
 at::Tensor feature_corr_lookup_forward_cpu(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
                                            int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
@@ -188,9 +227,26 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Te
   return {grad_left, grad_right};
 }
 
+at::Tensor feature_corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tensor& left, const at::Tensor& right,
+                                                const at::Tensor& disp, int64_t levels, int64_t radius) {
+  check_corr_features(left, right, disp, levels, radius);
+  const auto dtype = lookup_dtype(left);
+  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
+  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
+  const auto x = disp.to(dtype).contiguous();
+  const auto g = grad.to(dtype).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_disp_backward_cpu",
+                                  [&] {
+                                    feature_corr_lookup_disp_backward_cpu_kernel<scalar_t>(g, left, right, x, levels,
+                                                                                           radius, grad_disp);
+                                  });
+  return grad_disp.to(disp.scalar_type());
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
+  m.impl("feature_corr_lookup_disp_backward", &feature_corr_lookup_disp_backward_cpu);
   m.impl("feature_corr_lookup", &feature_corr_lookup_forward_cpu);
   m.impl("feature_corr_lookup_backward", &feature_corr_lookup_backward_cpu);
 }

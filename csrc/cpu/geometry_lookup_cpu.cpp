@@ -11,6 +11,7 @@
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
 #include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <algorithm>
@@ -182,6 +183,50 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
   });
 }
 
+// grad_disp[b, 0, h, w] += sum_{l,c,t} g * (P[i+1] - P[i]) * scale / 2^l: the slope of each tap's segment.
+template <typename scalar_t>
+void geo_volume_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& volume,
+                                                const at::Tensor& disp, double scale, int64_t levels, int64_t radius,
+                                                at::Tensor& grad_disp) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = volume.size(0), C = volume.size(1), D = volume.size(2), H = volume.size(3), W = volume.size(4);
+  const int64_t T = 2 * radius + 1, OC = grad.size(1), HW = H * W;
+  const auto s = volume.strides();
+  const scalar_t* V = volume.const_data_ptr<scalar_t>();
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();  // [B, 1, H, W], accumulated over volumes by the caller
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> window(T + 1);
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t w = 0; w < W; ++w) {
+        acc_t sum = acc_t(0);
+        for (int64_t l = 0; l < levels; ++l) {
+          const int64_t bins = D >> l, size = int64_t(1) << l;
+          const acc_t slope_scale = static_cast<acc_t>(scale) / static_cast<acc_t>(size);
+          const acc_t x = X[bh * W + w] * slope_scale - static_cast<acc_t>(radius);
+          if (cpu::outside_any_line(x)) continue;
+          const int64_t first = static_cast<int64_t>(std::floor(x));
+          for (int64_t c = 0; c < C; ++c) {
+            const scalar_t* line = V + b * s[0] + c * s[1] + h * s[3] + w * s[4];
+            for (int64_t k = 0; k <= T; ++k) {
+              const int64_t j = first + k;
+              acc_t bin = acc_t(0);
+              if (j >= 0 && j < bins)
+                for (int64_t m = 0; m < size; ++m) bin += static_cast<acc_t>(line[(j * size + m) * s[2]]);
+              window[k] = bin / static_cast<acc_t>(size);
+            }
+            const acc_t* g = G + ((b * OC + l * C * T + c * T) * H + h) * W + w;
+            for (int64_t t = 0; t < T; ++t) sum += g[t * HW] * (window[t + 1] - window[t]) * slope_scale;
+          }
+        }
+        GD[bh * W + w] += sum;
+      }
+    }
+  });
+}
+
 std::vector<at::Tensor> geo_volume_lookup_forward_cpu(at::TensorList volumes, const at::Tensor& disp,
                                                       at::ArrayRef<double> scales, at::IntArrayRef levels,
                                                       int64_t radius) {
@@ -228,6 +273,28 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
   return grad_volumes;
 }
 
+at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
+                                               at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
+  check_geo_volumes(volumes, disp, scales, levels, radius);
+  TORCH_CHECK(grads.size() == volumes.size(), "geo_volume_lookup_disp_backward: expected ", volumes.size(),
+              " gradients, got ", grads.size());
+  const auto dtype = lookup_dtype(volumes[0]);
+  auto grad_disp = at::zeros(disp.sizes(), disp.options().dtype(dtype));
+  const auto x = disp.to(dtype).contiguous();
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    if (v.numel() == 0) continue;
+    TORCH_CHECK(lookup_dtype(v) == dtype, "geo_volume_lookup_disp_backward: mixing fp64 and other volumes");
+    const auto g = grads[i].to(dtype).contiguous();
+    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_disp_backward_cpu",
+                                    [&] {
+                                      geo_volume_lookup_disp_backward_cpu_kernel<scalar_t>(g, v, x, scales[i], levels[i],
+                                                                                          radius, grad_disp);
+                                    });
+  }
+  return grad_disp.to(disp.scalar_type());
+}
+
 at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
   auto out = empty_output({corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)},
@@ -256,10 +323,61 @@ at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& co
   return grad_corr;
 }
 
+// grad_disp[b, 0, h, w] = -sum_{l,t} g * (P[i+1] - P[i]) / 2^l on the correlation line.
+template <typename scalar_t>
+void corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
+                                          int64_t levels, int64_t radius, at::Tensor& grad_disp) {
+  using acc_t = at::opmath_type<scalar_t>;
+  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = 2 * radius + 1;
+  const auto s = corr.strides();
+  const scalar_t* K = corr.const_data_ptr<scalar_t>();
+  const acc_t* G = grad.const_data_ptr<acc_t>();
+  const acc_t* X = disp.const_data_ptr<acc_t>();
+  acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();
+  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t bh = begin; bh < end; ++bh) {
+      const int64_t b = bh / H, h = bh % H;
+      for (int64_t w = 0; w < W; ++w) {
+        const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
+        const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
+        acc_t sum = acc_t(0);
+        for (int64_t l = 0; l < levels; ++l) {
+          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
+          for (int64_t t = -radius; t <= radius; ++t) {
+            const acc_t x = base + static_cast<acc_t>(t);
+            if (cpu::outside_any_line(x)) continue;
+            const int64_t i = static_cast<int64_t>(std::floor(x));
+            const acc_t slope = cpu::pooled_bin<acc_t>(read, W2, l, i + 1) - cpu::pooled_bin<acc_t>(read, W2, l, i);
+            sum -= G[((b * levels * T + l * T + t + radius) * H + h) * W + w] * slope / size;
+          }
+        }
+        GD[bh * W + w] = sum;
+      }
+    }
+  });
+}
+
+at::Tensor corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
+                                         int64_t levels, int64_t radius) {
+  check_corr(corr, disp, levels, radius);
+  const auto dtype = lookup_dtype(corr);
+  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
+  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
+  const auto x = disp.to(dtype).contiguous();
+  const auto g = grad.to(dtype).contiguous();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_disp_backward_cpu", [&] {
+    corr_lookup_disp_backward_cpu_kernel<scalar_t>(g, corr, x, levels, radius, grad_disp);
+  });
+  return grad_disp.to(disp.scalar_type());
+}
+
 }  // namespace
 
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("geo_volume_lookup", &geo_volume_lookup_forward_cpu);
+  m.impl("geo_volume_lookup_disp_backward", &geo_volume_lookup_disp_backward_cpu);
+  m.impl("corr_lookup_disp_backward", &corr_lookup_disp_backward_cpu);
   m.impl("geo_volume_lookup_backward", &geo_volume_lookup_backward_cpu);
   m.impl("corr_lookup", &corr_lookup_forward_cpu);
   m.impl("corr_lookup_backward", &corr_lookup_backward_cpu);

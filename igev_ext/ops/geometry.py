@@ -6,8 +6,12 @@ from .. import _backend
 from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
+def _disp(disp: torch.Tensor, disp_grad: bool) -> torch.Tensor:
+    return disp if disp_grad else disp.detach()
+
+
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
-                      levels: Sequence[int], radius: int = 4) -> List[torch.Tensor]:
+                      levels: Sequence[int], radius: int = 4, disp_grad: bool = False) -> List[torch.Tensor]:
     """Samples geometry volumes and their pyramids around the current disparity (SPEC.md §4).
 
     For volume ``v`` and level ``l < levels[v]`` (level ``l`` is ``avg_pool`` by 2 along the
@@ -17,7 +21,7 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
     ``volumes=(small, medium, large), scales=(1, 1/2, 1/4), levels=(2, 1, 1)`` give
     ``geo_feat0, geo_feat1, geo_feat2``; RT-IGEV: one volume, scale 1, 2 levels. Volumes are read
     in place, in any layout and float dtype; no pyramid is stored. The gradient flows to the
-    volumes (each pixel owns its line: deterministic), not to ``disp``.
+    volumes (each pixel owns its line: deterministic), and to ``disp`` only with ``disp_grad``.
 
     Args:
         volumes (sequence of Tensor[B, C_v, D_v, H, W]): The geometry volumes.
@@ -25,16 +29,21 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
         scales (sequence of float): Position scale of each volume (its disparity interval's inverse).
         levels (sequence of int): Pyramid levels of each volume, >= 1.
         radius (int): Taps ``-radius..radius`` (default 4: 9 taps).
+        disp_grad (bool): Also differentiate with respect to ``disp`` (the slope of each tap's
+            segment, as ``grid_sample``); off by default, as in the models.
 
     Returns:
-        list of Tensor[B, levels_v * C_v * (2r+1), H, W]: fp32; channel ``(l*C_v + c)*(2r+1) + t + r``.
+        list of Tensor[B, levels_v * C_v * (2r+1), H, W]: fp32 (fp64 for fp64 volumes); channel
+        ``(l*C_v + c)*(2r+1) + t + r``.
     """
     check_geometry_args(volumes, disp, scales, levels, radius)
     impl = _backend.implementation("geo_volume_lookup", disp.device)
-    return impl.geo_volume_lookup(list(volumes), disp.detach(), [float(s) for s in scales], list(levels), radius)
+    return impl.geo_volume_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
+                                  radius)
 
 
-def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius: int = 4) -> torch.Tensor:
+def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius: int = 4,
+                disp_grad: bool = False) -> torch.Tensor:
     """Samples the stored all-pairs correlation and its pyramid around the match of each pixel.
 
     Level ``l`` pools ``corr[b, h, w, :]`` by 2, ``l`` times; pixel ``(b, h, w)`` reads it at
@@ -45,16 +54,18 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius:
         disp (Tensor[B, 1, H, W]): Current disparity (detached).
         levels (int): Pyramid levels (default 2).
         radius (int): Taps ``-radius..radius`` (default 4).
+        disp_grad (bool): Also differentiate with respect to ``disp`` (off by default).
 
     Returns:
         Tensor[B, levels * (2r+1), H, W]: fp32; channel ``l*(2r+1) + t + r``.
     """
     check_corr_args(corr, disp, levels, radius)
-    return _backend.implementation("corr_lookup", disp.device).corr_lookup(corr, disp.detach(), levels, radius)
+    impl = _backend.implementation("corr_lookup", disp.device)
+    return impl.corr_lookup(corr, _disp(disp, disp_grad), levels, radius)
 
 
 def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int = 2,
-                        radius: int = 4) -> torch.Tensor:
+                        radius: int = 4, disp_grad: bool = False) -> torch.Tensor:
     """:func:`corr_lookup` with the correlation computed on the fly from the features.
 
     Equals ``corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)`` but never
@@ -68,13 +79,14 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
         disp (Tensor[B, 1, H, W]): Current disparity (detached).
         levels (int): Pyramid levels (default 2).
         radius (int): Taps ``-radius..radius`` (default 4).
+        disp_grad (bool): Also differentiate with respect to ``disp`` (off by default).
 
     Returns:
         Tensor[B, levels * (2r+1), H, W]: fp32 (fp64 for fp64 features).
     """
     check_feature_corr_args(left, right, disp, levels, radius)
     impl = _backend.implementation("feature_corr_lookup", disp.device)
-    return impl.feature_corr_lookup(left, right, disp.detach(), levels, radius)
+    return impl.feature_corr_lookup(left, right, _disp(disp, disp_grad), levels, radius)
 
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:

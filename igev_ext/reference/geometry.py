@@ -1,5 +1,8 @@
 """Pure-torch geometry lookups with the official semantics (SPEC.md §4).
 
+``disp`` is used as given: the official models pass it detached; a ``disp`` that requires grad
+gets ``grid_sample``'s gradient.
+
 ``bilinear_sampler`` below is the official one (``core/utils/utils.py``) without its
 host-syncing assert: ``F.grid_sample(align_corners=True, padding_mode='zeros')`` on an
 ``[N, C, 1, len]`` image at pixel positions.
@@ -41,7 +44,7 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
     ``disp * scale / 2**l + t``, ``t = -radius..radius``; ``[B, levels*C*(2r+1), H, W]`` fp32 each."""
     check_geometry_args(volumes, disp, scales, levels, radius)
     batch, _, height, width = disp.shape
-    disp = disp.detach().reshape(batch * height * width, 1, 1, 1)
+    disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
     taps = _taps(radius, disp.device).to(disp.dtype)
     outputs = []
@@ -68,7 +71,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
     ``w / 2**l - disp / 2**l + t``; ``[B, levels*(2r+1), H, W]`` fp32."""
     check_corr_args(corr, disp, levels, radius)
     batch, _, height, width = disp.shape
-    disp = disp.detach().reshape(batch * height * width, 1, 1, 1)
+    disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
     x = torch.arange(width, device=disp.device, dtype=disp.dtype).view(1, 1, width).expand(batch, height, width)
     x = x.reshape(batch * height * width, 1, 1, 1)
