@@ -119,13 +119,12 @@ def test_compat_classes_over_several_iterations(device, generator):
     coords = torch.arange(6, device=device).float().reshape(1, 1, 6, 1).repeat(2, 4, 1, 1)
     native = Combined_Geo_Encoding_Volume(*volumes, left, right, radius=4)
     rt_native = Geo_Encoding_Volume(volumes[0], num_levels=2, radius=4)
-    corr = reference.all_pairs_correlation(left, right)
+    official = reference.CombinedGeoEncodingVolume(volumes, left, right, radius=4)
     disp = torch.rand(2, 1, 4, 6, generator=generator).to(device) * 30
     native_loss, reference_loss = 0, 0
     for iteration in range(3):
         feats = native(disp, coords)
-        expected = reference.geo_volume_lookup(volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4) + [
-            reference.corr_lookup(corr, disp, 2, 4)]
+        expected = official(disp)
         for f, e in zip(feats, expected):
             torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(rt_native(disp), expected[0], rtol=1e-5, atol=1e-5)

@@ -89,3 +89,38 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
                         radius: int = 4) -> torch.Tensor:
     """:func:`corr_lookup` of the stored ``all_pairs_correlation(left, right)``: what the on-the-fly mode equals."""
     return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)
+
+
+class CombinedGeoEncodingVolume:
+    """IGEV++'s ``Combined_Geo_Encoding_Volume`` as the official code does it: the volumes permuted to
+    ``[B*H*W, C, 1, D]`` fp32 copies and the pyramids and correlation built once at construction, then
+    ``grid_sample`` per call. ``(disp) -> (geo_feat0, geo_feat1, geo_feat2, init_corr)``."""
+
+    def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
+                 num_levels: int = 2):
+        self.radius, self.num_levels = radius, num_levels
+        batch, _, _, height, width = volumes[0].shape
+        self.shape = (batch, height, width)
+        lines = [v.float().permute(0, 3, 4, 1, 2).reshape(batch * height * width, v.shape[1], 1, v.shape[2])
+                 for v in volumes]
+        self.small = [lines[0]]
+        corr = all_pairs_correlation(left, right).reshape(batch * height * width, 1, 1, -1)
+        self.corr = [corr]
+        for _ in range(num_levels - 1):
+            self.small.append(F.avg_pool2d(self.small[-1], [1, 2], stride=[1, 2]))
+            self.corr.append(F.avg_pool2d(self.corr[-1], [1, 2], stride=[1, 2]))
+        self.medium, self.large = lines[1], lines[2]
+        self.x = torch.arange(width, device=volumes[0].device, dtype=torch.float32).view(1, 1, width).expand(
+            batch, height, width).reshape(-1, 1, 1, 1)
+
+    def __call__(self, disp: torch.Tensor):
+        batch, height, width = self.shape
+        d = disp.float().reshape(batch * height * width, 1, 1, 1)
+        taps = _taps(self.radius, disp.device)
+        geo0 = torch.cat([_lookup(line, d / 2**i + taps, batch, height, width) for i, line in enumerate(self.small)],
+                         dim=1)
+        geo1 = _lookup(self.medium, d / 2 + taps, batch, height, width)
+        geo2 = _lookup(self.large, d / 4 + taps, batch, height, width)
+        corr = torch.cat([_lookup(line, self.x / 2**i - d / 2**i + taps, batch, height, width)
+                          for i, line in enumerate(self.corr)], dim=1)
+        return geo0, geo1, geo2, corr

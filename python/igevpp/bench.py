@@ -155,9 +155,8 @@ class LookupCase:
             if implementation == "native":
                 encoding = igev_ext.CombinedGeoEncoding(volumes, *features)
                 return tuple(f for _ in range(self.iterations) for f in encoding(disp))
-            corr = reference.all_pairs_correlation(*features)
-            return tuple(f for _ in range(self.iterations) for f in reference.geo_volume_lookup(
-                volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4) + [reference.corr_lookup(corr, disp, 2, 4)])
+            encoding = reference.CombinedGeoEncodingVolume(volumes, *features)  # the official structure
+            return tuple(f for _ in range(self.iterations) for f in encoding(disp))
 
         if backward:
             return _forward_backward(forward, (*volumes, *features), _fixed_grads(device, torch.float32))
