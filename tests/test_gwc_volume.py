@@ -211,3 +211,20 @@ def test_native_op_checks_too(case):
     with pytest.raises(RuntimeError, match="gwc_volume"):
         torch.ops.igev_ext.gwc_volume(torch.ones(left_shape, dtype=dtype), torch.ones(right_shape, dtype=dtype),
                                       max_disp, num_groups)
+
+
+def test_volume_past_2_pow_31_elements(device):
+    """int64 offsets: a bfloat16 volume of 2^31 + 2^23 elements (4.3 GB), checked at its far end."""
+    batch, groups, height, width, max_disp = 1, 8, 64, 1024, 4112
+    assert batch * groups * max_disp * height * width > 2**31
+    generator = torch.Generator().manual_seed(7)
+    left = torch.randn(batch, groups, height, width, generator=generator).to(device, torch.bfloat16)
+    right = torch.randn(batch, groups, height, width, generator=generator).to(device, torch.bfloat16)
+    volume = igev_ext.gwc_volume(left, right, max_disp, groups)
+    # The last group's slices d < W (past element 2^31), a slice d >= W, and the last element.
+    g, d = groups - 1, width - 5
+    expected = (left[0, g, :, d:].float() * right[0, g, :, : width - d].float()).to(torch.bfloat16)
+    assert torch.equal(volume[0, g, d, :, d:], expected)
+    assert torch.all(volume[0, g, d, :, :d] == 0)
+    assert torch.all(volume[0, g, width + 3] == 0) and volume[0, g, -1, -1, -1].item() == 0
+    del volume
