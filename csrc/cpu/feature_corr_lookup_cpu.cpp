@@ -11,11 +11,11 @@
 #include <torch/library.h>
 
 #include <algorithm>
-#include <cmath>
 #include <vector>
 
 #include "../geometry_checks.h"
 #include "../output_tensor.h"
+#include "linear_sampling.h"
 #include "vectorized_loops.h"
 
 namespace igev_ext {
@@ -49,15 +49,11 @@ struct RowFeatures {
   }
 };
 
-// Position of tap t at level l for pixel w, split into bin i and weight a; false when no bin is touched.
-template <typename acc_t>
-bool tap_position(acc_t base, int64_t t, int64_t& i, acc_t& a) {
-  const acc_t x = base + static_cast<acc_t>(t);
-  if (!(std::fabs(x) < acc_t(1e15))) return false;
-  const acc_t f = std::floor(x);
-  i = static_cast<int64_t>(f);
-  a = x - f;
-  return true;
+// corr_l[w][j] of the row: the left pixel's feature against right pyramid bin j (zero outside it).
+template <typename scalar_t, typename acc_t>
+acc_t row_correlation(const RowFeatures<scalar_t, acc_t>& row, int64_t w, int64_t level, int64_t j) {
+  if (j < 0 || j >= (row.W2 >> level)) return acc_t(0);
+  return cpu::dot(row.left.data() + w * row.C, row.right[level].data() + j * row.C, row.C);
 }
 
 template <typename scalar_t>
@@ -74,22 +70,11 @@ void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Te
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
       for (int64_t w = 0; w < W; ++w) {
-        const acc_t* l = row.left.data() + w * C;
-        for (int64_t lv = 0; lv < levels; ++lv) {
-          const int64_t bins = W2 >> lv;
-          const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          const auto corr = [&](int64_t j) {
-            return (j >= 0 && j < bins) ? cpu::dot(l, row.right[lv].data() + j * C, C) : acc_t(0);
-          };
-          for (int64_t t = -radius; t <= radius; ++t) {
-            int64_t i;
-            acc_t a;
-            acc_t value = acc_t(0);
-            if (tap_position(base, t, i, a)) value = (acc_t(1) - a) * corr(i) + a * corr(i + 1);
-            Y[((b * levels * T + lv * T + t + radius) * H + h) * W + w] = value;
-          }
-        }
+        for (int64_t channel = 0; channel < levels * T; ++channel) Y[((b * levels * T + channel) * H + h) * W + w] = 0;
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
+          Y[((b * levels * T + l * T + tap) * H + h) * W + w] =
+              (acc_t(1) - a) * row_correlation(row, w, l, i) + a * row_correlation(row, w, l, i + 1);
+        });
       }
     }
   });
@@ -108,38 +93,35 @@ void feature_corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::T
   scalar_t* GR = grad_right.mutable_data_ptr<scalar_t>();  // contiguous [B, C, H, W2]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
-    std::vector<acc_t> dl(W * C), dr_level(W2 * C), dr(W2 * C);
+    std::vector<acc_t> dl(W * C), dr(W2 * C);
+    std::vector<std::vector<acc_t>> dr_level(levels);  // gradient of each right pyramid level, [W2 >> l][C]
+    for (int64_t l = 0; l < levels; ++l) dr_level[l].resize((W2 >> l) * C);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
       std::fill(dl.begin(), dl.end(), acc_t(0));
+      for (auto& level : dr_level) std::fill(level.begin(), level.end(), acc_t(0));
+      for (int64_t w = 0; w < W; ++w) {
+        // d corr_l[w][j] = coefficient: dL[w] += coefficient * R_l[j], dR_l[j] += coefficient * L[w].
+        const auto add = [&](int64_t l, int64_t j, acc_t coefficient) {
+          if (j < 0 || j >= (W2 >> l)) return;
+          cpu::scale_accumulate(dl.data() + w * C, coefficient, row.right[l].data() + j * C, C);
+          cpu::scale_accumulate(dr_level[l].data() + j * C, coefficient, row.left.data() + w * C, C);
+        };
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
+          const acc_t g = G[((b * levels * T + l * T + tap) * H + h) * W + w];
+          add(l, i, (acc_t(1) - a) * g);
+          add(l, i + 1, a * g);
+        });
+      }
+      // Level-l bin j is the mean of right pixels 2^l j .. 2^l (j + 1) - 1.
       std::fill(dr.begin(), dr.end(), acc_t(0));
-      for (int64_t lv = 0; lv < levels; ++lv) {
-        const int64_t bins = W2 >> lv;
-        const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
-        std::fill(dr_level.begin(), dr_level.begin() + bins * C, acc_t(0));
-        for (int64_t w = 0; w < W; ++w) {
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          // d corr_l[w][j] = g * weight: dL[w] += that * R_l[j], dR_l[j] += that * L[w].
-          const auto add = [&](int64_t j, acc_t coefficient) {
-            if (j < 0 || j >= bins) return;
-            cpu::scale_accumulate(dl.data() + w * C, coefficient, row.right[lv].data() + j * C, C);
-            cpu::scale_accumulate(dr_level.data() + j * C, coefficient, row.left.data() + w * C, C);
-          };
-          for (int64_t t = -radius; t <= radius; ++t) {
-            int64_t i;
-            acc_t a;
-            if (!tap_position(base, t, i, a)) continue;
-            const acc_t g = G[((b * levels * T + lv * T + t + radius) * H + h) * W + w];
-            add(i, (acc_t(1) - a) * g);
-            add(i + 1, a * g);
-          }
-        }
-        // Level-l bin j is the mean of right pixels 2^l j .. 2^l (j + 1) - 1.
-        const int64_t span = int64_t(1) << lv;
-        for (int64_t j = 0; j < bins; ++j)
+      for (int64_t l = 0; l < levels; ++l) {
+        const int64_t span = int64_t(1) << l;
+        for (int64_t j = 0; j < (W2 >> l); ++j)
           for (int64_t m = 0; m < span; ++m)
-            cpu::scale_accumulate(dr.data() + (j * span + m) * C, acc_t(1) / size, dr_level.data() + j * C, C);
+            cpu::scale_accumulate(dr.data() + (j * span + m) * C, acc_t(1) / static_cast<acc_t>(span),
+                                  dr_level[l].data() + j * C, C);
       }
       for (int64_t c = 0; c < C; ++c) {
         for (int64_t w = 0; w < W; ++w) GL[((b * C + c) * H + h) * W + w] = static_cast<scalar_t>(dl[w * C + c]);
@@ -166,22 +148,11 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
       for (int64_t w = 0; w < W; ++w) {
-        const acc_t* l = row.left.data() + w * C;
         acc_t sum = acc_t(0);
-        for (int64_t lv = 0; lv < levels; ++lv) {
-          const int64_t bins = W2 >> lv;
-          const acc_t size = static_cast<acc_t>(int64_t(1) << lv);
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          const auto corr = [&](int64_t j) {
-            return (j >= 0 && j < bins) ? cpu::dot(l, row.right[lv].data() + j * C, C) : acc_t(0);
-          };
-          for (int64_t t = -radius; t <= radius; ++t) {
-            int64_t i;
-            acc_t a;
-            if (!tap_position(base, t, i, a)) continue;
-            sum -= G[((b * levels * T + lv * T + t + radius) * H + h) * W + w] * (corr(i + 1) - corr(i)) / size;
-          }
-        }
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t) {
+          const acc_t slope = row_correlation(row, w, l, i + 1) - row_correlation(row, w, l, i);
+          sum -= G[((b * levels * T + l * T + tap) * H + h) * W + w] * slope / static_cast<acc_t>(int64_t(1) << l);
+        });
         GD[bh * W + w] = sum;
       }
     }

@@ -142,13 +142,11 @@ void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& di
       for (int64_t w = 0; w < W; ++w) {
         const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
         const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
-        for (int64_t l = 0; l < levels; ++l) {
-          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          for (int64_t t = -radius; t <= radius; ++t)
-            Y[((b * levels * T + l * T + t + radius) * H + h) * W + w] =
-                cpu::sample_level<acc_t>(read, W2, l, base + static_cast<acc_t>(t));
-        }
+        for (int64_t channel = 0; channel < levels * T; ++channel) Y[((b * levels * T + channel) * H + h) * W + w] = 0;
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
+          Y[((b * levels * T + l * T + tap) * H + h) * W + w] =
+              (acc_t(1) - a) * cpu::pooled_bin<acc_t>(read, W2, l, i) + a * cpu::pooled_bin<acc_t>(read, W2, l, i + 1);
+        });
       }
     }
   });
@@ -169,13 +167,10 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
       const int64_t b = bh / H, h = bh % H;
       for (int64_t w = 0; w < W; ++w) {
         std::fill(line.begin(), line.end(), acc_t(0));
-        for (int64_t l = 0; l < levels; ++l) {
-          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          for (int64_t t = -radius; t <= radius; ++t)
-            cpu::sample_level_backward<acc_t>(line.data(), W2, l, base + static_cast<acc_t>(t),
-                                       G[((b * levels * T + l * T + t + radius) * H + h) * W + w]);
-        }
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
+          const acc_t g = G[((b * levels * T + l * T + tap) * H + h) * W + w];
+          cpu::sample_level_backward<acc_t>(line.data(), W2, l, static_cast<acc_t>(i) + a, g);
+        });
         scalar_t* out = GK + (bh * W + w) * W2;
         for (int64_t v = 0; v < W2; ++v) out[v] = static_cast<scalar_t>(line[v]);
       }
@@ -341,17 +336,10 @@ void corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
         const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
         const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
         acc_t sum = acc_t(0);
-        for (int64_t l = 0; l < levels; ++l) {
-          const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-          const acc_t base = static_cast<acc_t>(w) / size - X[bh * W + w] / size;
-          for (int64_t t = -radius; t <= radius; ++t) {
-            const acc_t x = base + static_cast<acc_t>(t);
-            if (cpu::outside_any_line(x)) continue;
-            const int64_t i = static_cast<int64_t>(std::floor(x));
-            const acc_t slope = cpu::pooled_bin<acc_t>(read, W2, l, i + 1) - cpu::pooled_bin<acc_t>(read, W2, l, i);
-            sum -= G[((b * levels * T + l * T + t + radius) * H + h) * W + w] * slope / size;
-          }
-        }
+        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t) {
+          const acc_t slope = cpu::pooled_bin<acc_t>(read, W2, l, i + 1) - cpu::pooled_bin<acc_t>(read, W2, l, i);
+          sum -= G[((b * levels * T + l * T + tap) * H + h) * W + w] * slope / static_cast<acc_t>(int64_t(1) << l);
+        });
         GD[bh * W + w] = sum;
       }
     }

@@ -48,4 +48,21 @@ inline void sample_level_backward(T* grad_line, int64_t len, int64_t level, T x,
   }
 }
 
+// Calls fn(level, tap, i, a) for every level l < levels and tap t = -radius..radius (tap = t + radius) of
+// a correlation lookup of pixel w: position x = w / 2^l - disp / 2^l + t = i + a, 0 <= a < 1. Taps
+// whose position touches no bin (far out, or NaN) are skipped.
+template <typename T, typename Fn>
+inline void for_each_corr_tap(int64_t w, T disp, int64_t levels, int64_t radius, Fn&& fn) {
+  for (int64_t l = 0; l < levels; ++l) {
+    const T size = static_cast<T>(int64_t(1) << l);
+    const T base = static_cast<T>(w) / size - disp / size;
+    for (int64_t t = -radius; t <= radius; ++t) {
+      const T x = base + static_cast<T>(t);
+      if (outside_any_line(x)) continue;
+      const T f = std::floor(x);
+      fn(l, t + radius, static_cast<int64_t>(f), x - f);
+    }
+  }
+}
+
 }  // namespace igev_ext::cpu
