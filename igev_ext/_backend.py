@@ -5,7 +5,7 @@ If it cannot be loaded (not built, built against another torch, or disabled with
 ``IGEV_EXT_BACKEND=reference``) the package still imports, one warning says why,
 and every op runs its reference in :mod:`igev_ext.reference`. Inputs on a device
 the library has no kernels for (CUDA tensors with a CPU-only build) also run the
-reference, with one warning per device type.
+reference, with one warning per op and device type.
 """
 
 from __future__ import annotations

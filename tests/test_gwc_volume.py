@@ -228,3 +228,13 @@ def test_volume_past_2_pow_31_elements(device):
     assert torch.all(volume[0, g, d, :, :d] == 0)
     assert torch.all(volume[0, g, width + 3] == 0) and volume[0, g, -1, -1, -1].item() == 0
     del volume
+
+
+def test_nan_and_inf_propagate_like_the_reference(device, generator):
+    left, right = features((2, 8, 3, 11), torch.float32, device, generator)
+    left[0, 1, 1, 4] = float("nan")
+    right[1, 5, 2, 2] = float("inf")
+    volume = igev_ext.gwc_volume(left, right, 6, 4)
+    expected = reference.gwc_volume(left, right, 6, 4)
+    torch.testing.assert_close(volume, expected, equal_nan=True)
+    assert torch.isnan(volume[0, 0, :5, 1, 4]).all() and torch.all(volume[0, 0, 5, 1, :5] == 0)

@@ -224,3 +224,14 @@ def test_empty_inputs(shape, device):
     assert [tuple(o.shape) for o in outputs] == [(shape[0], 8, 4, shape[2], shape[3])] * 2
     grads = torch.autograd.grad(sum(o.sum() for o in outputs), (left, right, *weights))
     assert grads[2].shape == (8, 8, 2) and torch.all(grads[2] == 0)
+
+
+def test_nan_propagates_like_the_reference(device, generator):
+    left, right = features((1, 16, 2, 13), torch.float32, device, generator)
+    left[0, 3, 1, 7] = float("nan")
+    weights = make_weights((0, 0, 0, 0, 8, (4, 8, 16), 8), torch.float32, device, generator)
+    outputs = igev_ext.multi_range_volumes(left, right, weights, (4, 8, 16), 8)
+    expected = reference.multi_range_volumes(left, right, weights, (4, 8, 16), 8)
+    for out, exp in zip(outputs, expected):
+        torch.testing.assert_close(out, exp, equal_nan=True, rtol=1e-5, atol=1e-5)
+        assert torch.isnan(out).any()
