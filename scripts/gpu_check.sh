@@ -33,6 +33,15 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   python3 -m igevpp.cli bench --device cuda --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
+if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
+  echo "== compute-sanitizer (memcheck, racecheck) on scripts/sanitize_kernels.py"
+  for tool in memcheck racecheck; do
+    compute-sanitizer --tool "$tool" --error-exitcode 3 python3 scripts/sanitize_kernels.py --device cuda \
+      > "$report/sanitizer-$tool.txt" 2>&1 || status=1
+    tail -2 "$report/sanitizer-$tool.txt"
+  done
+fi
+
 if [ "${SKIP_PROFILE:-0}" != 1 ]; then
   echo "== kernel profile (benchmarks/profile_ops.py; full table in $report/profile.txt)"
   python3 benchmarks/profile_ops.py --device cuda > "$report/profile.txt" 2>&1 || status=1
