@@ -24,6 +24,19 @@ echo "== build" | tee "$report/build.log"
 bash scripts/setup.sh >>"$report/build.log" 2>&1 || { status=1; tail -40 "$report/build.log"; exit 1; }
 tail -1 "$report/build.log"
 
+echo "== CMake library build with CUDA kernels (log appended to build.log)"
+cmake_dir=$(mktemp -d)
+if cmake -S . -B "$cmake_dir" -DIGEV_EXT_WITH_CUDA=ON \
+     -DCMAKE_PREFIX_PATH="$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)')" >>"$report/build.log" 2>&1 &&
+   cmake --build "$cmake_dir" -j "$MAX_JOBS" >>"$report/build.log" 2>&1 &&
+   IGEV_EXT_BACKEND=reference python3 -c "
+import torch, igev_ext
+torch.ops.load_library('$cmake_dir/libigev_ext.so')
+l, r = torch.randn(2, 8, 3, 9, device='cuda'), torch.randn(2, 8, 3, 9, device='cuda')
+torch.testing.assert_close(torch.ops.igev_ext.gwc_volume(l, r, 5, 4), igev_ext.reference.gwc_volume(l, r, 5, 4))
+print('CMake CUDA library: loads and matches the reference')" 2>&1 | tee -a "$report/build.log"; then :; else
+  status=1; echo "CMake CUDA build failed (see build.log)"; fi
+
 echo "== tests"
 python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | tail -25
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
