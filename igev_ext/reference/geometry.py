@@ -50,6 +50,8 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
     outputs = []
     for volume, scale, count in zip(volumes, scales, levels):
         channels, bins = volume.shape[1], volume.shape[2]
+        # The official model hands the encoder `.float()` volumes: sample in fp32 (fp64 stays fp64).
+        volume = volume.double() if volume.dtype == torch.float64 else volume.float()
         line = volume.permute(0, 3, 4, 1, 2).reshape(batch * height * width, channels, 1, bins)
         pyramid = []
         for level in range(count):
