@@ -40,4 +40,10 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "feature_corr_lookup_disp_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, "
       "int radius) -> Tensor");
+  // One call per GRU iteration: every volume lookup, then (with corr, or with left and right for the
+  // on-the-fly mode) the correlation lookup as the last output. A composite of the ops above
+  // (igev_ext/_registrations.py) until a device registers a fused kernel for it.
+  m.def(
+      "geometry_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius, Tensor? corr, "
+      "Tensor? left, Tensor? right, int corr_levels) -> Tensor[]");
 }

@@ -3,9 +3,9 @@
 Ops (each a drop-in for its reference in :mod:`igev_ext.reference`):
     gwc_volume: group-wise correlation volume.
     patch_volume, multi_range_volumes: IGEV++'s adaptive patch-matching volumes, fused.
-    geo_volume_lookup, corr_lookup, feature_corr_lookup (and CombinedGeoEncoding, GeoEncoding):
-        the per-iteration geometry lookups of IGEV++ / RT-IGEV (CPU kernels; CUDA runs the
-        reference for now).
+    geometry_lookup (one call per GRU iteration), built of geo_volume_lookup, corr_lookup and
+        feature_corr_lookup; CombinedGeoEncoding (IGEV++), GeoEncoding (RT-IGEV) and
+        StereoGeoEncoding (IGEV-Stereo) use it. CPU kernels; CUDA runs the reference for now.
 
 :func:`backend` says whether the compiled kernels or the pure-torch references run.
 """
@@ -13,10 +13,11 @@ Ops (each a drop-in for its reference in :mod:`igev_ext.reference`):
 from . import reference
 from ._backend import BackendInfo, backend
 from .ops import (CombinedGeoEncoding, GeoEncoding, StereoGeoEncoding, all_pairs_correlation, corr_lookup,
-                  feature_corr_lookup, geo_volume_lookup, gwc_volume, multi_range_volumes, patch_volume)
+                  feature_corr_lookup, geo_volume_lookup, geometry_lookup, gwc_volume, multi_range_volumes,
+                  patch_volume)
 from . import compat
 
 __version__ = "0.1.0"
-__all__ = ["BackendInfo", "CombinedGeoEncoding", "GeoEncoding", "StereoGeoEncoding", "all_pairs_correlation", "backend", "compat",
-           "corr_lookup", "feature_corr_lookup", "geo_volume_lookup", "gwc_volume", "multi_range_volumes",
-           "patch_volume", "reference"]
+__all__ = ["BackendInfo", "CombinedGeoEncoding", "GeoEncoding", "StereoGeoEncoding", "all_pairs_correlation",
+           "backend", "compat", "corr_lookup", "feature_corr_lookup", "geo_volume_lookup", "geometry_lookup",
+           "gwc_volume", "multi_range_volumes", "patch_volume", "reference"]

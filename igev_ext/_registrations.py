@@ -180,3 +180,13 @@ def _feature_corr_lookup_backward(ctx, grad):
 
 torch.library.register_autograd("igev_ext::feature_corr_lookup", _feature_corr_lookup_backward,
                                 setup_context=_feature_corr_lookup_setup_context)
+
+
+@torch.library.impl("igev_ext::geometry_lookup", "CompositeImplicitAutograd")
+def _geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
+    outputs = list(torch.ops.igev_ext.geo_volume_lookup(volumes, disp, scales, levels, radius)) if volumes else []
+    if corr is not None:
+        outputs.append(torch.ops.igev_ext.corr_lookup(corr, disp, corr_levels, radius))
+    elif left is not None and right is not None:
+        outputs.append(torch.ops.igev_ext.feature_corr_lookup(left, right, disp, corr_levels, radius))
+    return outputs

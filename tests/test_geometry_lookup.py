@@ -310,3 +310,44 @@ def test_disp_gradient_when_asked(device, generator):
         native = torch.autograd.grad(lookup(disp, disp_grad=True), disp, grad)[0]
         expected = torch.autograd.grad(references[name](disp), disp, grad)[0]
         torch.testing.assert_close(native, expected, rtol=1e-6, atol=1e-6, msg=name)
+
+
+@pytest.mark.parametrize("source", ["stored", "features", "none"])
+def test_geometry_lookup_is_one_call_per_iteration(source, device, generator):
+    volumes = [torch.randn(1, 8, 48, 3, 7, generator=generator).to(device).requires_grad_() for _ in range(3)]
+    left, right = (torch.randn(1, 16, 3, 7, generator=generator).to(device).requires_grad_() for _ in range(2))
+    disp = torch.rand(1, 1, 3, 7, generator=generator).to(device) * 30
+    def sources(all_pairs):  # each side builds its own graph from the features
+        return {"stored": lambda: dict(corr=all_pairs(left, right)), "features": lambda: dict(left=left, right=right),
+                "none": dict}[source]()
+
+    outputs = igev_ext.geometry_lookup(volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4,
+                                       **sources(igev_ext.all_pairs_correlation))
+    expected = reference.geometry_lookup(volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), 4,
+                                         **sources(reference.all_pairs_correlation))
+    assert len(outputs) == (3 if source == "none" else 4)
+    for out, exp in zip(outputs, expected):
+        torch.testing.assert_close(out, exp, rtol=1e-5, atol=1e-5)
+    inputs = [*volumes, left, right]
+    native = torch.autograd.grad(sum(o.sum() for o in outputs), inputs, allow_unused=True)
+    oracle = torch.autograd.grad(sum(e.sum() for e in expected), inputs, allow_unused=True)
+    for a, b in zip(native, oracle):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="nothing to look up"):
+        igev_ext.geometry_lookup([], disp, (), (), 4)
+
+
+def test_geometry_lookup_compiles(generator):
+    volumes = [torch.randn(1, 8, 24, 3, 7, generator=generator).requires_grad_()]
+    left, right = (torch.randn(1, 16, 3, 7, generator=generator) for _ in range(2))
+    disp = torch.rand(1, 1, 3, 7, generator=generator) * 20
+
+    def loss(v, l, r, d):
+        return sum(o.sum() for o in igev_ext.geometry_lookup([v], d, (1.0,), (2,), 4, left=l, right=r))
+
+    compiled = torch.compile(loss, fullgraph=True)
+    torch.testing.assert_close(compiled(volumes[0], left, right, disp), loss(volumes[0], left, right, disp))
+    torch.library.opcheck(torch.ops.igev_ext.geometry_lookup.default,
+                          (volumes, disp, [1.0], [2], 4, None, left, right, 2))

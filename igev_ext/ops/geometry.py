@@ -2,7 +2,7 @@ from typing import List, Optional, Sequence
 
 import torch
 
-from .. import _backend
+from .. import _backend, reference
 from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
@@ -89,6 +89,46 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
     return impl.feature_corr_lookup(left, right, _disp(disp, disp_grad), levels, radius)
 
 
+def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
+                    levels: Sequence[int], radius: int = 4, corr: Optional[torch.Tensor] = None,
+                    left: Optional[torch.Tensor] = None, right: Optional[torch.Tensor] = None, corr_levels: int = 2,
+                    disp_grad: bool = False) -> List[torch.Tensor]:
+    """Everything one GRU iteration looks up, in one op call: the volumes, then the correlation.
+
+    Returns :func:`geo_volume_lookup` of ``volumes`` followed, when a correlation source is given,
+    by :func:`corr_lookup` of the stored ``corr`` or :func:`feature_corr_lookup` of ``left`` and
+    ``right`` (on the fly), all with the same ``disp`` and ``radius``. The CPU op composes those
+    kernels; devices without them run the reference.
+
+    Args:
+        volumes (sequence of Tensor[B, C_v, D_v, H, W]): Geometry volumes (may be empty).
+        disp (Tensor[B, 1, H, W]): Current disparity.
+        scales, levels: Per volume, as in :func:`geo_volume_lookup`.
+        radius (int): Taps per side (default 4).
+        corr (Tensor[B, H, W, W2], optional): Stored all-pairs correlation.
+        left, right (Tensor[B, C, H, W], optional): Features for the on-the-fly correlation.
+        corr_levels (int): Correlation pyramid levels (default 2).
+        disp_grad (bool): Also differentiate with respect to ``disp`` (off by default).
+
+    Returns:
+        list of Tensor: one per volume, then one for the correlation if a source was given.
+    """
+    if volumes:
+        check_geometry_args(volumes, disp, scales, levels, radius)
+    if corr is not None:
+        check_corr_args(corr, disp, corr_levels, radius)
+    elif left is not None or right is not None:
+        check_feature_corr_args(left, right, disp, corr_levels, radius)
+    elif not volumes:
+        raise ValueError("geometry_lookup: nothing to look up: no volumes and no correlation source")
+    needed = (["geo_volume_lookup"] if volumes else []) + (
+        ["corr_lookup"] if corr is not None else ["feature_corr_lookup"] if left is not None else [])
+    native = all(_backend.implementation(op, disp.device) is torch.ops.igev_ext for op in needed)
+    impl = torch.ops.igev_ext if native else reference
+    return impl.geometry_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
+                                radius, corr, left, right, corr_levels)
+
+
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]``, fp32 batched matmul.
 
@@ -132,9 +172,9 @@ class CombinedGeoEncoding:
         self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
 
     def __call__(self, disp: torch.Tensor):
-        geo_feat0, geo_feat1, geo_feat2 = geo_volume_lookup(self.volumes, disp, (1.0, 0.5, 0.25),
-                                                            (self.num_levels, 1, 1), self.radius)
-        init_corr = _correlation_features(self.corr, self.features, disp, self.num_levels, self.radius)
+        geo_feat0, geo_feat1, geo_feat2, init_corr = _lookup_all(
+            self.volumes, (1.0, 0.5, 0.25), (self.num_levels, 1, 1), disp, self.radius, self.corr, self.features,
+            self.num_levels)
         return geo_feat0, geo_feat1, geo_feat2, init_corr
 
 
@@ -147,10 +187,10 @@ def _correlation_source(left, right, corr_mode: str, owner: str):
     raise ValueError(f"{owner}: corr_mode must be 'stored' or 'features', got {corr_mode!r}")
 
 
-def _correlation_features(corr, features, disp, levels: int, radius: int) -> torch.Tensor:
-    if corr is not None:
-        return corr_lookup(corr, disp, levels, radius)
-    return feature_corr_lookup(*features, disp, levels, radius)
+def _lookup_all(volumes, scales, levels, disp, radius, corr, features, corr_levels) -> List[torch.Tensor]:
+    left, right = features if features is not None else (None, None)
+    return geometry_lookup(volumes, disp, scales, levels, radius, corr=corr, left=left, right=right,
+                           corr_levels=corr_levels)
 
 
 class GeoEncoding:
@@ -189,8 +229,8 @@ class StereoGeoEncoding:
         self.corr, self.features = _correlation_source(left, right, corr_mode, "StereoGeoEncoding")
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
-        geo = geo_volume_lookup((self.volume,), disp, (1.0,), (self.num_levels,), self.radius)[0]
-        corr = _correlation_features(self.corr, self.features, disp, self.num_levels, self.radius)
+        geo, corr = _lookup_all((self.volume,), (1.0,), (self.num_levels,), disp, self.radius, self.corr,
+                                self.features, self.num_levels)
         per_geo, per_corr = geo.shape[1] // self.num_levels, corr.shape[1] // self.num_levels
         return torch.cat([part for level in range(self.num_levels) for part in (
             geo[:, level * per_geo:(level + 1) * per_geo], corr[:, level * per_corr:(level + 1) * per_corr])], dim=1)

@@ -93,6 +93,18 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
     return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)
 
 
+def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
+                    levels: Sequence[int], radius: int = 4, corr=None, left=None, right=None,
+                    corr_levels: int = 2) -> list:
+    """Every volume lookup, then the correlation lookup (of ``corr``, else of ``left``/``right``)."""
+    outputs = geo_volume_lookup(volumes, disp, scales, levels, radius) if len(volumes) else []
+    if corr is not None:
+        outputs.append(corr_lookup(corr, disp, corr_levels, radius))
+    elif left is not None and right is not None:
+        outputs.append(feature_corr_lookup(left, right, disp, corr_levels, radius))
+    return outputs
+
+
 class CombinedGeoEncodingVolume:
     """IGEV++'s ``Combined_Geo_Encoding_Volume`` as the official code does it: the volumes permuted to
     ``[B*H*W, C, 1, D]`` fp32 copies and the pyramids and correlation built once at construction, then
