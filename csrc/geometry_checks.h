@@ -14,7 +14,6 @@ inline at::ScalarType lookup_dtype(const at::Tensor& source) {
 inline void check_disp(const at::Tensor& disp, const char* op) {
   TORCH_CHECK(disp.dim() == 4 && disp.size(1) == 1, op, ": disp must be [B, 1, H, W], got shape ", disp.sizes());
   TORCH_CHECK(at::isFloatingType(disp.scalar_type()), op, ": disp must be floating point, got ", disp.scalar_type());
-  TORCH_CHECK(disp.device().is_cpu(), op, " (CPU kernel): disp must be a CPU tensor, got ", disp.device());
 }
 
 inline void check_geo_volumes(at::TensorList volumes, const at::Tensor& disp, at::ArrayRef<double> scales,

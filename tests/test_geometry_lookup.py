@@ -144,18 +144,18 @@ def test_gradcheck_float64(device, generator):
     assert torch.autograd.gradcheck(lambda c: igev_ext.corr_lookup(c, disp / 4, 2, 2), (corr,))
 
 
-def test_opcheck(generator):
-    volumes = [torch.randn(1, 4, 16, 2, 5, generator=generator).requires_grad_() for _ in range(2)]
-    disp = torch.rand(1, 1, 2, 5, generator=generator) * 10
+def test_opcheck(device, generator):
+    volumes = [torch.randn(1, 4, 16, 2, 5, generator=generator).to(device).requires_grad_() for _ in range(2)]
+    disp = (torch.rand(1, 1, 2, 5, generator=generator) * 10).to(device)
     torch.library.opcheck(torch.ops.igev_ext.geo_volume_lookup.default, (volumes, disp, [1.0, 0.5], [2, 1], 4))
-    corr = torch.randn(1, 2, 5, 8, generator=generator).requires_grad_()
+    corr = torch.randn(1, 2, 5, 8, generator=generator).to(device).requires_grad_()
     torch.library.opcheck(torch.ops.igev_ext.corr_lookup.default, (corr, disp, 2, 4))
 
 
-def test_torch_compile_fullgraph(generator):
-    volume = torch.randn(1, 8, 24, 3, 7, generator=generator).requires_grad_()
-    corr = torch.randn(1, 3, 7, 7, generator=generator).requires_grad_()
-    disp = torch.rand(1, 1, 3, 7, generator=generator) * 20
+def test_torch_compile_fullgraph(device, generator):
+    volume = torch.randn(1, 8, 24, 3, 7, generator=generator).to(device).requires_grad_()
+    corr = torch.randn(1, 3, 7, 7, generator=generator).to(device).requires_grad_()
+    disp = (torch.rand(1, 1, 3, 7, generator=generator) * 20).to(device)
 
     def loss(v, c, d):
         geo = igev_ext.geo_volume_lookup([v], d, (1.0,), (2,), 4)[0]
@@ -168,13 +168,21 @@ def test_torch_compile_fullgraph(generator):
         torch.testing.assert_close(g, e)
 
 
-def test_backward_is_bitwise_repeatable(generator):
-    volume = torch.randn(2, 8, 48, 3, 9, generator=generator, dtype=torch.bfloat16).requires_grad_()
-    disp = torch.rand(2, 1, 3, 9, generator=generator) * 40
-    grad = torch.randn(2, 144, 3, 9, generator=generator)
+def test_backward_is_bitwise_repeatable(device, generator):
+    volume = torch.randn(2, 8, 48, 3, 9, generator=generator, dtype=torch.bfloat16).to(device).requires_grad_()
+    disp = (torch.rand(2, 1, 3, 9, generator=generator) * 40).to(device)
+    grad = torch.randn(2, 144, 3, 9, generator=generator).to(device)
     first = torch.autograd.grad(igev_ext.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0], volume, grad)[0]
     second = torch.autograd.grad(igev_ext.geo_volume_lookup([volume], disp, (1.0,), (2,), 4)[0], volume, grad)[0]
     assert torch.equal(first, second)
+    # The on-the-fly correlation's right-feature gradient gathers many pixels per bin: wide rows,
+    # a disparity field that sends many pixels to the same bins.
+    left, right = (torch.randn(2, 40, 3, 150, generator=generator).to(device).requires_grad_() for _ in range(2))
+    disp = (torch.rand(2, 1, 3, 150, generator=generator) * 150).to(device)
+    grad = torch.randn(2, 18, 3, 150, generator=generator).to(device)
+    runs = [torch.autograd.grad(igev_ext.feature_corr_lookup(left, right, disp, 2, 4), (left, right), grad)
+            for _ in range(2)]
+    assert all(torch.equal(a, b) for a, b in zip(*runs))
 
 
 BAD = [
@@ -229,10 +237,10 @@ def test_feature_mode_equals_stored_mode(kind, widths, device, generator):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
 
 
-def test_feature_mode_gradcheck_opcheck_and_compile(generator):
-    left = torch.randn(2, 5, 2, 6, generator=generator, dtype=torch.float64).requires_grad_()
-    right = torch.randn(2, 5, 2, 9, generator=generator, dtype=torch.float64).requires_grad_()
-    disp = torch.rand(2, 1, 2, 6, generator=generator, dtype=torch.float64) * 5 - 1
+def test_feature_mode_gradcheck_opcheck_and_compile(device, generator):
+    left = torch.randn(2, 5, 2, 6, generator=generator, dtype=torch.float64).to(device).requires_grad_()
+    right = torch.randn(2, 5, 2, 9, generator=generator, dtype=torch.float64).to(device).requires_grad_()
+    disp = (torch.rand(2, 1, 2, 6, generator=generator, dtype=torch.float64) * 5 - 1).to(device)
     assert torch.autograd.gradcheck(lambda l, r: igev_ext.feature_corr_lookup(l, r, disp, 2, 2), (left, right))
     torch.library.opcheck(torch.ops.igev_ext.feature_corr_lookup.default, (left.float(), right.float(),
                                                                            disp.float(), 2, 4))
@@ -339,10 +347,10 @@ def test_geometry_lookup_is_one_call_per_iteration(source, device, generator):
         igev_ext.geometry_lookup([], disp, (), (), 4)
 
 
-def test_geometry_lookup_compiles(generator):
-    volumes = [torch.randn(1, 8, 24, 3, 7, generator=generator).requires_grad_()]
-    left, right = (torch.randn(1, 16, 3, 7, generator=generator) for _ in range(2))
-    disp = torch.rand(1, 1, 3, 7, generator=generator) * 20
+def test_geometry_lookup_compiles(device, generator):
+    volumes = [torch.randn(1, 8, 24, 3, 7, generator=generator).to(device).requires_grad_()]
+    left, right = (torch.randn(1, 16, 3, 7, generator=generator).to(device) for _ in range(2))
+    disp = (torch.rand(1, 1, 3, 7, generator=generator) * 20).to(device)
 
     def loss(v, l, r, d):
         return sum(o.sum() for o in igev_ext.geometry_lookup([v], d, (1.0,), (2,), 4, left=l, right=r))
