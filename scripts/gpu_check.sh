@@ -47,8 +47,8 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
 if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
-  echo "== compute-sanitizer (memcheck, racecheck) on scripts/sanitize_kernels.py"
-  for tool in memcheck racecheck; do
+  echo "== compute-sanitizer (memcheck, racecheck, initcheck) on scripts/sanitize_kernels.py"
+  for tool in memcheck racecheck initcheck; do
     compute-sanitizer --tool "$tool" --error-exitcode 3 python3 scripts/sanitize_kernels.py --device cuda \
       > "$report/sanitizer-$tool.txt" 2>&1 || status=1
     tail -2 "$report/sanitizer-$tool.txt"

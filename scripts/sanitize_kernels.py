@@ -2,7 +2,8 @@
 
     compute-sanitizer --tool memcheck python3 scripts/sanitize_kernels.py --device cuda
 
-Shapes include W < D, W = 1, odd widths, several channel chunks and B > 1; every dtype. Exits
+Shapes include W < D, W = 1, odd widths, several channel chunks and B > 1; every dtype; the lookups
+with disparities in range, negative and far out, and their disparity gradients. Exits
 non-zero if an output differs from the reference, so a run also checks the values it touched.
 """
 
@@ -31,13 +32,30 @@ def main() -> int:
 
             left, right = make(batch, channels, height, width), make(batch, channels, height, width)
             weight = make(groups, groups, 2)
+            volume = make(batch, groups, max_disp, height, width)
+            # Disparities in range, negative and far out (touching no bin).
+            disp = (torch.rand(batch, 1, height, width, generator=generator) * (max_disp + 10) - 5).to(args.device)
+            disp.view(-1)[0] = 1e4
+            disp_grad = disp.double().requires_grad_()
+            corr_levels = 2 if width >= 2 else 1
             outputs = (igev_ext.gwc_volume(left, right, max_disp, groups),
-                       igev_ext.patch_volume(left, right, weight, 2 * max_disp, groups))
-            grads = torch.autograd.grad(outputs, (left, right, weight), [torch.ones_like(o) for o in outputs])
+                       igev_ext.patch_volume(left, right, weight, 2 * max_disp, groups),
+                       igev_ext.geo_volume_lookup([volume], disp, (0.5,), (2,), 3)[0],
+                       igev_ext.corr_lookup(igev_ext.all_pairs_correlation(left, right), disp, corr_levels, 4),
+                       igev_ext.feature_corr_lookup(left, right, disp, corr_levels, 4),
+                       igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
+                       igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True))
+            inputs = (left, right, weight, volume, disp_grad)
+            grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             with torch.no_grad():
-                expected = (reference.gwc_volume(left.double(), right.double(), max_disp, groups),
-                            reference.patch_volume(left.double(), right.double(), weight.double(), 2 * max_disp,
-                                                   groups))
+                l64, r64, v64 = left.double(), right.double(), volume.double()
+                expected = (reference.gwc_volume(l64, r64, max_disp, groups),
+                            reference.patch_volume(l64, r64, weight.double(), 2 * max_disp, groups),
+                            reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
+                            reference.corr_lookup(reference.all_pairs_correlation(l64, r64), disp.double(), corr_levels, 4),
+                            reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4))
+            if width == 1:  # grid_sample normalises by W - 1: the reference has no value to compare with
+                expected = expected[:3]
             tolerance = {torch.float64: 1e-9, torch.float32: 1e-4}.get(dtype, 5e-2)
             for out, exp in zip(outputs, expected):
                 error = (out.double() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)

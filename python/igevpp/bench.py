@@ -130,7 +130,12 @@ class MultiRangeCase:
 
 @dataclasses.dataclass(frozen=True)
 class LookupCase:
-    """IGEV++'s geometry encoding: construction, then ``iterations`` lookups, at one working point."""
+    """IGEV++'s geometry encoding at one working point: construction, then ``iterations`` lookups.
+
+    ``corr_mode`` picks the native correlation source ("stored" or "features"); the reference always
+    stores it, as the official code does. ``per_iteration``: the encoding is built before the timed
+    call, which runs one iteration (forward only).
+    """
 
     name: str
     batch: int
@@ -139,6 +144,9 @@ class LookupCase:
     iterations: int
     dtype: torch.dtype = torch.float32
     channels: int = 96
+    corr_mode: str = "stored"
+    per_iteration: bool = False
+    backward: tuple = (False, True)
     op = "geometry_lookup"
 
     def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
@@ -151,11 +159,17 @@ class LookupCase:
         ramp = torch.linspace(2, 0.6 * self.width, self.width).view(1, 1, 1, self.width)
         disp = (ramp + torch.rand((self.batch, 1, self.height, self.width), generator=generator)).to(device)
 
-        def forward():
+        def build():
             if implementation == "native":
-                encoding = igev_ext.CombinedGeoEncoding(volumes, *features)
-                return tuple(f for _ in range(self.iterations) for f in encoding(disp))
-            encoding = reference.CombinedGeoEncodingVolume(volumes, *features)  # the official structure
+                return igev_ext.CombinedGeoEncoding(volumes, *features, corr_mode=self.corr_mode)
+            return reference.CombinedGeoEncodingVolume(volumes, *features)  # the official structure
+
+        if self.per_iteration:
+            encoding = build()
+            return lambda: tuple(encoding(disp))
+
+        def forward():
+            encoding = build()
             return tuple(f for _ in range(self.iterations) for f in encoding(disp))
 
         if backward:
@@ -167,7 +181,9 @@ class LookupCase:
         return None
 
     def describe(self) -> str:
-        return f"B{self.batch} {self.height}x{self.width}, {self.iterations} iterations"
+        work = "1 iteration of a built encoding" if self.per_iteration else f"build + {self.iterations} iterations"
+        return f"B{self.batch} {self.height}x{self.width}, {work}" + (
+            ", corr from features" if self.corr_mode == "features" else "")
 
 
 def cases(device: str, quick: bool) -> list:
@@ -180,8 +196,12 @@ def cases(device: str, quick: bool) -> list:
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
                 GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
                 MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
-                LookupCase("kitti", 1, 96, 312, 4)]
-    lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("kitti", 1, 96, 312, 32)]
+                LookupCase("kitti", 1, 96, 312, 32),
+                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,))]
+    lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("train", 8, 64, 192, 22, torch.bfloat16),
+               LookupCase("kitti", 1, 96, 312, 32, backward=(False,)),
+               LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
+               LookupCase("middlebury-F", 1, 496, 720, 1, corr_mode="features", backward=(False,))]
     native_lookup = ("geo_volume_lookup", device) in igev_ext.backend().kernels
     return [
         GwcCase("train", 8, 96, 64, 192, 192, 8, torch.float32),
@@ -190,7 +210,7 @@ def cases(device: str, quick: bool) -> list:
         MultiRangeCase("train", 8, 96, 64, 192, torch.float32),
         MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
         MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
-    ] + (lookups if native_lookup else [])  # no CUDA lookup kernels yet: nothing to compare
+    ] + (lookups if native_lookup else [])  # without CUDA lookup kernels there is nothing to compare
 
 
 def _sync(device: str):
