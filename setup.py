@@ -47,7 +47,7 @@ setup(
     name="igev_ext",
     version="0.1.0",
     description="C++/CUDA kernels for the IGEV++ family of stereo networks",
-    packages=["igev_ext", "igev_ext.compat", "igev_ext.ops", "igev_ext.reference", "igevpp"],
+    packages=["igev_ext", "igev_ext.compat", "igev_ext.ops", "igev_ext.reference", "igevpp", "igevpp.models"],
     package_dir={"igev_ext": "igev_ext", "igevpp": "python/igevpp"},
     ext_modules=[extension()],
     cmdclass={"build_ext": BuildExtension},

@@ -1,7 +1,20 @@
 """igevpp: the IGEV++ family of stereo networks and their tools, built on the igev_ext ops.
 
-The console command ``igev`` (:mod:`igevpp.cli`) runs the tools; ``igev bench``
-compares every op's native kernels with its pure-torch reference.
+The networks are :class:`igevpp.models.IGEVPlusPlus` and :class:`igevpp.models.RTIGEV` (also
+importable from here); :func:`load_checkpoint` loads official checkpoints into them. The console
+command ``igev`` (:mod:`igevpp.cli`) runs the tools; ``igev bench`` compares every op's native
+kernels with its pure-torch reference.
 """
 
+from .checkpoint import CheckpointMismatchError, LoadReport, load_checkpoint
+
 __version__ = "0.1.0"
+__all__ = ["CheckpointMismatchError", "IGEVPlusPlus", "LoadReport", "RTIGEV", "load_checkpoint", "models"]
+
+
+def __getattr__(name):  # the networks import igev_ext: only when asked for
+    if name in ("IGEVPlusPlus", "RTIGEV", "models"):
+        import importlib
+        models = importlib.import_module(".models", __name__)
+        return models if name == "models" else getattr(models, name)
+    raise AttributeError(f"module 'igevpp' has no attribute {name!r}")

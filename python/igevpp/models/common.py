@@ -1,0 +1,65 @@
+"""What both networks share: argument handling, autocast, input normalisation."""
+
+import argparse
+import contextlib
+import inspect
+from typing import Union
+
+import torch
+
+PRECISIONS = ("float16", "bfloat16", "float32")
+
+
+def precision(value: Union[str, torch.dtype]) -> torch.dtype:
+    """The autocast dtype of ``precision_dtype``: a name as the official ``getattr(torch, name, float16)``,
+    or a dtype."""
+    if isinstance(value, torch.dtype):
+        dtype = value
+    elif isinstance(value, str):
+        dtype = getattr(torch, value, torch.float16)
+    else:
+        raise TypeError(f"precision_dtype must be a str or torch.dtype, got {type(value).__name__}")
+    if dtype not in (torch.float16, torch.bfloat16, torch.float32):
+        raise ValueError(f"precision_dtype must be one of {PRECISIONS}, got {value!r}")
+    return dtype
+
+
+def autocast(module, device: torch.device):
+    """The official ``autocast(enabled=mixed_precision, dtype=precision_dtype)``, for ``device``'s type.
+
+    The official code uses CUDA autocast; here the input's device type is used, so on CUDA it is the
+    same, and on CPU ``mixed_precision`` takes effect too. float32 means autocast off (autocasting to
+    fp32 changes nothing for fp32 inputs).
+    """
+    dtype = precision(module.precision_dtype)
+    if not module.mixed_precision or dtype == torch.float32:
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=dtype)
+
+
+def normalize(image: torch.Tensor) -> torch.Tensor:
+    """``[0, 255]`` images to ``[-1, 1]``, as the official forward."""
+    return (2 * (image / 255.0) - 1.0).contiguous()
+
+
+def check_images(name: str, image1: torch.Tensor, image2: torch.Tensor, multiple: int = 32) -> None:
+    for label, image in (("image1", image1), ("image2", image2)):
+        if not isinstance(image, torch.Tensor) or image.dim() != 4 or image.shape[1] != 3:
+            shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
+            raise ValueError(f"{name}: {label} must be a [B, 3, H, W] tensor, got {shape}")
+    if image1.shape != image2.shape:
+        raise ValueError(f"{name}: image1 and image2 must have the same shape, got {tuple(image1.shape)} and "
+                         f"{tuple(image2.shape)}")
+    height, width = image1.shape[-2:]
+    if height % multiple or width % multiple:
+        raise ValueError(f"{name}: height and width must be multiples of {multiple} (pad the images, e.g. as the "
+                         f"official InputPadder(divis_by=32)), got {height}x{width}")
+
+
+def kwargs_from_args(cls, args, **overrides) -> dict:
+    """The constructor arguments of ``cls`` found in an ``argparse.Namespace`` (or a dict)."""
+    values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
+    names = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+    kwargs = {name: values[name] for name in names if name in values}
+    kwargs.update(overrides)
+    return kwargs

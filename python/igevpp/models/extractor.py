@@ -1,0 +1,153 @@
+"""Feature and context encoders (the official ``extractor.py``).
+
+:class:`Feature`: the MobileNetV2 backbone (timm names) and a U-Net style decoder giving the left or
+right image features at 1/4, 1/8, 1/16 and 1/32 (48, 64, 192, 160 channels; the networks append the
+48-channel stem to the 1/4 features). :class:`MultiBasicEncoder`: IGEV++'s residual context network,
+hidden state and context at 1/4, 1/8 and 1/16.
+"""
+
+from typing import List, Sequence
+
+import torch
+from torch import nn
+
+from .backbone import MobileNetV2
+from .layers import BasicConv, Conv2x
+
+# MobileNetV2 stages taken by each backbone block (the official ``layers = [1, 2, 3, 5, 6]``).
+BACKBONE_SPLITS = (0, 1, 2, 3, 5, 6)
+BACKBONE_CHANNELS = (16, 24, 32, 96, 160)
+
+
+class Feature(nn.Module):
+    """Multi-scale image features: ``[x4 (48), x8 (64), x16 (192), x32 (160)]``.
+
+    Submodule names follow the official ``Feature``: the timm stem ``conv_stem``, ``bn1``,
+    ``act1``; ``block0..4`` holding MobileNetV2 stages ``[0]``, ``[1]``, ``[2]``, ``[3, 4]``, ``[5]``;
+    the decoder ``deconv32_16``, ``deconv16_8``, ``deconv8_4``, ``conv4`` (instance norm).
+    """
+
+    def __init__(self):
+        super().__init__()
+        backbone = MobileNetV2(num_stages=BACKBONE_SPLITS[-1])
+        self.conv_stem, self.bn1, self.act1 = backbone.conv_stem, backbone.bn1, backbone.act1
+        stages = list(backbone.blocks)
+        for index, (start, stop) in enumerate(zip(BACKBONE_SPLITS[:-1], BACKBONE_SPLITS[1:])):
+            setattr(self, f"block{index}", nn.Sequential(*stages[start:stop]))
+        c2, c4, c8, c16, c32 = BACKBONE_CHANNELS
+        self.deconv32_16 = Conv2x(c32, c16, deconv=True, concat=True)
+        self.deconv16_8 = Conv2x(c16 * 2, c8, deconv=True, concat=True)
+        self.deconv8_4 = Conv2x(c8 * 2, c4, deconv=True, concat=True)
+        self.conv4 = BasicConv(c4 * 2, c4 * 2, kernel_size=3, stride=1, padding=1)
+
+    def forward(self, x: torch.Tensor) -> List[torch.Tensor]:
+        x = self.act1(self.bn1(self.conv_stem(x)))
+        x2 = self.block0(x)
+        x4 = self.block1(x2)
+        x8 = self.block2(x4)
+        x16 = self.block3(x8)
+        x32 = self.block4(x16)
+        x16 = self.deconv32_16(x32, x16)
+        x8 = self.deconv16_8(x16, x8)
+        x4 = self.conv4(self.deconv8_4(x8, x4))
+        return [x4, x8, x16, x32]
+
+
+def _norm(norm_fn: str, channels: int) -> nn.Module:
+    if norm_fn == "group":
+        return nn.GroupNorm(num_groups=channels // 8, num_channels=channels)
+    if norm_fn == "batch":
+        return nn.BatchNorm2d(channels)
+    if norm_fn == "instance":
+        return nn.InstanceNorm2d(channels)
+    if norm_fn == "none":
+        return nn.Sequential()
+    raise ValueError(f"norm_fn must be 'group', 'batch', 'instance' or 'none', got {norm_fn!r}")
+
+
+class ResidualBlock(nn.Module):
+    """Two 3x3 convs with norm and ReLU, plus the input (through a strided 1x1 conv and norm when the
+    shape changes). As in the official block, that norm is both ``norm3`` and ``downsample.1``."""
+
+    def __init__(self, in_planes: int, planes: int, norm_fn: str = "group", stride: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_planes, planes, kernel_size=3, padding=1, stride=stride)
+        self.conv2 = nn.Conv2d(planes, planes, kernel_size=3, padding=1)
+        self.relu = nn.ReLU(inplace=True)
+        self.norm1 = _norm(norm_fn, planes)
+        self.norm2 = _norm(norm_fn, planes)
+        if stride == 1 and in_planes == planes:
+            self.downsample = None
+        else:
+            self.norm3 = _norm(norm_fn, planes)
+            self.downsample = nn.Sequential(nn.Conv2d(in_planes, planes, kernel_size=1, stride=stride), self.norm3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.relu(self.norm1(self.conv1(x)))
+        y = self.relu(self.norm2(self.conv2(y)))
+        if self.downsample is not None:
+            x = self.downsample(x)
+        return self.relu(x + y)
+
+
+class MultiBasicEncoder(nn.Module):
+    """IGEV++'s context network: per output, features at 1/4, 1/8 and 1/16 (for ``downsample=2``).
+
+    ``forward(x, num_layers)`` returns ``num_layers`` lists (1/4 first), each holding one tensor per
+    entry of ``output_dim``; ``output_dim[i]`` gives the channels at 1/16, 1/8, 1/4 (in that order,
+    as the official ``hidden_dims``).
+
+    Args:
+        output_dim (sequence of three-int sequences): Channels per output.
+        norm_fn (str): ``"batch"`` (the networks), ``"group"``, ``"instance"`` or ``"none"``.
+        dropout (float): ``Dropout2d`` probability (0: none; never applied in ``forward``, as officially).
+        downsample (int): Stride exponent of the 1/4 trunk (``n_downsample``).
+    """
+
+    def __init__(self, output_dim: Sequence[Sequence[int]] = ((128, 128, 128),), norm_fn: str = "batch",
+                 dropout: float = 0.0, downsample: int = 3):
+        super().__init__()
+        self.norm_fn, self.downsample = norm_fn, downsample
+        self.norm1 = _norm(norm_fn, 64)
+        self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=1 + (downsample > 2), padding=3)
+        self.relu1 = nn.ReLU(inplace=True)
+        self.in_planes = 64
+        self.layer1 = self._make_layer(64, stride=1)
+        self.layer2 = self._make_layer(96, stride=1 + (downsample > 1))
+        self.layer3 = self._make_layer(128, stride=1 + (downsample > 0))
+        self.layer4 = self._make_layer(128, stride=2)
+        self.layer5 = self._make_layer(128, stride=2)
+        self.outputs04 = nn.ModuleList(
+            nn.Sequential(ResidualBlock(128, 128, norm_fn, stride=1), nn.Conv2d(128, dims[2], 3, padding=1))
+            for dims in output_dim)
+        self.outputs08 = nn.ModuleList(
+            nn.Sequential(ResidualBlock(128, 128, norm_fn, stride=1), nn.Conv2d(128, dims[1], 3, padding=1))
+            for dims in output_dim)
+        self.outputs16 = nn.ModuleList(nn.Conv2d(128, dims[0], 3, padding=1) for dims in output_dim)
+        self.dropout = nn.Dropout2d(p=dropout) if dropout > 0 else None
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, (nn.BatchNorm2d, nn.InstanceNorm2d, nn.GroupNorm)):
+                if m.weight is not None:
+                    nn.init.constant_(m.weight, 1)
+                if m.bias is not None:
+                    nn.init.constant_(m.bias, 0)
+
+    def _make_layer(self, dim: int, stride: int = 1) -> nn.Sequential:
+        layers = nn.Sequential(ResidualBlock(self.in_planes, dim, self.norm_fn, stride=stride),
+                               ResidualBlock(dim, dim, self.norm_fn, stride=1))
+        self.in_planes = dim
+        return layers
+
+    def forward(self, x: torch.Tensor, num_layers: int = 3):
+        x = self.relu1(self.norm1(self.conv1(x)))
+        x = self.layer3(self.layer2(self.layer1(x)))
+        outputs = [[f(x) for f in self.outputs04]]
+        if num_layers >= 2:
+            y = self.layer4(x)
+            outputs.append([f(y) for f in self.outputs08])
+        if num_layers >= 3:
+            z = self.layer5(y)
+            outputs.append([f(z) for f in self.outputs16])
+        return tuple(outputs)

@@ -1,0 +1,174 @@
+"""The recurrent update blocks (the official ``update.py`` of IGEV++ and RT-IGEV).
+
+Each GRU iteration encodes the looked-up geometry features and the current disparity, updates the
+hidden state(s) with convolutional GRUs and predicts a disparity increment and the features of the
+convex-upsampling mask.
+
+IGEV++ (:class:`MultiUpdateBlock`, officially ``BasicMultiUpdateBlock``): three GRUs at 1/16, 1/8
+and 1/4 exchanging state by pooling and interpolation; the three geometry features (small, medium,
+large range) are each encoded to 96 channels and blended by the per-pixel ``selective_weights``.
+RT-IGEV (:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one GRU at 1/4.
+"""
+
+from typing import List, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class DispHead(nn.Module):
+    """Two 3x3 convs with a ReLU between: hidden state -> disparity increment."""
+
+    def __init__(self, input_dim: int = 128, hidden_dim: int = 256, output_dim: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(input_dim, hidden_dim, 3, padding=1)
+        self.conv2 = nn.Conv2d(hidden_dim, output_dim, 3, padding=1)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv2(self.relu(self.conv1(x)))
+
+
+class ConvGRU(nn.Module):
+    """Convolutional GRU with context biases: ``forward(h, (cz, cr, cq), *inputs)``.
+
+    ``z = sigmoid(convz([h, x]) + cz)``, ``r = sigmoid(convr([h, x]) + cr)``,
+    ``q = tanh(convq([r*h, x]) + cq)``, ``h' = (1 - z) * h + z * q`` with ``x`` the inputs concatenated.
+    """
+
+    def __init__(self, hidden_dim: int, input_dim: int, kernel_size: int = 3):
+        super().__init__()
+        self.convz = nn.Conv2d(hidden_dim + input_dim, hidden_dim, kernel_size, padding=kernel_size // 2)
+        self.convr = nn.Conv2d(hidden_dim + input_dim, hidden_dim, kernel_size, padding=kernel_size // 2)
+        self.convq = nn.Conv2d(hidden_dim + input_dim, hidden_dim, kernel_size, padding=kernel_size // 2)
+
+    def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor) -> torch.Tensor:
+        cz, cr, cq = context
+        x = torch.cat(inputs, dim=1)
+        hx = torch.cat([h, x], dim=1)
+        z = torch.sigmoid(self.convz(hx) + cz)
+        r = torch.sigmoid(self.convr(hx) + cr)
+        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
+        return (1 - z) * h + z * q
+
+
+class GeoEncoder(nn.Module):
+    """1x1 conv to 128, ReLU, 3x3 conv to 96: one range's looked-up geometry features."""
+
+    def __init__(self, geo_planes: int):
+        super().__init__()
+        self.convg1 = nn.Conv2d(geo_planes, 128, 1, padding=0)
+        self.convg2 = nn.Conv2d(128, 96, 3, padding=1)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, geo: torch.Tensor) -> torch.Tensor:
+        return self.convg2(self.relu(self.convg1(geo)))
+
+
+class MotionEncoder(nn.Module):
+    """Geometry features and disparity -> ``out_dim`` channels, the last one the disparity itself.
+
+    IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out) and
+    RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out).
+    """
+
+    def __init__(self, geo_planes: int, corr_dims: Sequence[int], disp_dim: int, out_dim: int):
+        super().__init__()
+        self.convc1 = nn.Conv2d(geo_planes, corr_dims[0], 1, padding=0)
+        self.convc2 = nn.Conv2d(corr_dims[0], corr_dims[1], 3, padding=1)
+        self.convd1 = nn.Conv2d(1, disp_dim, 7, padding=3)
+        self.convd2 = nn.Conv2d(disp_dim, disp_dim, 3, padding=1)
+        self.conv = nn.Conv2d(corr_dims[1] + disp_dim, out_dim - 1, 3, padding=1)
+
+    def forward(self, disp: torch.Tensor, geo: torch.Tensor) -> torch.Tensor:
+        cor = F.relu(self.convc2(F.relu(self.convc1(geo))))
+        disp_ = F.relu(self.convd2(F.relu(self.convd1(disp))))
+        out = F.relu(self.conv(torch.cat([cor, disp_], dim=1)))
+        return torch.cat([out, disp], dim=1)
+
+
+def pool2x(x: torch.Tensor) -> torch.Tensor:
+    return F.avg_pool2d(x, 3, stride=2, padding=1)
+
+
+def interp(x: torch.Tensor, dest: torch.Tensor) -> torch.Tensor:
+    """Bilinear (``align_corners=True``) resize of ``x`` to ``dest``'s size, in fp32 outside autocast,
+    returned in ``x``'s dtype."""
+    with torch.autocast(x.device.type, enabled=False):
+        out = F.interpolate(x.float(), dest.shape[2:], mode="bilinear", align_corners=True)
+    return out.to(x.dtype)
+
+
+class MultiUpdateBlock(nn.Module):
+    """IGEV++'s update block (``BasicMultiUpdateBlock``).
+
+    Args:
+        hidden_dims (three int): Hidden channels at 1/16, 1/8, 1/4.
+        n_gru_layers (int): 1, 2 or 3 GRUs in use (all three are built, as officially).
+        corr_radius (int): Lookup radius ``r`` (9 taps for 4).
+        volume_channels (int): Channels of the geometry volumes (8).
+    """
+
+    def __init__(self, hidden_dims: Sequence[int], n_gru_layers: int = 3, corr_radius: int = 4,
+                 volume_channels: int = 8):
+        super().__init__()
+        self.n_gru_layers = n_gru_layers
+        taps = 2 * corr_radius + 1
+        self.geo_encoder0 = GeoEncoder(geo_planes=2 * taps * volume_channels)
+        self.geo_encoder1 = GeoEncoder(geo_planes=taps * volume_channels)
+        self.geo_encoder2 = GeoEncoder(geo_planes=taps * volume_channels)
+        self.encoder = MotionEncoder(taps * 2 + 96, (128, 96), 32, 128)
+        encoder_output_dim = 128
+        self.gru04 = ConvGRU(hidden_dims[2], encoder_output_dim + hidden_dims[1] * (n_gru_layers > 1))
+        self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
+        self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
+        self.disp_head = DispHead(hidden_dims[2], hidden_dim=256, output_dim=1)
+        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], 64, 3, padding=1), nn.ReLU(inplace=True))
+
+    def forward(self, net: List[torch.Tensor], inp, geo_feat0, geo_feat1, geo_feat2, init_corr, selective_weights,
+                disp, iter04: bool = True, iter08: bool = True, iter16: bool = True, update: bool = True):
+        """Updates ``net`` (the hidden states, 1/4 first) in place; returns ``net, mask_feat_4, delta_disp``
+        (only ``net`` when ``update`` is off)."""
+        if iter16:
+            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]))
+        if iter08:
+            if self.n_gru_layers > 2:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]))
+            else:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]))
+        if iter04:
+            geo_feat = (selective_weights[:, 0:1] * self.geo_encoder0(geo_feat0)
+                        + selective_weights[:, 1:2] * self.geo_encoder1(geo_feat1)
+                        + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
+            disp_features = self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
+            if self.n_gru_layers > 1:
+                net[0] = self.gru04(net[0], inp[0], disp_features, interp(net[1], net[0]))
+            else:
+                net[0] = self.gru04(net[0], inp[0], disp_features)
+        if not update:
+            return net
+        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+
+
+class UpdateBlock(nn.Module):
+    """RT-IGEV's update block (``BasicUpdateBlock``): ``forward(net, context, geo, disp)`` ->
+    ``net, mask_feat_4, delta_disp``.
+
+    Args:
+        hidden_dim (int): Hidden channels (96).
+        corr_levels, corr_radius (int): Shape of the looked-up geometry features
+            (``corr_levels * (2r+1) * 8`` channels).
+        volume_channels (int): Channels of the geometry volume (8).
+    """
+
+    def __init__(self, hidden_dim: int = 96, corr_levels: int = 2, corr_radius: int = 4, volume_channels: int = 8):
+        super().__init__()
+        self.encoder = MotionEncoder(corr_levels * (2 * corr_radius + 1) * volume_channels, (64, 64), 64, 96)
+        self.gru = ConvGRU(hidden_dim, 96)
+        self.disp_head = DispHead(hidden_dim, hidden_dim=128, output_dim=1)
+        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dim, 32, 3, padding=1), nn.ReLU(inplace=True))
+
+    def forward(self, net: torch.Tensor, context: Sequence[torch.Tensor], geo: torch.Tensor, disp: torch.Tensor):
+        net = self.gru(net, context, self.encoder(disp, geo))
+        return net, self.mask_feat_4(net), self.disp_head(net)

@@ -1,0 +1,267 @@
+"""The networks: official state-dict names, official outputs, backends, checkpoints, output structure.
+
+``tests/data/official_state_dict_keys.json`` lists the official models' state-dict entries (name,
+shape, dtype when not fp32) and ``tests/data/official_outputs.pt`` holds the official models' outputs
+on two small images with every state-dict tensor set by :func:`deterministic_state`; both were made
+from gangweix/IGEV-plusplus (see the fixture's ``about``). The official code is not needed here.
+"""
+
+import argparse
+import json
+import math
+import os
+import zlib
+from collections import OrderedDict
+
+import pytest
+import torch
+from torch import nn
+
+import igevpp
+from igevpp import CheckpointMismatchError, load_checkpoint
+from igevpp.models import IGEVPlusPlus, MobileNetV2, RTIGEV
+
+DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
+MODELS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
+
+
+def deterministic_state(state):
+    """Every floating tensor of ``state`` from a hash of its name and index (no RNG: the same values in
+    any torch version); BatchNorm statistics kept plausible (positive variances)."""
+    out = OrderedDict()
+    for name, tensor in state.items():
+        if not tensor.is_floating_point():
+            out[name] = tensor.clone()
+            continue
+        seed = zlib.crc32(name.encode()) % 100003
+        x = torch.sin(torch.arange(tensor.numel(), dtype=torch.float64) * 12.9898 + seed * 78.233) * 43758.5453
+        u = (2.0 * (x - torch.floor(x)) - 1.0).reshape(tensor.shape)
+        if name.endswith("running_var"):
+            value = 1.0 + 0.5 * u
+        elif name.endswith("running_mean"):
+            value = 0.1 * u
+        elif tensor.dim() == 1 and name.endswith("weight"):
+            value = 1.0 + 0.1 * u
+        elif tensor.dim() == 1:
+            value = 0.05 * u
+        else:
+            value = u * math.sqrt(3.0 / (tensor.numel() // tensor.shape[0]))
+        out[name] = value.to(tensor.dtype)
+    return out
+
+
+def flatten(outputs):
+    if isinstance(outputs, torch.Tensor):
+        return [outputs]
+    return [t for item in outputs for t in flatten(item)]
+
+
+def max_rel(actual, expected):
+    return ((actual.double() - expected.double()).abs().max() / expected.double().abs().max().clamp_min(1e-12)).item()
+
+
+@pytest.fixture(scope="module")
+def official():
+    return torch.load(os.path.join(DATA, "official_outputs.pt"), weights_only=True)
+
+
+@pytest.fixture(scope="module", params=sorted(MODELS))
+def named_model(request):
+    """One model per network (the backend is switched per test through ``model.backend``)."""
+    torch.manual_seed(0)
+    return request.param, MODELS[request.param]()
+
+
+def images(batch=1, height=32, width=64, seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    left = torch.rand(batch, 3, height, width + 8, generator=generator) * 255
+    return left[..., 8:].contiguous(), left[..., :-8].contiguous()
+
+
+def test_state_dict_names_and_shapes_are_the_official(named_model):
+    name, model = named_model
+    with open(os.path.join(DATA, "official_state_dict_keys.json")) as f:
+        expected = json.load(f)[name]
+    ours = [[key, list(t.shape)] + ([str(t.dtype).replace("torch.", "")] if t.dtype != torch.float32 else [])
+            for key, t in model.state_dict().items()]
+    assert ours == expected  # same names, shapes, dtypes, in the official order
+
+
+@pytest.mark.parametrize("backend", ["native", "reference"])
+def test_outputs_equal_the_official(named_model, official, backend):
+    name, model = named_model
+    model.backend = backend
+    state = deterministic_state(model.state_dict())
+    image1, image2 = (im.float() for im in official["images"])
+    iters = official["iters"]
+    assert load_checkpoint(model, state).ok  # strict
+    model.eval()
+    with torch.no_grad():
+        outputs = flatten(model(image1, image2, iters=iters))
+        final = model(image1, image2, iters=iters, test_mode=True)
+    expected = official[name]["eval"]
+    assert [o.shape for o in outputs] == [e.shape for e in expected]
+    for got, want in zip(outputs, expected):
+        assert max_rel(got, want) < 1e-5
+    assert torch.allclose(final, outputs[-1], rtol=0, atol=1e-6 * outputs[-1].abs().max().item())
+
+    model.train()
+    with torch.no_grad():
+        outputs = flatten(model(image1, image2, iters=iters))
+    for got, want in zip(outputs, official[name]["train"]):
+        assert max_rel(got, want) < 1e-5
+    model.load_state_dict(state)  # train mode moved the BatchNorm statistics
+
+
+def _run_backends(model, image1, image2, dtype, backward):
+    """Outputs (and parameter gradients) of ``model`` in train mode with each backend, same start state."""
+    model.to(dtype).train()
+    start = deterministic_state(model.state_dict())
+    results = {}
+    for backend in ("native", "reference"):
+        model.load_state_dict(start)
+        model.backend = backend
+        model.zero_grad()
+        with torch.set_grad_enabled(backward):
+            outputs = flatten(model(image1.to(dtype), image2.to(dtype), iters=2))
+        if backward:
+            sum((i + 1) * o.abs().mean() for i, o in enumerate(outputs)).backward()
+        results[backend] = outputs, {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    model.float().zero_grad()
+    model.backend = "native"
+    return results["native"], results["reference"]
+
+
+def _max_grad_diff(grads, expected):
+    assert grads.keys() == expected.keys() and len(expected) > 100
+    scale = max(g.abs().max().item() for g in expected.values())
+    return max((grads[k] - g).abs().max().item() for k, g in expected.items()) / scale
+
+
+def test_backends_agree_in_fp64_with_gradients(named_model):
+    """fp64, train mode: the ops and their references agree to rounding, in the outputs and in every
+    parameter gradient. (In fp32 the gradients of these small random networks are ill-conditioned:
+    torch's own conv backward with 1 or 2 threads differs by ~4e-3 of the largest gradient.)"""
+    _, model = named_model
+    (outputs, grads), (expected, expected_grads) = _run_backends(model, *images(seed=1), torch.float64, True)
+    assert all(max_rel(a, b) < 1e-10 for a, b in zip(outputs, expected))
+    assert _max_grad_diff(grads, expected_grads) < 1e-10
+
+
+def test_output_structure(named_model):
+    name, model = named_model
+    model.eval()
+    image1, image2 = images(batch=2, height=64, width=64, seed=2)
+    with torch.no_grad():
+        final = model(image1, image2, iters=3, test_mode=True)
+        init, preds = model(image1, image2, iters=3)
+    assert final.shape == (2, 1, 64, 64) and final.dtype == torch.float32 and torch.isfinite(final).all()
+    assert isinstance(preds, list) and len(preds) == 3 and all(p.shape == (2, 1, 64, 64) for p in preds)
+    if name == "igev++":
+        assert isinstance(init, list) and len(init) == 3 and all(d.shape == (2, 1, 64, 64) for d in init)
+    else:
+        assert isinstance(init, torch.Tensor) and init.shape == (2, 1, 64, 64)
+    assert torch.equal(final, preds[-1])
+
+
+def test_igevpp_corr_from_features_equals_stored():
+    model = IGEVPlusPlus().eval()
+    image1, image2 = images(seed=3)
+    with torch.no_grad():
+        stored = model(image1, image2, iters=2, test_mode=True)
+        model.corr_mode = "features"
+        on_the_fly = model(image1, image2, iters=2, test_mode=True)
+    assert max_rel(on_the_fly, stored) < 1e-5
+
+
+def test_igevpp_unfused_ranges_agree_across_backends():
+    """Ranges the fused op does not cover (m != 2 s) build the full volume and run the patch convs."""
+    model = IGEVPlusPlus(s_disp_range=24, max_disp=384, m_disp_range=64, l_disp_range=96).eval()
+    image1, image2 = images(seed=4)
+    with torch.no_grad():
+        outputs = {}
+        for backend in ("native", "reference"):
+            model.backend = backend
+            outputs[backend] = flatten(model(image1, image2, iters=1))
+    for a, b in zip(outputs["native"], outputs["reference"]):
+        assert max_rel(a, b) < 1e-5
+
+
+def test_mixed_precision_runs_and_returns_fp32():
+    model = RTIGEV(mixed_precision=True, precision_dtype="bfloat16").eval()  # half-precision CPU convs are slow
+    image1, image2 = images(seed=5)
+    with torch.no_grad():
+        low = model(image1, image2, iters=1, test_mode=True)
+        model.mixed_precision = False
+        full = model(image1, image2, iters=1, test_mode=True)
+    assert low.dtype == torch.float32 and torch.isfinite(low).all()
+    assert (low - full).abs().max() <= 0.1 * full.abs().max() + 1e-3
+
+
+def test_constructor_arguments():
+    namespace = argparse.Namespace(hidden_dims=[128] * 3, n_gru_layers=2, corr_radius=4, corr_levels=2, n_downsample=2,
+                                   max_disp=768, mixed_precision=True, precision_dtype="float16", lr=2e-4,
+                                   batch_size=8, restore_ckpt=None)
+    model = IGEVPlusPlus.from_args(namespace, backend="reference")
+    assert model.n_gru_layers == 2 and model.mixed_precision and model.backend == "reference"
+    assert len(model.context_zqr_convs) == 2
+    assert RTIGEV(hidden_dim=[96]).hidden_dim == 96
+    with pytest.raises(ValueError, match="backend"):
+        RTIGEV(backend="cuda")
+    with pytest.raises(ValueError, match="corr_levels"):
+        IGEVPlusPlus(corr_levels=3)
+    with pytest.raises(ValueError, match="precision_dtype"):
+        RTIGEV(precision_dtype=torch.int8)
+    with pytest.raises(ValueError, match="multiples of 32"):
+        RTIGEV()(torch.zeros(1, 3, 40, 64), torch.zeros(1, 3, 40, 64))
+
+
+def test_mobilenetv2_is_timm_shaped():
+    net = MobileNetV2().eval()
+    # timm's mobilenetv2_100 with features_only has 1811712 parameters; its state dict loads with strict=True
+    assert sum(p.numel() for p in net.parameters()) == 1811712
+    assert "blocks.6.0.conv_pwl.weight" in net.state_dict() and "blocks.0.0.conv_dw.weight" in net.state_dict()
+    with torch.no_grad():
+        features = net(torch.zeros(1, 3, 64, 64))
+    assert [f.shape[1] for f in features] == [16, 24, 32, 64, 96, 160, 320]
+    assert [f.shape[-1] for f in features] == [32, 16, 8, 4, 4, 2, 2]
+
+
+def test_load_checkpoint_strips_dataparallel_prefix(tmp_path):
+    source = RTIGEV()
+    state = deterministic_state(source.state_dict())
+    path = tmp_path / "rt.pth"
+    torch.save(OrderedDict(("module." + k, v) for k, v in state.items()), path)  # as nn.DataParallel saves
+    target = RTIGEV()
+    report = load_checkpoint(target, path)
+    assert report.ok and report.stripped_prefix == "module." and report.loaded == len(state)
+    assert all(torch.equal(target.state_dict()[k], v) for k, v in state.items())
+
+    wrapped = nn.DataParallel(RTIGEV())  # a wrapped model, a nested checkpoint
+    assert load_checkpoint(wrapped, {"state_dict": state}).stripped_prefix == ""
+    assert torch.equal(wrapped.module.state_dict()["classifier.weight"], state["classifier.weight"])
+    assert igevpp.load_checkpoint is load_checkpoint
+
+
+def test_load_checkpoint_reports_mismatches():
+    model = RTIGEV()
+    state = OrderedDict(model.state_dict())
+    del state["classifier.weight"]
+    state["extra.weight"] = torch.zeros(3)
+    state["desc.weight"] = torch.zeros(96, 96, 3, 3)
+    before = model.state_dict()["desc.bias"].clone()
+    with pytest.raises(CheckpointMismatchError) as error:
+        load_checkpoint(model, state)
+    message = str(error.value)
+    assert "classifier.weight" in message and "extra.weight" in message
+    assert "desc.weight: (96, 96, 3, 3) vs (96, 96, 1, 1)" in message
+    assert error.value.report.missing == ["classifier.weight"]
+    assert torch.equal(model.state_dict()["desc.bias"], before)  # nothing loaded on a strict failure
+
+    state["desc.bias"] = torch.ones(96)
+    report = load_checkpoint(model, state, strict=False)
+    assert not report.ok and report.unexpected == ["extra.weight"]
+    assert [m[0] for m in report.mismatched] == ["desc.weight"]
+    assert torch.equal(model.state_dict()["desc.bias"], torch.ones(96))
+    with pytest.raises(CheckpointMismatchError):
+        load_checkpoint(IGEVPlusPlus(), model.state_dict())  # RT-IGEV weights into IGEV++
