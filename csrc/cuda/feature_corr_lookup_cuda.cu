@@ -110,8 +110,9 @@ __global__ void feature_corr_lookup_backward_left_cuda_kernel(const acc_t* __res
                                                               int64_t levels, int64_t radius,
                                                               scalar_t* __restrict__ grad_left) {
   const int64_t HW = n.H * n.W, T = 2 * radius + 1;
-  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * n.C * HW) {  // index decodes to (b, c, h, w)
-    const int64_t p = index % HW, c = (index / HW) % n.C, b = index / (HW * n.C);
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;  // blockIdx.y decodes to c, blockIdx.z to b
+  if (p >= HW) return;
+  IGEV_EXT_GRID_Z_LOOP(b, n.B) IGEV_EXT_GRID_Y_LOOP(c, n.C) {
     const scalar_t* right_channel = right + b * sr.b + c * sr.c + (p / n.W) * sr.h;
     acc_t sum = acc_t(0);
     for (int64_t l = 0; l < levels; ++l) {
@@ -125,7 +126,7 @@ __global__ void feature_corr_lookup_backward_left_cuda_kernel(const acc_t* __res
                pooled_right<scalar_t, acc_t>(right_channel, sr.w, l, j);
       }
     }
-    grad_left[index] = static_cast<scalar_t>(sum);
+    grad_left[(b * n.C + c) * HW + p] = static_cast<scalar_t>(sum);
   }
 }
 
@@ -330,7 +331,7 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
                                   [&] {
     using acc_t = at::opmath_type<scalar_t>;
     feature_corr_lookup_backward_left_cuda_kernel<scalar_t, acc_t>
-        <<<element_blocks(grad_left.numel()), kElementThreads, 0, stream>>>(
+        <<<pixel_grid(n.H * n.W, n.C, n.B), kElementThreads, 0, stream>>>(
             g.const_data_ptr<acc_t>(), right.const_data_ptr<scalar_t>(), feature_strides(right), n,
             x.const_data_ptr<acc_t>(), levels, radius, grad_left.mutable_data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();

@@ -5,10 +5,11 @@
 // its own disparity line V[b, c, :, h, w] at disp * scale / 2^l + t.
 // corr_lookup: the stored all-pairs correlation [B, H, W, W2], line corr[b, h, w, :]
 // sampled at w / 2^l - disp / 2^l + t.
-// Forward: a thread per (pixel, channel) with w fastest, so tap writes coalesce and
-// neighbouring pixels read neighbouring addresses of nearby bins. Backward: a thread
-// per element of the source's gradient gathers the taps that touched it (each pixel
-// owns its line: deterministic, no atomics, zeros written too, no memset).
+// Forward: a thread per output element (pixel, channel, tap) with w fastest, so writes
+// coalesce and neighbouring pixels read neighbouring addresses of nearby bins; the many
+// independent threads hide the latency of the bin reads. Backward: a thread per element
+// of the source's gradient gathers the taps that touched it (each pixel owns its line:
+// deterministic, no atomics, zeros written too, no memset).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
@@ -42,56 +43,61 @@ inline VolumeStrides volume_strides(const at::Tensor& v) {
 inline VolumeShape volume_shape(const at::Tensor& v) { return {v.size(0), v.size(1), v.size(2), v.size(3), v.size(4)}; }
 
 // out[b, (l*C + c)*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of V[b, c, :, h, w].
+// A thread per output element: blockIdx.y decodes to the output channel (l, c, k), blockIdx.z to b.
 template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict__ volume, VolumeStrides s,
                                                       VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
                                                       int64_t levels, int64_t radius, acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
-  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * n.C * HW) {  // index decodes to (b, c, h, w), w fastest
-    const int64_t p = index % HW, c = (index / HW) % n.C, b = index / (HW * n.C);
-    const scalar_t* line = volume + b * s.b + c * s.c + (p / n.W) * s.h + (p % n.W) * s.w;
-    const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1, channels = levels * n.C * T;
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  const int64_t pixel_offset = (p / n.W) * s.h + (p % n.W) * s.w;
+  IGEV_EXT_GRID_Z_LOOP(b, n.B) {
     const acc_t x = disp[b * HW + p] * scale;
-    for (int64_t l = 0; l < levels; ++l) {
-      acc_t* y = out + (b * levels * n.C + l * n.C + c) * T * HW + p;
-      const auto window = tap_window(x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
-      if (!window.valid) {
-        for (int64_t k = 0; k < T; ++k) y[k * HW] = acc_t(0);
-        continue;
+    IGEV_EXT_GRID_Y_LOOP(channel, channels) {
+      const int ch = static_cast<int>(channel), taps = static_cast<int>(T), C = static_cast<int>(n.C);
+      const int l = ch / (C * taps), c = (ch / taps) % C, k = ch % taps;  // 32-bit: a cheap, block-uniform decode
+      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+      const auto window = tap_window(x / size - static_cast<acc_t>(radius));
+      acc_t value = acc_t(0);
+      if (window.valid) {
+        const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
+        const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
+        const int64_t bins = n.D >> l, j = window.first + k;
+        value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +
+                window.a * pooled_bin<acc_t>(read, bins, l, j + 1);
       }
-      const int64_t bins = n.D >> l;
-      acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
-      for (int64_t k = 0; k < T; ++k) {
-        const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
-        y[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
-        low = high;
-      }
+      out[(b * channels + channel) * HW + p] = value;
     }
   }
 }
 
 // grad_volume[b, c, d, h, w] (contiguous) = sum_l (1 / 2^l) d(taps of level l) / d(bin d >> l).
+// A thread per element: blockIdx.y decodes to d, blockIdx.z to (b, c).
 template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
                                                        const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
                                                        int64_t radius, scalar_t* __restrict__ grad_volume) {
   const int64_t HW = n.H * n.W, T = 2 * radius + 1;
-  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * n.C * n.D * HW) {  // index decodes to (b, c, d, h, w)
-    const int64_t p = index % HW, d = (index / HW) % n.D, c = (index / (HW * n.D)) % n.C;
-    const int64_t b = index / (HW * n.D * n.C);
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
+    const int64_t b = bc / n.C, c = bc % n.C;
     const acc_t x = disp[b * HW + p] * scale;
-    acc_t sum = acc_t(0);
-    for (int64_t l = 0; l < levels; ++l) {
-      const int64_t j = d >> l;
-      if (j >= (n.D >> l)) continue;  // the odd last sample that pooling drops
-      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-      const auto window = tap_window(x / size - static_cast<acc_t>(radius));
-      const int64_t k = j - window.first;
-      if (!window.valid || k < 0 || k > T) continue;
-      const acc_t* g = grad + (b * levels * n.C + l * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-      sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+    IGEV_EXT_GRID_Y_LOOP(d, n.D) {
+      acc_t sum = acc_t(0);
+      for (int64_t l = 0; l < levels; ++l) {
+        const int64_t j = d >> l;
+        if (j >= (n.D >> l)) continue;  // the odd last sample that pooling drops
+        const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+        const auto window = tap_window(x / size - static_cast<acc_t>(radius));
+        const int64_t k = j - window.first;
+        if (!window.valid || k < 0 || k > T) continue;
+        const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
+        sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+      }
+      grad_volume[(bc * n.D + d) * HW + p] = static_cast<scalar_t>(sum);
     }
-    grad_volume[index] = static_cast<scalar_t>(sum);
   }
 }
 
@@ -136,45 +142,46 @@ struct CorrStrides {
 };
 
 // out[b, l*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of corr[b, h, w, :],
-// first + a the position (w - disp) / 2^l - r of tap -r.
+// first + a the position (w - disp) / 2^l - r of tap -r. A thread per output element: blockIdx.y decodes
+// to the output channel (l, k), blockIdx.z to b.
 template <typename scalar_t, typename acc_t>
 __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
                                                 const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
                                                 acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
-  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {  // index decodes to (b, h, w)
-    const int64_t p = index % HW, b = index / HW, w = p % n.W;
-    const scalar_t* line = corr + b * s.b + (p / n.W) * s.h + w * s.w;
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1, channels = levels * T;
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  const int64_t w = p % n.W, pixel_offset = (p / n.W) * s.h + w * s.w;
+  IGEV_EXT_GRID_Z_LOOP(b, n.B) {
+    const acc_t position = static_cast<acc_t>(w) - disp[b * HW + p];
+    const scalar_t* line = corr + b * s.b + pixel_offset;
     const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s.v]); };
-    for (int64_t l = 0; l < levels; ++l) {
-      acc_t* y = out + (b * levels + l) * T * HW + p;
-      const auto window =
-          tap_window((static_cast<acc_t>(w) - disp[index]) / static_cast<acc_t>(int64_t(1) << l) -
-                     static_cast<acc_t>(radius));
-      if (!window.valid) {
-        for (int64_t k = 0; k < T; ++k) y[k * HW] = acc_t(0);
-        continue;
+    IGEV_EXT_GRID_Y_LOOP(channel, channels) {
+      const int l = static_cast<int>(channel) / static_cast<int>(T), k = static_cast<int>(channel) % static_cast<int>(T);
+      const auto window = tap_window(position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
+      acc_t value = acc_t(0);
+      if (window.valid) {
+        const int64_t bins = n.W2 >> l, j = window.first + k;
+        value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +
+                window.a * pooled_bin<acc_t>(read, bins, l, j + 1);
       }
-      const int64_t bins = n.W2 >> l;
-      acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
-      for (int64_t k = 0; k < T; ++k) {
-        const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
-        y[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
-        low = high;
-      }
+      out[(b * channels + channel) * HW + p] = value;
     }
   }
 }
 
-// grad_corr[b, h, w, v] (contiguous, v fastest: coalesced writes; a warp's threads share a pixel's taps).
+constexpr int kCorrGradThreads = 128;
+
+// grad_corr[b, h, w, v] (contiguous): blockIdx.x decodes to the pixel (b, h, w), threads run along v
+// (coalesced writes), and share the pixel's windows and tap gradients.
 template <typename scalar_t, typename acc_t>
-__global__ void corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n,
-                                                 const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
-                                                 scalar_t* __restrict__ grad_corr) {
+__global__ void __launch_bounds__(kCorrGradThreads)
+    corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n, const acc_t* __restrict__ disp,
+                                     int64_t levels, int64_t radius, scalar_t* __restrict__ grad_corr) {
   const int64_t HW = n.H * n.W, T = 2 * radius + 1;
-  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW * n.W2) {  // index decodes to (b, h, w, v)
-    const int64_t v = index % n.W2, pixel = index / n.W2, p = pixel % HW, b = pixel / HW;
-    const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
+  const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
+  const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
+  for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
     acc_t sum = acc_t(0);
     for (int64_t l = 0; l < levels; ++l) {
       const int64_t j = v >> l;
@@ -186,7 +193,7 @@ __global__ void corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad,
       const acc_t* g = grad + (b * levels + l) * T * HW + p;
       sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
     }
-    grad_corr[index] = static_cast<scalar_t>(sum);
+    grad_corr[pixel * n.W2 + v] = static_cast<scalar_t>(sum);
   }
 }
 
@@ -239,10 +246,10 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, c
     outputs.push_back(out);
     if (out.numel() == 0) continue;
     const auto x = disp.to(lookup_dtype(v)).contiguous();
-    const int64_t n = v.size(0) * v.size(1) * v.size(3) * v.size(4);
+    const dim3 grid = pixel_grid(v.size(3) * v.size(4), out.size(1), v.size(0));
     AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cuda", [&] {
       using acc_t = at::opmath_type<scalar_t>;
-      geo_volume_lookup_forward_cuda_kernel<scalar_t, acc_t><<<element_blocks(n), kElementThreads, 0, stream>>>(
+      geo_volume_lookup_forward_cuda_kernel<scalar_t, acc_t><<<grid, kElementThreads, 0, stream>>>(
           v.const_data_ptr<scalar_t>(), volume_strides(v), volume_shape(v), x.const_data_ptr<acc_t>(),
           static_cast<acc_t>(scales[i]), levels[i], radius, out.mutable_data_ptr<acc_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
@@ -273,7 +280,7 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
     AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda", [&] {
       using acc_t = at::opmath_type<scalar_t>;
       geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t>
-          <<<element_blocks(grad_volume.numel()), kElementThreads, 0, stream>>>(
+          <<<pixel_grid(v.size(3) * v.size(4), v.size(2), v.size(0) * v.size(1)), kElementThreads, 0, stream>>>(
               g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scales[i]),
               levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
@@ -322,7 +329,8 @@ at::Tensor corr_lookup_forward_cuda(const at::Tensor& corr, const at::Tensor& di
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    corr_lookup_forward_cuda_kernel<scalar_t, acc_t><<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
+    corr_lookup_forward_cuda_kernel<scalar_t, acc_t>
+        <<<pixel_grid(corr.size(1) * corr.size(2), out.size(1), corr.size(0)), kElementThreads, 0, stream>>>(
         corr.const_data_ptr<scalar_t>(), corr_strides(corr), corr_shape(corr), x.const_data_ptr<acc_t>(), levels,
         radius, out.mutable_data_ptr<acc_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
@@ -340,12 +348,14 @@ at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& c
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_corr = empty_output(corr.sizes(), corr.options());
   if (grad_corr.numel() == 0) return grad_corr;
+  TORCH_CHECK(disp.numel() < (int64_t(1) << 31), "corr_lookup_backward: at most 2^31 - 1 pixels (a block each), got ",
+              disp.sizes());
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
   const auto g = grad.to(lookup_dtype(corr)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     corr_lookup_backward_cuda_kernel<scalar_t, acc_t>
-        <<<element_blocks(grad_corr.numel()), kElementThreads, 0, stream>>>(
+        <<<static_cast<unsigned int>(x.numel()), kCorrGradThreads, 0, stream>>>(
             g.const_data_ptr<acc_t>(), corr_shape(corr), x.const_data_ptr<acc_t>(), levels, radius,
             grad_corr.mutable_data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
