@@ -24,21 +24,23 @@ echo "== build" | tee "$report/build.log"
 bash scripts/setup.sh >>"$report/build.log" 2>&1 || { status=1; tail -40 "$report/build.log"; exit 1; }
 tail -1 "$report/build.log"
 
-echo "== CMake library build with CUDA kernels (log appended to build.log)"
-cmake_dir=$(mktemp -d)
-if cmake -S . -B "$cmake_dir" -DIGEV_EXT_WITH_CUDA=ON \
-     -DCMAKE_PREFIX_PATH="$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)')" >>"$report/build.log" 2>&1 &&
-   cmake --build "$cmake_dir" -j "$MAX_JOBS" >>"$report/build.log" 2>&1 &&
-   IGEV_EXT_BACKEND=reference python3 -c "
+if [ "${SKIP_CMAKE:-0}" != 1 ]; then
+  echo "== CMake library build with CUDA kernels (log appended to build.log)"
+  cmake_dir=$(mktemp -d)
+  if cmake -S . -B "$cmake_dir" -DIGEV_EXT_WITH_CUDA=ON \
+       -DCMAKE_PREFIX_PATH="$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)')" >>"$report/build.log" 2>&1 &&
+     cmake --build "$cmake_dir" -j "$MAX_JOBS" >>"$report/build.log" 2>&1 &&
+     IGEV_EXT_BACKEND=reference python3 -c "
 import torch, igev_ext
 torch.ops.load_library('$cmake_dir/libigev_ext.so')
 l, r = torch.randn(2, 8, 3, 9, device='cuda'), torch.randn(2, 8, 3, 9, device='cuda')
 torch.testing.assert_close(torch.ops.igev_ext.gwc_volume(l, r, 5, 4), igev_ext.reference.gwc_volume(l, r, 5, 4))
 print('CMake CUDA library: loads and matches the reference')" 2>&1 | tee -a "$report/build.log"; then :; else
-  status=1; echo "CMake CUDA build failed (see build.log)"; fi
+    status=1; echo "CMake CUDA build failed (see build.log)"; fi
+fi
 
 echo "== tests"
-python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | tail -25
+python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
@@ -47,18 +49,19 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
 if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
-  echo "== compute-sanitizer (memcheck, racecheck, initcheck) on scripts/sanitize_kernels.py"
+  echo "== compute-sanitizer (memcheck, racecheck, initcheck) on scripts/sanitize_kernels.py (sanitizer.txt)"
   for tool in memcheck racecheck initcheck; do
+    echo "=== $tool" >> "$report/sanitizer.txt"
     compute-sanitizer --tool "$tool" --error-exitcode 3 python3 scripts/sanitize_kernels.py --device cuda \
-      > "$report/sanitizer-$tool.txt" 2>&1 || status=1
-    tail -2 "$report/sanitizer-$tool.txt"
+      >> "$report/sanitizer.txt" 2>&1 || { status=1; echo "$tool: findings or failures (see sanitizer.txt)"; }
+    tail -2 "$report/sanitizer.txt"
   done
 fi
 
 if [ "${SKIP_PROFILE:-0}" != 1 ]; then
   echo "== kernel profile (benchmarks/profile_ops.py; full table in $report/profile.txt)"
   python3 benchmarks/profile_ops.py --device cuda > "$report/profile.txt" 2>&1 || status=1
-  grep -E "^==|igev_ext|gwc|patch|correlation" "$report/profile.txt" | cut -c1-160 | head -60
+  grep -E "^==|igev_ext|gwc|patch|correlation" "$report/profile.txt" | cut -c1-160 | head -30
 fi
 echo "== gpu_check exit status: $status"
 exit $status

@@ -113,6 +113,34 @@ def test_outputs_equal_the_official(named_model, official, backend):
     model.load_state_dict(state)  # train mode moved the BatchNorm statistics
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_on_cuda_native_equals_reference_and_the_official(named_model, official):
+    """The CUDA kernels inside the network: the same outputs as the reference ops on the same card
+    (deterministic fp32 cuDNN, so only our ops differ), and the official CPU outputs."""
+    name, model = named_model
+    state = deterministic_state(model.state_dict())
+    image1, image2 = (im.float().cuda() for im in official["images"])
+    flags = (torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.deterministic)
+    torch.backends.cudnn.allow_tf32 = torch.backends.cuda.matmul.allow_tf32 = False
+    torch.backends.cudnn.deterministic = True
+    results = {}
+    try:
+        for backend in ("native", "reference"):
+            model.load_state_dict(state)
+            model.backend = backend
+            model.cuda().eval()
+            with torch.no_grad():
+                results[backend] = flatten(model(image1, image2, iters=official["iters"]))
+    finally:
+        (torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32,
+         torch.backends.cudnn.deterministic) = flags
+        model.cpu().load_state_dict(state)
+        model.backend = "native"
+    for native, ref, want in zip(results["native"], results["reference"], official[name]["eval"]):
+        assert max_rel(native, ref) < 1e-5
+        assert max_rel(native.cpu(), want) < 1e-4  # cuDNN's summation orders, not the CPU's
+
+
 def _run_backends(model, image1, image2, dtype, backward):
     """Outputs (and parameter gradients) of ``model`` in train mode with each backend, same start state."""
     model.to(dtype).train()
