@@ -5,7 +5,8 @@ Ops (each a drop-in for its reference in :mod:`igev_ext.reference`):
     patch_volume, multi_range_volumes: IGEV++'s adaptive patch-matching volumes, fused.
     geometry_lookup (one call per GRU iteration), built of geo_volume_lookup, corr_lookup and
         feature_corr_lookup; CombinedGeoEncoding (IGEV++), GeoEncoding (RT-IGEV) and
-        StereoGeoEncoding (IGEV-Stereo) use it. CPU kernels; CUDA runs the reference for now.
+        StereoGeoEncoding (IGEV-Stereo) use it.
+Every op has CPU and CUDA kernels; ``python -m igev_ext.verify`` checks them on this machine.
 
 :func:`backend` says whether the compiled kernels or the pure-torch references run.
 """

@@ -43,6 +43,10 @@ echo "== tests"
 python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
+echo "== igev verify (verify.txt)"
+python3 -m igev_ext.verify > "$report/verify.txt" 2>&1 || status=1
+tail -8 "$report/verify.txt"
+
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   echo "== benchmarks"
   python3 -m igevpp.cli bench --device cuda --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"

@@ -97,8 +97,8 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
 
     Returns :func:`geo_volume_lookup` of ``volumes`` followed, when a correlation source is given,
     by :func:`corr_lookup` of the stored ``corr`` or :func:`feature_corr_lookup` of ``left`` and
-    ``right`` (on the fly), all with the same ``disp`` and ``radius``. The CPU op composes those
-    kernels; devices without them run the reference.
+    ``right`` (on the fly), all with the same ``disp`` and ``radius``. The op composes those
+    kernels (a device without them runs the reference).
 
     Args:
         volumes (sequence of Tensor[B, C_v, D_v, H, W]): Geometry volumes (may be empty).
