@@ -40,6 +40,10 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "feature_corr_lookup_disp_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, "
       "int radius) -> Tensor");
+  // SPEC.md §5: out[b,0,y,x] = sum_{k<9} up_weights[b,k,y,x] * disp_low[b,0, y/f + k/3 - 1, x/f + k%3 - 1]
+  // (zero outside), f = up_weights.size(2) / disp_low.size(2) (4 in the models).
+  m.def("context_upsample(Tensor disp_low, Tensor up_weights) -> Tensor");
+  m.def("context_upsample_backward(Tensor grad, Tensor disp_low, Tensor up_weights) -> (Tensor, Tensor)");
   // One call per GRU iteration: every volume lookup, then (with corr, or with left and right for the
   // on-the-fly mode) the correlation lookup as the last output. A composite of the ops above
   // (igev_ext/_registrations.py) until a device registers a fused kernel for it.

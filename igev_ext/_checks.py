@@ -177,3 +177,31 @@ def check_feature_corr_args(left, right, disp, levels, radius) -> None:
     check_matches_disp(op, "right", right, (right.shape[0], right.shape[2], left.shape[3]), disp)
     check_level_count(op, "levels", levels)
     check_radius(op, radius)
+
+
+def check_context_upsample_args(disp_low: torch.Tensor, up_weights: torch.Tensor) -> int:
+    """Checks ``disp_low [B, 1, h, w]`` and ``up_weights [B, 9, f*h, f*w]``; returns the factor ``f``."""
+    op = "context_upsample"
+    for name, tensor in (("disp_low", disp_low), ("up_weights", up_weights)):
+        if not isinstance(tensor, torch.Tensor):
+            raise TypeError(f"{op}: {name} must be a torch.Tensor, got {type(tensor).__name__}")
+        if not tensor.is_floating_point():
+            raise TypeError(f"{op}: {name} must be a floating-point tensor, got dtype {tensor.dtype}")
+    if disp_low.dim() != 4 or disp_low.shape[1] != 1:
+        raise ValueError(f"{op}: disp_low must be [B, 1, h, w], got shape {tuple(disp_low.shape)}")
+    if up_weights.dim() != 4 or up_weights.shape[1] != 9 or up_weights.shape[0] != disp_low.shape[0]:
+        raise ValueError(f"{op}: up_weights must be [B, 9, f*h, f*w] for disp_low of shape "
+                         f"{tuple(disp_low.shape)}, got shape {tuple(up_weights.shape)}")
+    if disp_low.device != up_weights.device:
+        raise ValueError(f"{op}: disp_low and up_weights must be on one device, got {disp_low.device} and "
+                         f"{up_weights.device}")
+    (h, w), (height, width) = disp_low.shape[2:], up_weights.shape[2:]
+    if h == 0 or w == 0:
+        if height or width:
+            raise ValueError(f"{op}: up_weights of shape {tuple(up_weights.shape)} for an empty disp_low")
+        return 1
+    factor = height // h
+    if factor < 1 or height != factor * h or width != factor * w:
+        raise ValueError(f"{op}: up_weights of shape {tuple(up_weights.shape)} must be a whole multiple f >= 1 of "
+                         f"disp_low of shape {tuple(disp_low.shape)} in both H and W")
+    return factor

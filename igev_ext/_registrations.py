@@ -190,3 +190,27 @@ def _geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, c
     elif left is not None and right is not None:
         outputs.append(torch.ops.igev_ext.feature_corr_lookup(left, right, disp, corr_levels, radius))
     return outputs
+
+
+@torch.library.register_fake("igev_ext::context_upsample")
+def _context_upsample_fake(disp_low, up_weights):
+    batch, _, height, width = up_weights.shape
+    return up_weights.new_empty((batch, 1, height, width))
+
+
+@torch.library.register_fake("igev_ext::context_upsample_backward")
+def _context_upsample_backward_fake(grad, disp_low, up_weights):
+    return (torch.empty_like(disp_low, memory_format=torch.contiguous_format),
+            torch.empty_like(up_weights, memory_format=torch.contiguous_format))
+
+
+def _context_upsample_setup_context(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)  # the inputs only: the reference keeps a [B, 9, f*h, f*w] product too
+
+
+def _context_upsample_backward(ctx, grad):
+    return tuple(torch.ops.igev_ext.context_upsample_backward(grad, *ctx.saved_tensors))
+
+
+torch.library.register_autograd("igev_ext::context_upsample", _context_upsample_backward,
+                                setup_context=_context_upsample_setup_context)

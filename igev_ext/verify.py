@@ -26,8 +26,8 @@ from typing import Callable, Dict, List, Optional, Sequence
 import torch
 
 from . import _backend, reference
-from .ops import (all_pairs_correlation, corr_lookup, feature_corr_lookup, geo_volume_lookup, gwc_volume,
-                  multi_range_volumes, patch_volume)
+from .ops import (all_pairs_correlation, context_upsample, corr_lookup, feature_corr_lookup, geo_volume_lookup,
+                  gwc_volume, multi_range_volumes, patch_volume)
 
 DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
 # Worst |native - float64 reference| allowed, relative to the reference's largest magnitude: fp32
@@ -164,6 +164,15 @@ def _feature_corr_case(draw: _Draw) -> Case:
                 lambda l, r: (torch.ops.igev_ext.feature_corr_lookup.default, (l, r, disp, levels, radius)))
 
 
+def _context_upsample_case(draw: _Draw) -> Case:
+    b, h, w, f = draw.int(1, 3), draw.int(1, 5), draw.int(1, 7), draw.choice([1, 2, 4])
+    disp_low = draw.tensor(b, 1, h, w, scale=10.0)
+    up_weights = torch.softmax(draw.tensor(b, 9, f * h, f * w).float(), dim=1).to(draw.dtype)
+    return Case(f"B{b} {h}x{w} x{f}", [disp_low, up_weights],
+                lambda impl, d, wt: [impl.context_upsample(d, wt)],
+                lambda d, wt: (torch.ops.igev_ext.context_upsample.default, (d, wt)))
+
+
 class _Native:
     """The public ops (native kernels where built), under the reference's names."""
 
@@ -173,6 +182,7 @@ class _Native:
     geo_volume_lookup = staticmethod(geo_volume_lookup)
     corr_lookup = staticmethod(corr_lookup)
     feature_corr_lookup = staticmethod(feature_corr_lookup)
+    context_upsample = staticmethod(context_upsample)
 
 
 # op name -> its randomized case maker
@@ -183,6 +193,7 @@ OPS: Dict[str, Callable[[_Draw], Case]] = {
     "geo_volume_lookup": _geo_case,
     "corr_lookup": _corr_case,
     "feature_corr_lookup": _feature_corr_case,
+    "context_upsample": _context_upsample_case,
 }
 
 

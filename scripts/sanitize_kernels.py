@@ -38,14 +38,17 @@ def main() -> int:
             disp.view(-1)[0] = 1e4
             disp_grad = disp.double().requires_grad_()
             corr_levels = 2 if width >= 2 else 1
+            disp_low = make(batch, 1, height, width)
+            up_weights = torch.softmax(make(batch, 9, 4 * height, 4 * width), dim=1)
             outputs = (igev_ext.gwc_volume(left, right, max_disp, groups),
                        igev_ext.patch_volume(left, right, weight, 2 * max_disp, groups),
                        igev_ext.geo_volume_lookup([volume], disp, (0.5,), (2,), 3)[0],
                        igev_ext.corr_lookup(igev_ext.all_pairs_correlation(left, right), disp, corr_levels, 4),
                        igev_ext.feature_corr_lookup(left, right, disp, corr_levels, 4),
+                       igev_ext.context_upsample(disp_low, up_weights),
                        igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
                        igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True))
-            inputs = (left, right, weight, volume, disp_grad)
+            inputs = (left, right, weight, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             with torch.no_grad():
                 l64, r64, v64 = left.double(), right.double(), volume.double()
@@ -53,9 +56,10 @@ def main() -> int:
                             reference.patch_volume(l64, r64, weight.double(), 2 * max_disp, groups),
                             reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
                             reference.corr_lookup(reference.all_pairs_correlation(l64, r64), disp.double(), corr_levels, 4),
-                            reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4))
+                            reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4),
+                            reference.context_upsample(disp_low.double(), up_weights.double()))
             if width == 1:  # grid_sample normalises by W - 1: the reference has no value to compare with
-                expected = expected[:3]
+                outputs, expected = outputs[:3] + outputs[5:6], expected[:3] + expected[5:6]
             tolerance = {torch.float64: 1e-9, torch.float32: 1e-4}.get(dtype, 5e-2)
             for out, exp in zip(outputs, expected):
                 error = (out.double() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)

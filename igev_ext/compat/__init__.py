@@ -7,6 +7,7 @@ Swap them into existing code, e.g. ``from igev_ext.compat import build_gwc_volum
 import torch
 
 from ..ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
+from ..ops import context_upsample as _context_upsample
 
 
 def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxdisp: int,
@@ -23,6 +24,19 @@ def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxd
         Tensor[B, num_groups, maxdisp, H, W]: The group-wise correlation volume.
     """
     return gwc_volume(refimg_fea, targetimg_fea, maxdisp, num_groups)
+
+
+def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
+    """``core/submodule.py: context_upsample`` of IGEV++ / RT-IGEV, computed by :func:`igev_ext.context_upsample`.
+
+    Args:
+        disp_low (Tensor[B, 1, h, w]): Coarse disparity (the models pass ``4 * disp``).
+        up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
+
+    Returns:
+        Tensor[B, 1, 4*h, 4*w]: The upsampled disparity.
+    """
+    return _context_upsample(disp_low, up_weights)
 
 
 def build_multi_range_volumes(match_left: torch.Tensor, match_right: torch.Tensor, patch0, patch1,

@@ -1,9 +1,11 @@
 """Pure-torch references of every op: the oracle the kernels are tested against, and the fallback."""
 
+from .context_upsample import context_upsample
 from .geometry import (CombinedGeoEncodingVolume, all_pairs_correlation, corr_lookup, feature_corr_lookup,
                        geo_volume_lookup, geometry_lookup)
 from .gwc_volume import gwc_volume
 from .patch_volume import multi_range_volumes, patch_volume
 
-__all__ = ["CombinedGeoEncodingVolume", "all_pairs_correlation", "corr_lookup", "feature_corr_lookup",
-           "geo_volume_lookup", "geometry_lookup", "gwc_volume", "multi_range_volumes", "patch_volume"]
+__all__ = ["CombinedGeoEncodingVolume", "all_pairs_correlation", "context_upsample", "corr_lookup",
+           "feature_corr_lookup", "geo_volume_lookup", "geometry_lookup", "gwc_volume", "multi_range_volumes",
+           "patch_volume"]

@@ -186,6 +186,37 @@ class LookupCase:
             ", corr from features" if self.corr_mode == "features" else "")
 
 
+@dataclasses.dataclass(frozen=True)
+class ContextUpsampleCase:
+    """The convex x4 upsampling of one GRU iteration's disparity (SPEC.md §5), at 1/4 resolution HxW."""
+
+    name: str
+    batch: int
+    height: int
+    width: int
+    dtype: torch.dtype = torch.float32
+    backward: tuple = (False, True)
+    op = "context_upsample"
+    implementations = {"reference": reference.context_upsample, "native": igev_ext.context_upsample}
+
+    def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        op = self.implementations[implementation]
+        generator = torch.Generator().manual_seed(0)
+        disp = _randn((self.batch, 1, self.height, self.width), generator, device, self.dtype, backward)
+        logits = torch.randn((self.batch, 9, 4 * self.height, 4 * self.width), generator=generator)
+        weights = torch.softmax(logits, 1).to(device, self.dtype).requires_grad_(backward)
+        forward = lambda: op(disp, weights)  # noqa: E731
+        return _forward_backward(forward, (disp, weights), _fixed_grads(device, self.dtype)) if backward else forward
+
+    def floor_bytes(self) -> int:
+        """The weights and the coarse disparity read once, the fine disparity written once."""
+        element = torch.empty((), dtype=self.dtype).element_size()
+        return element * self.batch * self.height * self.width * (1 + 9 * 16 + 16)
+
+    def describe(self) -> str:
+        return f"B{self.batch} {self.height}x{self.width} -> {4 * self.height}x{4 * self.width}"
+
+
 def cases(device: str, quick: bool) -> list:
     """Every benchmarked (op, working point) for ``device``; ``quick``: small shapes only."""
     if quick:
@@ -197,7 +228,8 @@ def cases(device: str, quick: bool) -> list:
                 GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
                 MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
                 LookupCase("kitti", 1, 96, 312, 32),
-                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,))]
+                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
+                ContextUpsampleCase("kitti", 1, 96, 312)]
     lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("train", 8, 64, 192, 22, torch.bfloat16),
                LookupCase("kitti", 1, 96, 312, 32, backward=(False,)),
                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
@@ -210,6 +242,7 @@ def cases(device: str, quick: bool) -> list:
         MultiRangeCase("train", 8, 96, 64, 192, torch.float32),
         MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
         MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
+        ContextUpsampleCase("train", 8, 64, 192),
     ] + (lookups if native_lookup else [])  # without CUDA lookup kernels there is nothing to compare
 
 

@@ -9,9 +9,9 @@ from torch import nn
 from .common import autocast, check_images, kwargs_from_args, normalize, precision
 from .extractor import Feature, MultiBasicEncoder
 from .hourglass import Hourglass
-from .layers import BasicConv, Conv2x, conv_block, context_upsample, disparity_regression, upcast
+from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
 from .update import MultiUpdateBlock
-from .volumes import CORR_MODES, CombinedGeometry, check_backend, multi_range_volumes
+from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
 
 
 class IGEVPlusPlus(nn.Module):
@@ -123,7 +123,7 @@ class IGEVPlusPlus(nn.Module):
         """1/4-resolution disparity to full resolution by the learned convex upsampling."""
         with autocast(self, disp.device):
             weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
-        return context_upsample(disp * 4.0, weights)
+        return context_upsample(disp * 4.0, weights, self.backend)
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12, test_mode: bool = False):
         """Disparity of ``image1`` (left) against ``image2`` (right), both ``[B, 3, H, W]`` in ``[0, 255]``
@@ -189,5 +189,5 @@ class IGEVPlusPlus(nn.Module):
 
         with autocast(self, image1.device):
             spx_pred = F.softmax(upcast(self.spx(self.spx_2(self.spx_4(features_left[0]), stem_2x))), 1)
-        init_disps = [context_upsample(d * 4.0, upcast(spx_pred)) for d in agg_disps]
+        init_disps = [context_upsample(d * 4.0, upcast(spx_pred), self.backend) for d in agg_disps]
         return init_disps, iter_preds

@@ -108,19 +108,6 @@ def disparity_regression(prob: torch.Tensor, max_disp: int, interval: int) -> to
     return torch.sum(prob * values.view(1, -1, 1, 1), 1, keepdim=True)
 
 
-def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
-    """Convex upsampling by 4 (SPEC.md §5).
-
-    ``out[b, 0, y, x] = sum_k up_weights[b, k, y, x] * disp_low[b, 0, y//4 + k//3 - 1, x//4 + k%3 - 1]``
-    with zeros outside the image (``disp_low [B, 1, H, W]``, ``up_weights [B, 9, 4H, 4W]``).
-    """
-    batch, channels, height, width = disp_low.shape
-    neighbours = F.unfold(disp_low, 3, 1, 1).reshape(batch, -1, height, width)
-    neighbours = F.interpolate(neighbours, (height * 4, width * 4), mode="nearest").reshape(
-        batch, 9, height * 4, width * 4)
-    return (neighbours * up_weights).sum(dim=1, keepdim=True)
-
-
 def conv_block(in_channels: int, out_channels: int, stride: int = 1) -> nn.Sequential:
     """The stems' block: ``BasicConv`` 3x3 (instance norm, LeakyReLU), then 3x3 conv without bias,
     ``InstanceNorm2d`` and ReLU (IGEV++'s and RT-IGEV's ``stem_2``, ``stem_4``, ``spx_4``)."""

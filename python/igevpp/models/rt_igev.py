@@ -9,9 +9,9 @@ from torch import nn
 from .common import autocast, check_images, kwargs_from_args, normalize, precision
 from .extractor import Feature
 from .hourglass import Hourglass
-from .layers import BasicConv, Conv2x, conv_block, context_upsample, disparity_regression, upcast
+from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
 from .update import UpdateBlock
-from .volumes import Geometry, check_backend, gwc_volume
+from .volumes import Geometry, check_backend, context_upsample, gwc_volume
 
 
 class RTIGEV(nn.Module):
@@ -84,7 +84,7 @@ class RTIGEV(nn.Module):
         """1/4-resolution disparity to full resolution by the learned convex upsampling."""
         with autocast(self, disp.device):
             weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
-        return context_upsample(disp * 4.0, weights)
+        return context_upsample(disp * 4.0, weights, self.backend)
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12,
                 flow_init: Optional[torch.Tensor] = None, test_mode: bool = False):
@@ -138,4 +138,4 @@ class RTIGEV(nn.Module):
 
         if test_mode:
             return disp_preds[-1]
-        return context_upsample(init_disp * 4.0, upcast(spx_pred)), disp_preds
+        return context_upsample(init_disp * 4.0, upcast(spx_pred), self.backend), disp_preds

@@ -57,6 +57,13 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, patch0: nn.Conv
     return volume[:, :, :s_disp_range], patch0(volume[:, :, :m_disp_range]), patch1(volume)
 
 
+def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor, backend: str) -> torch.Tensor:
+    """Convex upsampling by 4 (official ``context_upsample``): ``[B, 1, h, w]`` with weights
+    ``[B, 9, 4h, 4w]`` -> ``[B, 1, 4h, 4w]``; the native op saves only its inputs for backward."""
+    impl = igev_ext if check_backend(backend) == "native" else reference
+    return impl.context_upsample(disp_low, up_weights)
+
+
 def _lookup_dtype(tensor: torch.Tensor) -> torch.dtype:
     """The lookups' dtype: fp32, as the official ``.float()``; fp64 stays fp64 (for tests)."""
     return torch.float64 if tensor.dtype == torch.float64 else torch.float32
