@@ -11,6 +11,78 @@ def _bench(args) -> int:
                       ops=args.ops)
 
 
+def _run_tool(name: str, run, args, keys) -> int:
+    from .demo import UsageError
+
+    try:
+        return run(**{key: getattr(args, key) for key in keys})
+    except UsageError as error:
+        print(f"igev {name}: {error}", file=sys.stderr)
+        return 2
+
+
+def _add_model_arguments(parser: argparse.ArgumentParser, iters_help: str) -> None:
+    parser.add_argument("--checkpoint", metavar="PATH", help="official or own .pth (default: random weights, said so)")
+    parser.add_argument("--model", choices=["igev++", "rt-igev"], default="igev++", help="network (default igev++)")
+    parser.add_argument("--iters", type=int, default=None, help=iters_help)
+    parser.add_argument("--backend", choices=["native", "reference"], default="native",
+                        help="igev_ext ops or their pure-torch references (default native)")
+    parser.add_argument("--device", default="auto", help="auto (cuda when available), cpu, cuda or cuda:N")
+    parser.add_argument("--precision", choices=["float32", "float16", "bfloat16"], default="float32",
+                        help="float32, or the official mixed precision in float16/bfloat16 (default float32)")
+
+
+_MODEL_KEYS = ("checkpoint", "model", "iters", "backend", "device", "precision")
+
+
+def _demo(args) -> int:
+    from . import demo
+
+    return _run_tool("demo", demo.main, args, ("left", "right", "gt", "out") + _MODEL_KEYS)
+
+
+def _add_demo(commands) -> None:
+    demo = commands.add_parser("demo", help="run a network on one stereo pair, write its disparity (.png, .pfm)",
+                               description="Runs IGEV++ or RT-IGEV on a stereo pair (default: scikit-image's "
+                                           "Middlebury Motorcycle pair, with ground truth, when scikit-image is "
+                                           "installed), writes a colourised disparity PNG and a PFM, prints the "
+                                           "runtime and, with ground truth, EPE and Bad-2.")
+    demo.add_argument("--left", metavar="PATH", help="left image (PNG; other formats need Pillow)")
+    demo.add_argument("--right", metavar="PATH", help="right image")
+    demo.add_argument("--gt", metavar="PATH", help="ground-truth disparity (.pfm or KITTI 16-bit .png)")
+    demo.add_argument("--out", default="demo_output/",
+                      help="directory (existing or ending in /: <left stem>_disp.png/.pfm) or file prefix "
+                           "(<prefix>.png/.pfm); default demo_output/")
+    _add_model_arguments(demo, "GRU iterations (default 16 for igev++, 8 for rt-igev, as the official demos)")
+    demo.set_defaults(run=_demo)
+
+
+def _eval(args) -> int:
+    from . import evaluate
+
+    return _run_tool("eval", evaluate.main, args,
+                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose") + _MODEL_KEYS)
+
+
+def _add_eval(commands) -> None:
+    evaluate = commands.add_parser("eval", help="score a network on Middlebury, Scene Flow or KITTI 2015",
+                                   description="Evaluates a network on a dataset folder in its standard layout, "
+                                               "with the official scripts' masks and averaging, and prints the "
+                                               "metrics the paper reports (then all of them).")
+    evaluate.add_argument("--dataset", choices=["middlebury", "sceneflow", "kitti"], required=True)
+    evaluate.add_argument("--root", metavar="PATH", required=True,
+                          help="middlebury: MiddEval3 (or its parent); sceneflow: the folder with frames_finalpass/ "
+                               "and disparity/; kitti: the KITTI 2015 folder with training/")
+    evaluate.add_argument("--limit", type=int, metavar="N", help="only the first N pairs")
+    evaluate.add_argument("--resolution", choices=["F", "H", "Q"], default="F", help="MiddEval3 resolution (default F)")
+    evaluate.add_argument("--max-disp", type=float, default=None,
+                          help="count only |gt| < this (default: the official script's bound for the dataset and "
+                               "model: 192, or 768 for igev++ on sceneflow, none for igev++ on middlebury)")
+    evaluate.add_argument("--verbose", action="store_true", help="print every pair's metrics")
+    _add_model_arguments(evaluate, "GRU iterations (default 32 for igev++, 8 for rt-igev, as the official scripts)")
+    evaluate.set_defaults(run=_eval)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -22,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's default)")
     bench.add_argument("--ops", nargs="+", metavar="OP", help="only these ops (e.g. gwc_volume multi_range_volumes)")
     bench.set_defaults(run=_bench)
+    _add_demo(commands)
+    _add_eval(commands)
     return parser
 
 

@@ -1,0 +1,208 @@
+"""`igev demo` and `igev eval` end to end (RT-IGEV, random weights, tiny images, one iteration), the
+dataset loaders on synthetic folders in the three standard layouts, and the official masks/averaging
+with an oracle predictor."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from igevpp import cli, evaluate, io
+from igevpp.demo import InputPadder, _output_paths
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HEIGHT, WIDTH = 40, 70  # padded to 64 x 96
+
+
+def stereo_pair(seed: int, shift: int = 4):
+    """A random texture and the same shifted ``shift`` px (left/right views of a fronto-parallel plane)."""
+    base = np.random.default_rng(seed).integers(0, 256, (HEIGHT, WIDTH + shift, 3)).astype(np.uint8)
+    left, right = base[:, shift:].copy(), base[:, :-shift].copy()
+    left[0, 0, 0] = seed  # lets the oracle below tell the pairs apart
+    return left, right
+
+
+def ground_truth(seed: int) -> np.ndarray:
+    """A disparity ramp 0.5 .. 300 px (crossing the 192 and 768 bounds only with the scale below)."""
+    ramp = np.linspace(0.5, 300.0, HEIGHT * WIDTH).reshape(HEIGHT, WIDTH)
+    return np.round(ramp * (1 + seed) * 256) / 256  # multiples of 1/256: exact in KITTI PNGs
+
+
+def make_middlebury(root, n=2, resolution="Q"):
+    truths = []
+    for i in range(n):
+        scene = root / "MiddEval3" / f"training{resolution}" / f"Scene{i}"
+        scene.mkdir(parents=True)
+        left, right = stereo_pair(i)
+        io.write_png(scene / "im0.png", left)
+        io.write_png(scene / "im1.png", right)
+        gt = ground_truth(i).astype(np.float32)
+        gt[0, :5] = np.inf  # unknown: mask 0 there, as in MiddEval3
+        nonocc = np.full((HEIGHT, WIDTH), 255, np.uint8)
+        nonocc[0, :5], nonocc[1, :7] = 0, 128  # unknown, occluded
+        io.write_pfm(scene / "disp0GT.pfm", gt)
+        io.write_png(scene / "mask0nocc.png", nonocc)
+        truths.append((gt, (nonocc == 255)))
+    return truths
+
+
+def make_sceneflow(root, n=2):
+    truths = []
+    for i in range(n):
+        seq = f"TEST/{'AB'[i % 2]}/{i:04d}"
+        for view in ("left", "right"):
+            (root / "frames_finalpass" / seq / view).mkdir(parents=True)
+        (root / "disparity" / seq / "left").mkdir(parents=True)
+        left, right = stereo_pair(i)
+        io.write_png(root / "frames_finalpass" / seq / "left" / "0006.png", left)
+        io.write_png(root / "frames_finalpass" / seq / "right" / "0006.png", right)
+        gt = ground_truth(i).astype(np.float32)
+        io.write_pfm(root / "disparity" / seq / "left" / "0006.pfm", gt)
+        truths.append((gt, np.ones_like(gt, bool)))
+    return truths
+
+
+def make_kitti(root, n=2):
+    truths = []
+    for sub in ("image_2", "image_3", "disp_occ_0"):
+        (root / "training" / sub).mkdir(parents=True)
+    for i in range(n):
+        left, right = stereo_pair(i)
+        name = f"{i:06d}_10.png"
+        io.write_png(root / "training" / "image_2" / name, left)
+        io.write_png(root / "training" / "image_3" / name, right)
+        io.write_png(root / "training" / "image_2" / f"{i:06d}_11.png", left)  # no ground truth: not a sample
+        gt = ground_truth(i)
+        gt[::3] = 0  # sparse: 0 = no ground truth
+        io.write_kitti_disparity(root / "training" / "disp_occ_0" / name, gt)
+        truths.append((gt.astype(np.float32), gt > 0))
+    return truths
+
+
+MAKERS = {"middlebury": make_middlebury, "sceneflow": make_sceneflow, "kitti": make_kitti}
+
+
+def test_input_padder_matches_the_official_split():
+    x = torch.arange(2 * HEIGHT * WIDTH, dtype=torch.float32).reshape(1, 2, HEIGHT, WIDTH)
+    padder = InputPadder(x.shape)
+    assert padder.padding == (13, 13, 12, 12)  # (96 - 70) and (64 - 40), halves left/top first
+    (padded,) = padder.pad(x)
+    assert padded.shape == (1, 2, 64, 96)
+    assert torch.equal(padded[..., 0, 0], x[..., 0, 0]) and torch.equal(padded[..., -1, -1], x[..., -1, -1])
+    assert torch.equal(padder.unpad(padded), x)
+    assert InputPadder((33, 63)).padding == (0, 1, 15, 16)
+
+
+def test_output_paths(tmp_path):
+    assert _output_paths(str(tmp_path), "im0") == (str(tmp_path / "im0_disp.png"), str(tmp_path / "im0_disp.pfm"))
+    assert _output_paths(str(tmp_path / "new") + "/", "a")[0] == str(tmp_path / "new" / "a_disp.png")
+    assert _output_paths(str(tmp_path / "sub" / "x.png"), "a") == (str(tmp_path / "sub" / "x.png"),
+                                                                 str(tmp_path / "sub" / "x.pfm"))
+    assert (tmp_path / "sub").is_dir()
+
+
+def test_demo_cli_end_to_end(tmp_path):
+    left, right = stereo_pair(0)
+    io.write_png(tmp_path / "left.png", left)
+    io.write_png(tmp_path / "right.png", right)
+    io.write_pfm(tmp_path / "gt.pfm", np.full((HEIGHT, WIDTH), 4.0, np.float32))
+    out = tmp_path / "out" / "pair"
+    result = subprocess.run([sys.executable, "-m", "igevpp", "demo", "--left", str(tmp_path / "left.png"),
+                             "--right", str(tmp_path / "right.png"), "--gt", str(tmp_path / "gt.pfm"),
+                             "--model", "rt-igev", "--iters", "1", "--device", "cpu", "--out", str(out)],
+                            cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "RANDOM" in result.stdout and "runtime:" in result.stdout
+    assert "EPE" in result.stdout and "Bad-2" in result.stdout and f"{HEIGHT * WIDTH} pixels" in result.stdout
+    disp = io.read_pfm(str(out) + ".pfm")
+    assert disp.shape == (HEIGHT, WIDTH) and np.isfinite(disp).all()
+    colour = io.read_png(str(out) + ".png")
+    assert colour.shape == (HEIGHT, WIDTH, 3) and colour.dtype == np.uint8
+
+
+def test_demo_loads_a_checkpoint_and_refuses_a_mismatched_one(tmp_path, capsys):
+    from igevpp.models import RTIGEV
+
+    left, right = stereo_pair(1)
+    io.write_png(tmp_path / "l.png", left)
+    io.write_png(tmp_path / "r.png", right)
+    state = {"module." + k: v for k, v in RTIGEV().state_dict().items()}  # as nn.DataParallel saves it
+    torch.save(state, tmp_path / "rt.pth")
+    argv = ["demo", "--left", str(tmp_path / "l.png"), "--right", str(tmp_path / "r.png"), "--iters", "1",
+            "--device", "cpu", "--checkpoint", str(tmp_path / "rt.pth"), "--out", str(tmp_path / "o")]
+    assert cli.main(argv + ["--model", "rt-igev"]) == 0
+    out = capsys.readouterr().out
+    assert f"weights: {tmp_path / 'rt.pth'} ({len(state)} tensors)" in out and "RANDOM" not in out
+    assert (tmp_path / "o.pfm").is_file() and (tmp_path / "o.png").is_file()
+    state.pop("module.classifier.weight")
+    torch.save(state, tmp_path / "rt.pth")
+    assert cli.main(argv + ["--model", "rt-igev"]) == 2
+    assert "classifier.weight" in capsys.readouterr().err  # named as missing
+
+
+def test_demo_refusals(capsys):
+    try:
+        import skimage  # noqa: F401
+    except ImportError:
+        assert cli.main(["demo", "--device", "cpu"]) == 2
+        assert "scikit-image, which is not installed" in capsys.readouterr().err
+    assert cli.main(["demo", "--left", "a.png", "--device", "cpu"]) == 2
+    assert "both --left and --right" in capsys.readouterr().err
+    assert cli.main(["demo", "--left", "missing.png", "--right", "missing.png", "--device", "cpu"]) == 2
+    assert "missing.png" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("dataset", sorted(MAKERS))
+def test_eval_cli_end_to_end(tmp_path, capsys, dataset):
+    MAKERS[dataset](tmp_path, n=2)
+    argv = ["eval", "--dataset", dataset, "--root", str(tmp_path), "--model", "rt-igev", "--iters", "1",
+            "--device", "cpu", "--limit", "1"]
+    if dataset == "middlebury":
+        argv += ["--resolution", "Q"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert f"igev eval: {dataset} (1 pairs, |gt| < 192)" in out and "RANDOM" in out
+    headline = {"middlebury": "EPE", "sceneflow": "Bad-1", "kitti": "D1"}[dataset]
+    assert f"{dataset}: EPE" in out and headline in out and "(1 images" in out and "runtime:" in out
+
+
+def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):
+    assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2
+    assert "no kitti samples found (expected training/" in capsys.readouterr().err
+    make_kitti(tmp_path, n=1)
+    os.remove(tmp_path / "training" / "image_3" / "000000_10.png")
+    assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2
+    assert "missing" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("dataset,model,max_disp", [("middlebury", "igev++", None), ("middlebury", "rt-igev", 192),
+                                                    ("sceneflow", "igev++", 768), ("sceneflow", "rt-igev", 192),
+                                                    ("kitti", "igev++", 192)])
+def test_evaluate_masks_and_averaging_with_an_oracle(tmp_path, dataset, model, max_disp):
+    root = tmp_path / "MiddEval3" if dataset == "middlebury" else tmp_path  # either root works for MiddEval3
+    truths = MAKERS[dataset](tmp_path, n=3)
+    samples = evaluate.find_samples(dataset, str(root), resolution="Q")
+    assert [s.left for s in samples] == sorted(s.left for s in samples) and len(samples) == 3
+    assert evaluate.OFFICIAL_MAX_DISP[dataset][model] == max_disp
+    error = np.tile(np.array([0.0, 0.75, 1.5, 2.5, 3.5, 5.0]), HEIGHT * WIDTH // 6 + 1)[:HEIGHT * WIDTH]
+    error = error.reshape(HEIGHT, WIDTH)
+
+    def oracle(left, right):
+        gt = truths[int(left[0, 0, 0])][0]
+        return np.where(np.isfinite(gt), gt, 0) + error
+
+    summary = evaluate.evaluate(dataset, samples, oracle, max_disp, log=lambda line: None)
+    per_image, hits, pixels = [], 0, 0
+    for gt, valid in truths:
+        mask = valid & np.isfinite(gt) & (np.abs(gt) < (max_disp or np.inf))
+        per_image.append((error[mask].mean(), 100 * (error[mask] > 2).mean()))
+        hits, pixels = hits + (error[mask] > 1).sum(), pixels + mask.sum()
+    assert summary["images"] == 3 and summary["pixels"] == pixels
+    assert summary["epe"] == pytest.approx(np.mean([e for e, _ in per_image]))
+    if dataset == "middlebury":  # rates: mean of the per-image rates
+        assert summary["bad2"] == pytest.approx(np.mean([b for _, b in per_image]))
+    else:  # pooled over all pixels
+        assert summary["bad1"] == pytest.approx(100 * hits / pixels)
