@@ -44,7 +44,7 @@ python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.l
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
 echo "== igev verify (verify.txt)"
-python3 -m igev_ext.verify > "$report/verify.txt" 2>&1 || status=1
+python3 -m igev_ext.verify ${VERIFY_ARGS:---quick --device cuda} > "$report/verify.txt" 2>&1 || status=1
 tail -8 "$report/verify.txt"
 
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
