@@ -2,6 +2,9 @@
 # The one GPU job: build the extension with CUDA kernels, run the whole test
 # suite (CUDA cases included) and the benchmarks, and write a report.
 #   bash scripts/gpu_check.sh [REPORT_DIR]     (default: benchmarks/results/latest)
+# Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_BENCH / SKIP_SANITIZER / SKIP_PROFILE=1,
+# TEST_ARGS (e.g. "-k cuda": the CUDA cases only), BENCH_ARGS (e.g. "--ops geometry_lookup"),
+# VERIFY_ARGS (default "--quick --device cuda").
 # Meant for the device machine (device tool: `run`), where $OUT collects the
 # report; runs anywhere with a CUDA GPU.
 set -uo pipefail
@@ -40,7 +43,7 @@ print('CMake CUDA library: loads and matches the reference')" 2>&1 | tee -a "$re
 fi
 
 echo "== tests"
-python3 -m pytest tests -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
+python3 -m pytest tests ${TEST_ARGS:-} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
 echo "== igev verify (verify.txt)"
@@ -49,7 +52,7 @@ tail -8 "$report/verify.txt"
 
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   echo "== benchmarks"
-  python3 -m igevpp.cli bench --device cuda --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
+  python3 -m igevpp.cli bench --device cuda ${BENCH_ARGS:-} --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
 if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
