@@ -32,3 +32,10 @@ def test_bench_refuses_cuda_without_a_gpu():
     result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--device", "cuda"], cwd=REPO,
                             capture_output=True, text=True)
     assert result.returncode == 2 and "no CUDA GPU" in result.stderr
+
+
+def test_igev_verify_command():
+    result = subprocess.run([sys.executable, "-m", "igevpp.cli", "verify", "--quick", "--device", "cpu", "--ops",
+                             "gwc_volume"], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "gwc_volume" in result.stdout and " PASS" in result.stdout

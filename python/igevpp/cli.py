@@ -83,6 +83,21 @@ def _add_eval(commands) -> None:
     evaluate.set_defaults(run=_eval)
 
 
+def _verify(args) -> int:
+    from igev_ext import verify
+
+    return verify.run(args)
+
+
+def _add_verify(commands) -> None:
+    from igev_ext import verify
+
+    parser = commands.add_parser("verify", help="check the native kernels against the references on this machine",
+                                 description=verify.__doc__.strip().splitlines()[0])
+    verify.add_arguments(parser)
+    parser.set_defaults(run=_verify)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -96,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(run=_bench)
     _add_demo(commands)
     _add_eval(commands)
+    _add_verify(commands)
     return parser
 
 
