@@ -98,6 +98,24 @@ def _add_verify(commands) -> None:
     parser.set_defaults(run=_verify)
 
 
+def _train(args) -> int:
+    from . import train
+
+    return train.run_train(args)
+
+
+def _add_train(commands) -> None:
+    from . import train
+
+    parser = commands.add_parser("train", help="train IGEV++ / RT-IGEV with the official recipe (torchrun for DDP)",
+                                 description="Trains IGEV++ or RT-IGEV with the official recipe (loss, AdamW, "
+                                             "one-cycle LR, clipping, mixed precision) on a folder dataset or "
+                                             "procedural synthetic pairs; checkpoints, --resume, and multi-GPU "
+                                             "through torchrun.")
+    train.add_train_arguments(parser)
+    parser.set_defaults(run=_train)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(commands)
     _add_eval(commands)
     _add_verify(commands)
+    _add_train(commands)
     return parser
 
 
