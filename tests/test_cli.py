@@ -19,8 +19,9 @@ def test_bench_quick_json(tmp_path):
     report = json.loads(out.read_text())
     assert report["environment"]["device"] == "cpu" and report["environment"]["torch"]
     rows = report["rows"]
-    assert {(r["op"], r["pass"]) for r in rows} == {(op, p) for op in ("gwc_volume", "multi_range_volumes", "geometry_lookup")
-                                                    for p in ("fwd", "fwd+bwd")}
+    ops = ("gwc_volume", "multi_range_volumes", "geometry_lookup")
+    assert {(r["op"], r["pass"]) for r in rows} == {(op, p) for op in ops for p in ("fwd", "fwd+bwd")} | {
+        ("network", "infer")}
     for row in rows:
         assert row["reference_ms"] > 0 and row["native_ms"] > 0
         assert abs(row["speedup"] - row["reference_ms"] / row["native_ms"]) < 1e-9

@@ -217,19 +217,86 @@ class ContextUpsampleCase:
         return f"B{self.batch} {self.height}x{self.width} -> {4 * self.height}x{4 * self.width}"
 
 
+@dataclasses.dataclass(frozen=True)
+class ModelCase:
+    """A whole network, native ops against the reference ops: inference (``test_mode``, no grad) or a
+    training step (train-mode forward, the official sequence loss on a random ground truth, backward).
+
+    Both backends start from the same weights; the compared result is the final disparity (inference)
+    or the loss (training step).
+    """
+
+    name: str
+    model: str  # "igev++" or "rt-igev"
+    batch: int
+    height: int
+    width: int
+    iters: int
+    train_step: bool = False
+    dtype: torch.dtype = torch.float32  # the networks' precision_dtype (autocast when not fp32)
+    op = "network"
+
+    @property
+    def backward(self) -> tuple:
+        return (self.train_step,)
+
+    def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        from .models import IGEVPlusPlus, RTIGEV
+        from .train import OFFICIAL, sequence_loss
+
+        torch.manual_seed(0)
+        precision = {"mixed_precision": self.dtype != torch.float32,
+                     "precision_dtype": str(self.dtype).replace("torch.", "")}
+        network = (IGEVPlusPlus if self.model == "igev++" else RTIGEV)(backend=implementation, **precision)
+        network = network.to(device).train(self.train_step)
+        generator = torch.Generator().manual_seed(0)
+        shape = (self.batch, 3, self.height, self.width)
+        left, right = (torch.rand(shape, generator=generator).to(device) * 255 for _ in range(2))
+        if not self.train_step:
+            def infer():
+                with torch.no_grad():
+                    return network(left, right, iters=self.iters, test_mode=True)
+            return infer
+        disp_gt = (torch.rand((self.batch, 1, self.height, self.width), generator=generator) * 64).to(device)
+        valid = torch.ones_like(disp_gt)
+        settings = OFFICIAL[self.model]
+        limits, max_disp = settings["gt_limits"]["sceneflow"]
+
+        def step():
+            network.zero_grad(set_to_none=True)
+            init_disps, iter_preds = network(left, right, iters=self.iters)
+            loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits, max_disp)
+            loss.backward()
+            return loss.detach()
+        return step
+
+    def floor_bytes(self) -> Optional[int]:
+        return None
+
+    def describe(self) -> str:
+        work = "train step" if self.train_step else "inference"
+        return f"{self.model} B{self.batch} {self.height}x{self.width}, {work}, {self.iters} iters"
+
+
 def cases(device: str, quick: bool) -> list:
     """Every benchmarked (op, working point) for ``device``; ``quick``: small shapes only."""
     if quick:
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
                 MultiRangeCase("small", 2, 32, 16, 64, torch.float32),
-                LookupCase("small", 1, 16, 48, 2)]
+                LookupCase("small", 1, 16, 48, 2),
+                ModelCase("small", "rt-igev", 1, 64, 128, 2)]
     if device == "cpu":
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
                 GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
                 MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
                 LookupCase("kitti", 1, 96, 312, 32),
                 LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
-                ContextUpsampleCase("kitti", 1, 96, 312)]
+                ContextUpsampleCase("kitti", 1, 96, 312),
+                ModelCase("small", "igev++", 1, 128, 256, 4), ModelCase("small", "rt-igev", 1, 128, 256, 4),
+                ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True)]
+    networks = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
+                ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
+                ModelCase("middlebury-F", "igev++", 1, 1984, 2880, 32)]
     lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("train", 8, 64, 192, 22, torch.bfloat16),
                LookupCase("kitti", 1, 96, 312, 32, backward=(False,)),
                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
@@ -243,7 +310,7 @@ def cases(device: str, quick: bool) -> list:
         MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
         MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
         ContextUpsampleCase("train", 8, 64, 192),
-    ] + (lookups if native_lookup else [])  # without CUDA lookup kernels there is nothing to compare
+    ] + (lookups + networks if native_lookup else [])  # without CUDA lookup kernels there is nothing to compare
 
 
 def _sync(device: str):
@@ -309,13 +376,23 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
     for backward in getattr(case, "backward", (False, True)):
         row = {"op": case.op, "case": case.name, "shape": case.describe(),
                "dtype": str(case.dtype).replace("torch.", ""), "pass": "fwd+bwd" if backward else "fwd"}
+        if case.op == "network":
+            row["pass"] = "step" if backward else "infer"
         results = {}
         for implementation in ("reference", "native"):
-            fn = case.runner(implementation, backward, device)
-            row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
-            row[f"{implementation}_ms"] = time_ms(fn, device)
-            results[implementation] = _flat(fn())
-            del fn
+            try:
+                fn = case.runner(implementation, backward, device)
+                row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
+                row[f"{implementation}_ms"] = time_ms(fn, device)
+                results[implementation] = _flat(fn())
+            except torch.cuda.OutOfMemoryError:  # a row, not the end of the run: the other side may fit
+                row["note"] = f"{implementation}: out of memory"
+            fn = None
+            if device == "cuda":
+                torch.cuda.empty_cache()
+        if len(results) < 2:
+            rows.append(row)
+            continue
         row["speedup"] = row["reference_ms"] / row["native_ms"]
         if row["reference_peak_mib"] is not None:
             row["memory_ratio"] = row["native_peak_mib"] / row["reference_peak_mib"]
@@ -335,7 +412,7 @@ COLUMNS = [  # (header, key, format)
     ("pass", "pass", "{}"), ("ref ms", "reference_ms", "{:.3f}"), ("native ms", "native_ms", "{:.3f}"),
     ("speedup", "speedup", "{:.1f}x"), ("ref MiB", "reference_peak_mib", "{:.0f}"),
     ("native MiB", "native_peak_mib", "{:.0f}"), ("mem ratio", "memory_ratio", "{:.2f}"), ("max abs err", "max_abs_err", "{:.1e}"),
-    ("floor ms", "floor_ms", "{:.3f}"), ("x floor", "native_over_floor", "{:.2f}"),
+    ("floor ms", "floor_ms", "{:.3f}"), ("x floor", "native_over_floor", "{:.2f}"), ("note", "note", "{}"),
 ]
 
 
