@@ -13,7 +13,7 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_corr_args, check_geometry_args
+from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
 def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
@@ -90,6 +90,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
 def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int,
                         radius: int = 4) -> torch.Tensor:
     """:func:`corr_lookup` of the stored ``all_pairs_correlation(left, right)``: what the on-the-fly mode equals."""
+    check_feature_corr_args(left, right, disp, levels, radius)
     return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)
 
 
