@@ -88,7 +88,8 @@ __global__ void feature_corr_lookup_forward_cuda_kernel(const scalar_t* __restri
       acc_t* y = out + (b * levels + l) * T * HW + p;
       const auto window = corr_window(w, disp[index], l, radius);
       if (!window.valid) {
-        for (int64_t k = 0; k < T; ++k) y[k * HW] = acc_t(0);
+        const acc_t value = invalid_tap_value(disp[index]);
+        for (int64_t k = 0; k < T; ++k) y[k * HW] = value;
         continue;
       }
       acc_t low = correlation_bin<scalar_t, acc_t>(left_pixel, right_row, sl, sr, n.C, n.W2, l, window.first);

@@ -57,9 +57,9 @@ __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict
     IGEV_EXT_GRID_Y_LOOP(channel, channels) {
       const int ch = static_cast<int>(channel), taps = static_cast<int>(T), C = static_cast<int>(n.C);
       const int l = ch / (C * taps), c = (ch / taps) % C, k = ch % taps;  // 32-bit: a cheap, block-uniform decode
-      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-      const auto window = tap_window(x / size - static_cast<acc_t>(radius));
-      acc_t value = acc_t(0);
+      const acc_t size = static_cast<acc_t>(int64_t(1) << l), position = x / size - static_cast<acc_t>(radius);
+      const auto window = tap_window(position);
+      acc_t value = invalid_tap_value(position);
       if (window.valid) {
         const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
         const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
@@ -158,8 +158,9 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
     const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s.v]); };
     IGEV_EXT_GRID_Y_LOOP(channel, channels) {
       const int l = static_cast<int>(channel) / static_cast<int>(T), k = static_cast<int>(channel) % static_cast<int>(T);
-      const auto window = tap_window(position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
-      acc_t value = acc_t(0);
+      const acc_t first_tap = position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
+      const auto window = tap_window(first_tap);
+      acc_t value = invalid_tap_value(first_tap);
       if (window.valid) {
         const int64_t bins = n.W2 >> l, j = window.first + k;
         value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +

@@ -26,6 +26,13 @@ __device__ __forceinline__ TapWindow<T> tap_window(T x) {
   return {static_cast<int64_t>(f), x - f, true};
 }
 
+// What every tap of an invalid window reads: zero far out (zero padding), NaN for a NaN or infinite
+// position, which grid_sample propagates too.
+template <typename T>
+__device__ __forceinline__ T invalid_tap_value(T x) {
+  return isfinite(x) ? T(0) : x - x;  // inf - inf and NaN - NaN are NaN
+}
+
 // Mean of the 2^level samples of bin j of a line, read(i) giving sample i; 0 outside [0, bins).
 template <typename acc_t, typename Read>
 __device__ __forceinline__ acc_t pooled_bin(const Read& read, int64_t bins, int64_t level, int64_t j) {
