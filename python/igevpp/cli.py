@@ -116,6 +116,40 @@ def _add_train(commands) -> None:
     parser.set_defaults(run=_train)
 
 
+def _export(args) -> int:
+    from . import export
+
+    return _run_tool("export", export.main, args,
+                     ("height", "width", "model", "checkpoint", "iters", "out", "dynamic", "opset", "verify"))
+
+
+def _add_export(commands) -> None:
+    parser = commands.add_parser("export", help="export IGEV++ / RT-IGEV to ONNX (standard operators), check it "
+                                                "with onnxruntime",
+                                 description="Exports the inference network (test mode, the GRU iterations "
+                                             "unrolled) to one ONNX file of standard operators (no custom ops, no "
+                                             "GridSample), at a fixed or dynamic input size. Inputs left and right "
+                                             "[1, 3, H, W] float32 in [0, 255], output disparity [1, 1, H, W]. "
+                                             "Needs onnx and onnxscript (and onnxruntime for --verify): "
+                                             "pip install .[export].")
+    parser.add_argument("--model", choices=["igev++", "rt-igev"], default="igev++", help="network (default igev++)")
+    parser.add_argument("--checkpoint", metavar="PATH", help="official or own .pth (default: random weights, said so)")
+    parser.add_argument("--height", type=int, required=True,
+                        help="input height, a multiple of 32 (with --dynamic: the height of the trace, >= 64)")
+    parser.add_argument("--width", type=int, required=True, help="input width, a multiple of 32 (likewise)")
+    parser.add_argument("--iters", type=int, default=None,
+                        help="GRU iterations, unrolled in the graph (default 16 for igev++, 8 for rt-igev)")
+    parser.add_argument("--out", default="model.onnx", help="the .onnx file to write (default model.onnx)")
+    parser.add_argument("--dynamic", action="store_true",
+                        help="dynamic height and width axes (any multiples of 32, >= 64, at run time)")
+    parser.add_argument("--opset", type=int, default=18, help="ONNX opset, 18..23 (default 18)")
+    parser.add_argument("--verify", action="store_true",
+                        help="run the graph with onnxruntime (CPU) against PyTorch, on scikit-image's Motorcycle pair "
+                             "when installed and the size fits (512x768, or --dynamic), else on a random pair; "
+                             "exit status 1 above 1e-3 relative")
+    parser.set_defaults(run=_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -131,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(commands)
     _add_verify(commands)
     _add_train(commands)
+    _add_export(commands)
     return parser
 
 
