@@ -359,3 +359,50 @@ def test_geometry_lookup_compiles(device, generator):
     torch.testing.assert_close(compiled(volumes[0], left, right, disp), loss(volumes[0], left, right, disp))
     torch.library.opcheck(torch.ops.igev_ext.geometry_lookup.default,
                           (volumes, disp, [1.0], [2], 4, None, left, right, 2))
+
+
+def test_nan_and_inf_propagate_like_the_reference(device, generator):
+    """A NaN in a source reaches the taps that read it; a NaN or infinite disparity makes its pixel's
+    taps NaN (grid_sample's behaviour), a finite far one zeros: no silent zeros, no crash."""
+    volume = torch.randn(2, 3, 12, 2, 4, generator=generator).to(device)
+    volume[0, 1, 5, 0, 2] = float("nan")
+    left, right = (torch.randn(2, 5, 2, 4, generator=generator).to(device) for _ in range(2))
+    right[1, 2, 1, 1] = float("nan")
+    disp = (torch.rand(2, 1, 2, 4, generator=generator) * 6).to(device)
+    disp[0, 0, 0, 2] = 5.3
+    disp[0, 0, 1, 0], disp[1, 0, 0, 3], disp[1, 0, 1, 2] = float("nan"), float("inf"), 1e20
+    corr = igev_ext.all_pairs_correlation(left, right)
+    pairs = [(igev_ext.geo_volume_lookup([volume], disp, (1.0,), (2,), 2)[0],
+              reference.geo_volume_lookup([volume], disp, (1.0,), (2,), 2)[0]),
+             (igev_ext.corr_lookup(corr, disp, 2, 2), reference.corr_lookup(corr, disp, 2, 2)),
+             (igev_ext.feature_corr_lookup(left, right, disp, 2, 2), reference.corr_lookup(corr, disp, 2, 2))]
+    for native, expected in pairs:
+        assert torch.isnan(native).any()
+        assert torch.equal(torch.isnan(native), torch.isnan(expected))
+        finite = ~torch.isnan(expected)
+        torch.testing.assert_close(native[finite], expected[finite], rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("layout", ["contiguous", "channels_last"])
+def test_wide_rows_match_float64_math(dtype, layout, device, generator):
+    """Rows of 16+ pixels take the CPU's vectorised window gather (AVX-512 where the CPU has it, for
+    contiguous fp32/fp64 rows at radius 4); smooth, ragged, negative and far disparities."""
+    volume = torch.randn(2, 8, 48, 3, 120, generator=generator, dtype=torch.float64)
+    disp = torch.linspace(-3, 50, 120, dtype=torch.float64).view(1, 1, 1, 120) + torch.rand(
+        2, 1, 3, 120, generator=generator, dtype=torch.float64) * torch.tensor([0.5, 12.0]).view(2, 1, 1, 1)
+    disp[0, 0, 1, 40:50] = torch.tensor([1e4, -1e4, 7.0, 7.0, 0.0, 47.0, 48.0, -1.0, 23.5, 23.5])
+    source = volume.to(dtype)
+    if layout == "channels_last":
+        source = source.to(memory_format=torch.channels_last_3d)
+    source = source.to(device).requires_grad_()
+    out = igev_ext.geo_volume_lookup([source], disp.float().to(device), (1.0,), (2,), 4)[0]
+    expected = oracle_geo(volume, disp.float().double(), 1.0, 2, 4)
+    torch.testing.assert_close(out.cpu().double(), expected, rtol=0, atol=2e-5 if dtype == torch.float32 else 1e-10)
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64)
+    exact = volume.clone().requires_grad_()
+    expected_grad = torch.autograd.grad(reference.geo_volume_lookup([exact], disp.float().double(), (1.0,), (2,), 4)[0],
+                                        exact, grad)[0]
+    native_grad = torch.autograd.grad(out, source, grad.to(device, out.dtype))[0]
+    torch.testing.assert_close(native_grad.cpu().double(), expected_grad, rtol=0,
+                               atol=2e-5 if dtype == torch.float32 else 1e-10)

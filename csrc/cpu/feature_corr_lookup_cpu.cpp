@@ -16,13 +16,62 @@
 #include "../geometry_checks.h"
 #include "../output_tensor.h"
 #include "linear_sampling.h"
+#include "row_buffers.h"
 #include "vectorized_loops.h"
 
 namespace igev_ext {
 namespace {
 
-// The row's features transposed to [w][c] in the accumulation type, and the right pyramid:
-// right[l] is [W2 >> l][C], bin j the mean of level l-1 bins 2j, 2j+1.
+// The forward's layout of a row: left [C][W] and the right pyramid as lines [C][P_l] in the accumulation
+// type, level l bin j at right[l][c * P_l + slots + j] (the mean of level l-1 bins 2j, 2j+1), zeros around
+// it: P_l = slots + (W2 >> l) + slots + kWindowLanes, so every window (first clamped to [-slots, bins])
+// reads all kWindowLanes lanes of window_dot in bounds, and one pixel's window dots are vector loops
+// over consecutive bins.
+template <typename scalar_t, typename acc_t>
+struct RowLines {
+  int64_t C, W, W2, slots;
+  std::vector<acc_t> left;
+  std::vector<std::vector<acc_t>> right;
+
+  RowLines(int64_t C_, int64_t W_, int64_t W2_, int64_t levels, int64_t radius)
+      : C(C_), W(W_), W2(W2_), slots(2 * radius + 2), left(C_ * W_), right(levels) {
+    for (int64_t l = 0; l < levels; ++l) right[l].assign(C * stride(l), acc_t(0));
+  }
+
+  int64_t stride(int64_t level) const { return 2 * slots + (W2 >> level) + cpu::kWindowLanes; }
+
+  void load(const at::Tensor& L, const at::Tensor& R, int64_t b, int64_t h) {
+    const auto sl = L.strides(), sr = R.strides();
+    const scalar_t* rp = R.const_data_ptr<scalar_t>() + b * sr[0] + h * sr[2];
+    cpu::load_rows(left.data(), L.const_data_ptr<scalar_t>() + b * sl[0] + h * sl[2], C, sl[1], W, sl[3]);
+    for (int64_t c = 0; c < C; ++c)
+      cpu::load_rows(right[0].data() + c * stride(0) + slots, rp + c * sr[1], 1, 0, W2, sr[3]);
+    for (size_t l = 1; l < right.size(); ++l)
+      for (int64_t c = 0; c < C; ++c) {
+        const acc_t* fine = right[l - 1].data() + c * stride(l - 1) + slots;
+        acc_t* coarse = right[l].data() + c * stride(l) + slots;
+        for (int64_t j = 0; j < (W2 >> l); ++j) coarse[j] = (fine[2 * j] + fine[2 * j + 1]) / acc_t(2);
+      }
+  }
+
+  // window[k * W + w] = corr_l[w][first[w] + k] = sum_c L[c][w] * R_l[c][first[w] + k], 0 outside the level.
+  void correlate_windows(acc_t* window, int64_t level, const cpu::TapWindows<acc_t>& windows) const {
+    acc_t lanes[cpu::kWindowLanes];
+    for (int64_t w = 0; w < W; ++w) {
+      const int64_t begin = windows.begin[w], end = windows.end[w];
+      for (int64_t k0 = 0; k0 < slots; k0 += cpu::kWindowLanes) {
+        if (k0 < end && begin < k0 + cpu::kWindowLanes)  // some lane inside the level
+          cpu::window_dot(lanes, left.data() + w, W, right[level].data() + slots + windows.first[w] + k0,
+                          stride(level), C);
+        for (int64_t k = k0; k < std::min(k0 + cpu::kWindowLanes, slots); ++k)
+          window[k * W + w] = (k >= begin && k < end) ? lanes[k - k0] : acc_t(0);
+      }
+    }
+  }
+};
+
+// The backward's layout: the row's features transposed to [w][c] in the accumulation type, and the right
+// pyramid right[l] [W2 >> l][C], so each bin's gradient terms are vector loops over the channels.
 template <typename scalar_t, typename acc_t>
 struct RowFeatures {
   int64_t C, W, W2;
@@ -49,13 +98,6 @@ struct RowFeatures {
   }
 };
 
-// corr_l[w][j] of the row: the left pixel's feature against right pyramid bin j (zero outside it).
-template <typename scalar_t, typename acc_t>
-acc_t row_correlation(const RowFeatures<scalar_t, acc_t>& row, int64_t w, int64_t level, int64_t j) {
-  if (j < 0 || j >= (row.W2 >> level)) return acc_t(0);
-  return cpu::dot(row.left.data() + w * row.C, row.right[level].data() + j * row.C, row.C);
-}
-
 template <typename scalar_t>
 void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
                                             int64_t levels, int64_t radius, at::Tensor& out) {
@@ -65,18 +107,21 @@ void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Te
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
+    RowLines<scalar_t, acc_t> row(C, W, W2, levels, radius);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    // window[k * W + w]: correlation bin first[w] + k of pixel w; taps: the row's taps before they are written.
+    std::vector<acc_t> window((T + 1) * W), taps(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
-      for (int64_t w = 0; w < W; ++w) {
-        for (int64_t channel = 0; channel < levels * T; ++channel) Y[((b * levels * T + channel) * H + h) * W + w] = 0;
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
-          Y[((b * levels * T + l * T + tap) * H + h) * W + w] =
-              (acc_t(1) - a) * row_correlation(row, w, l, i) + a * row_correlation(row, w, l, i + 1);
-        });
+      for (int64_t l = 0; l < levels; ++l) {
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        row.correlate_windows(window.data(), l, windows);
+        cpu::write_taps(Y + ((b * levels + l) * T * H + h) * W, H * W, window.data(), windows,
+                        taps.data());  // out[b, l*T + t, h, :]
       }
     }
+    cpu::stream_fence();
   });
 }
 
@@ -93,26 +138,27 @@ void feature_corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::T
   scalar_t* GR = grad_right.mutable_data_ptr<scalar_t>();  // contiguous [B, C, H, W2]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
-    std::vector<acc_t> dl(W * C), dr(W2 * C);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> window((T + 1) * W), dl(W * C), dr(W2 * C);
     std::vector<std::vector<acc_t>> dr_level(levels);  // gradient of each right pyramid level, [W2 >> l][C]
     for (int64_t l = 0; l < levels; ++l) dr_level[l].resize((W2 >> l) * C);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
       std::fill(dl.begin(), dl.end(), acc_t(0));
-      for (auto& level : dr_level) std::fill(level.begin(), level.end(), acc_t(0));
-      for (int64_t w = 0; w < W; ++w) {
+      for (int64_t l = 0; l < levels; ++l) {
+        std::fill(dr_level[l].begin(), dr_level[l].end(), acc_t(0));
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        cpu::tap_window_gradient(window.data(), G + ((b * levels + l) * T * H + h) * W, H * W,
+                                 windows.weight.data(), T, W);
         // d corr_l[w][j] = coefficient: dL[w] += coefficient * R_l[j], dR_l[j] += coefficient * L[w].
-        const auto add = [&](int64_t l, int64_t j, acc_t coefficient) {
-          if (j < 0 || j >= (W2 >> l)) return;
-          cpu::scale_accumulate(dl.data() + w * C, coefficient, row.right[l].data() + j * C, C);
-          cpu::scale_accumulate(dr_level[l].data() + j * C, coefficient, row.left.data() + w * C, C);
-        };
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
-          const acc_t g = G[((b * levels * T + l * T + tap) * H + h) * W + w];
-          add(l, i, (acc_t(1) - a) * g);
-          add(l, i + 1, a * g);
-        });
+        for (int64_t w = 0; w < W; ++w)
+          for (int64_t k = windows.begin[w]; k < windows.end[w]; ++k) {
+            const int64_t j = windows.first[w] + k;
+            const acc_t coefficient = window[k * W + w];
+            cpu::scale_accumulate(dl.data() + w * C, coefficient, row.right[l].data() + j * C, C);
+            cpu::scale_accumulate(dr_level[l].data() + j * C, coefficient, row.left.data() + w * C, C);
+          }
       }
       // Level-l bin j is the mean of right pixels 2^l j .. 2^l (j + 1) - 1.
       std::fill(dr.begin(), dr.end(), acc_t(0));
@@ -143,17 +189,19 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    RowFeatures<scalar_t, acc_t> row(C, W, W2, levels);
+    RowLines<scalar_t, acc_t> row(C, W, W2, levels, radius);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> window((T + 1) * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
-      for (int64_t w = 0; w < W; ++w) {
-        acc_t sum = acc_t(0);
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t) {
-          const acc_t slope = row_correlation(row, w, l, i + 1) - row_correlation(row, w, l, i);
-          sum -= G[((b * levels * T + l * T + tap) * H + h) * W + w] * slope / static_cast<acc_t>(int64_t(1) << l);
-        });
-        GD[bh * W + w] = sum;
+      acc_t* sum = GD + bh * W;
+      std::fill(sum, sum + W, acc_t(0));
+      for (int64_t l = 0; l < levels; ++l) {
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        row.correlate_windows(window.data(), l, windows);
+        cpu::accumulate_slopes(sum, -acc_t(1) / static_cast<acc_t>(int64_t(1) << l),
+                               G + ((b * levels + l) * T * H + h) * W, H * W, window.data(), T, W);
       }
     }
   });

@@ -5,8 +5,10 @@
 // samples its own disparity line V[b, :, :, h, w] at disp * scale / 2^l + t.
 // corr_lookup: the stored all-pairs correlation [B, H, W, W2], line
 // corr[b, h, w, :] sampled at w / 2^l - disp / 2^l + t.
-// Each pixel owns its line, so the backward writes each line's gradient whole
-// from a per-pixel fp32 buffer: deterministic, no atomics.
+// Both work a row (b, h) at a time, every loop over the row's pixels w
+// (linear_sampling.h): the outputs [B, ch, H, W] are written one contiguous
+// row per channel. Each pixel owns its line, so the backward writes each line's
+// gradient whole from a per-row fp32 buffer: deterministic, no atomics.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
@@ -20,14 +22,25 @@
 #include "../geometry_checks.h"
 #include "../output_tensor.h"
 #include "linear_sampling.h"
+#include "row_buffers.h"
+#include "vectorized_loops.h"
 
 namespace igev_ext {
 namespace {
 
+// Pixel (b, h, w) of a row looks up level l at x = disp * scale / 2^l - r (tap -r): the row's windows.
+template <typename acc_t>
+void set_geo_windows(cpu::TapWindows<acc_t>& windows, const acc_t* disp_row, double scale, int64_t level,
+                     int64_t radius, int64_t bins) {
+  const acc_t size = static_cast<acc_t>(int64_t(1) << level);
+  windows.assign(bins, [&](int64_t w) {
+    return disp_row[w] * static_cast<acc_t>(scale) / size - static_cast<acc_t>(radius);
+  });
+}
 
 // out[b, (l*C + c)*T + t + r, h, w] = sample of level l of V[b, c, :, h, w] at x0 / 2^l + t, x0 = disp * scale.
-// The 2r + 1 taps of a pixel share one fractional weight and 2r + 2 consecutive bins: each bin is read
-// (and pooled) once. Loops run w innermost, so neighbouring pixels read neighbouring addresses.
+// Per row (b, h), level and channel: the 2r + 2 window bins of every pixel are read (and pooled) once
+// into a [2r + 2][W] buffer, then each tap is one vector loop writing a contiguous output row.
 template <typename scalar_t>
 void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Tensor& disp, double scale,
                                           int64_t levels, int64_t radius, at::Tensor& out) {
@@ -39,46 +52,29 @@ void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Te
   const acc_t* X = disp.const_data_ptr<acc_t>();  // [B, 1, H, W] contiguous, accumulation type
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<int64_t> first(W);  // bin of tap -r
-    std::vector<acc_t> weight(W), window(T + 1);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    // window[k * W + w]: bin first[w] + k of pixel w; taps[t * W + w]: the row's taps before they are written.
+    std::vector<acc_t> window((T + 1) * W), taps(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       for (int64_t l = 0; l < levels; ++l) {
-        const int64_t bins = D >> l, size = int64_t(1) << l;
-        for (int64_t w = 0; w < W; ++w) {
-          const acc_t x = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(size) -
-                          static_cast<acc_t>(radius);
-          if (cpu::outside_any_line(x)) {  // no bin touched: every tap reads zeros
-            first[w] = -bins - T - 1;
-            weight[w] = acc_t(0);
-            continue;
-          }
-          const acc_t f = std::floor(x);
-          first[w] = static_cast<int64_t>(f);
-          weight[w] = x - f;
-        }
+        set_geo_windows(windows, X + bh * W, scale, l, radius, D >> l);
+        if (s[4] == 1) windows.group(V + b * s[0] + h * s[3]);  // lines contiguous in w: the vector gather
         for (int64_t c = 0; c < C; ++c) {
-          const scalar_t* plane = V + b * s[0] + c * s[1] + h * s[3];  // V[b, c, :, h, :]
-          acc_t* y = Y + ((b * OC + l * C * T + c * T) * H + h) * W;  // out[b, (l*C + c)*T, h, :]
-          for (int64_t w = 0; w < W; ++w) {
-            const scalar_t* line = plane + w * s[4];
-            for (int64_t k = 0; k <= T; ++k) {
-              const int64_t j = first[w] + k;
-              acc_t sum = acc_t(0);
-              if (j >= 0 && j < bins)
-                for (int64_t m = 0; m < size; ++m) sum += static_cast<acc_t>(line[(j * size + m) * s[2]]);
-              window[k] = sum / static_cast<acc_t>(size);
-            }
-            const acc_t a = weight[w];
-            for (int64_t t = 0; t < T; ++t) y[t * HW + w] = (acc_t(1) - a) * window[t] + a * window[t + 1];
-          }
+          // The line of pixel w is V[b, c, :, h, w]: plane + w * s[4], bins s[2] apart.
+          cpu::gather_windows(window.data(), V + b * s[0] + c * s[1] + h * s[3], s[4], s[2], l, windows);
+          cpu::write_taps(Y + ((b * OC + (l * C + c) * T) * H + h) * W, HW, window.data(), windows,
+                          taps.data());  // out[b, (l*C + c)*T + t, h, :]
         }
       }
     }
+    cpu::stream_fence();
   });
 }
 
-// dV[b, c, :, h, :] of one row (b, h) and channel c is summed in a [D, W] buffer in a fixed order, then written.
+// dV[b, c, :, h, :] of one row (b, h) and channel c is summed in a [D, W] buffer in a fixed order, then written
+// whole (zeros included, plain stores: see stream_rows): the window gradient of each level from the taps' rows,
+// scattered into the buffer.
 template <typename scalar_t>
 void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, double scale,
                                            int64_t levels, int64_t radius, at::Tensor& grad_volume) {
@@ -90,43 +86,26 @@ void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Ten
   const acc_t* X = disp.const_data_ptr<acc_t>();
   scalar_t* GV = grad_volume.mutable_data_ptr<scalar_t>();  // contiguous [B, C, D, H, W]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> plane(D * W), window(T + 1);  // plane[d * W + w]
+    std::vector<cpu::TapWindows<acc_t>> windows(levels, cpu::TapWindows<acc_t>(W, radius));
+    std::vector<acc_t> plane(D * W), window((T + 1) * W);  // plane[d * W + w]; window as in the forward
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
+      for (int64_t l = 0; l < levels; ++l) set_geo_windows(windows[l], X + bh * W, scale, l, radius, D >> l);
       for (int64_t c = 0; c < C; ++c) {
         std::fill(plane.begin(), plane.end(), acc_t(0));
         for (int64_t l = 0; l < levels; ++l) {
-          const int64_t bins = D >> l, size = int64_t(1) << l;
-          const acc_t* g = G + ((b * OC + l * C * T + c * T) * H + h) * W;  // grad[b, (l*C + c)*T, h, :]
-          for (int64_t w = 0; w < W; ++w) {
-            const acc_t x = X[bh * W + w] * static_cast<acc_t>(scale) / static_cast<acc_t>(size) -
-                            static_cast<acc_t>(radius);
-            if (cpu::outside_any_line(x)) continue;
-            const acc_t f = std::floor(x), a = x - f;
-            const int64_t first = static_cast<int64_t>(f);
-            std::fill(window.begin(), window.end(), acc_t(0));
-            for (int64_t t = 0; t < T; ++t) {
-              window[t] += (acc_t(1) - a) * g[t * HW + w];
-              window[t + 1] += a * g[t * HW + w];
-            }
-            for (int64_t k = 0; k <= T; ++k) {
-              const int64_t j = first + k;
-              if (j < 0 || j >= bins) continue;
-              const acc_t share = window[k] / static_cast<acc_t>(size);
-              for (int64_t m = 0; m < size; ++m) plane[(j * size + m) * W + w] += share;
-            }
-          }
+          cpu::tap_window_gradient(window.data(), G + ((b * OC + (l * C + c) * T) * H + h) * W, HW,
+                                   windows[l].weight.data(), T, W);  // grad[b, (l*C + c)*T + t, h, :]
+          cpu::scatter_windows(plane.data(), 1, W, l, windows[l], window.data());
         }
-        for (int64_t d = 0; d < D; ++d) {
-          scalar_t* out = GV + (((b * C + c) * D + d) * H + h) * W;
-          for (int64_t w = 0; w < W; ++w) out[w] = static_cast<scalar_t>(plane[d * W + w]);
-        }
+        cpu::store_rows(GV + ((b * C + c) * D * H + h) * W, plane.data(), D, HW, W);  // dV[b, c, :, h, :]
       }
     }
   });
 }
 
-// out[b, l*T + t + r, h, w] = sample of level l of corr[b, h, w, :] at w / 2^l - disp / 2^l + t.
+// out[b, l*T + t + r, h, w] = sample of level l of corr[b, h, w, :] at w / 2^l - disp / 2^l + t, row by row
+// as the volume lookup (here each pixel's line is contiguous).
 template <typename scalar_t>
 void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius,
                                     at::Tensor& out) {
@@ -137,21 +116,23 @@ void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& di
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> window((T + 1) * W), taps(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      for (int64_t w = 0; w < W; ++w) {
-        const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
-        const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
-        for (int64_t channel = 0; channel < levels * T; ++channel) Y[((b * levels * T + channel) * H + h) * W + w] = 0;
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
-          Y[((b * levels * T + l * T + tap) * H + h) * W + w] =
-              (acc_t(1) - a) * cpu::pooled_bin<acc_t>(read, W2, l, i) + a * cpu::pooled_bin<acc_t>(read, W2, l, i + 1);
-        });
+      for (int64_t l = 0; l < levels; ++l) {
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        cpu::gather_windows(window.data(), K + b * s[0] + h * s[1], s[2], s[3], l, windows);  // line corr[b, h, w, :]
+        cpu::write_taps(Y + ((b * levels + l) * T * H + h) * W, H * W, window.data(), windows,
+                        taps.data());  // out[b, l*T + t, h, :]
       }
     }
+    cpu::stream_fence();
   });
 }
 
+// dcorr[b, h, :, :] of one row is summed in a [W, W2] buffer (each pixel's line its own), then written whole
+// (plain stores, as dV).
 template <typename scalar_t>
 void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, int64_t levels, int64_t radius,
                                      at::Tensor& grad_corr) {
@@ -162,18 +143,18 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
   const acc_t* X = disp.const_data_ptr<acc_t>();
   scalar_t* GK = grad_corr.mutable_data_ptr<scalar_t>();  // contiguous [B, H, W, W2]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> line(W2);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> lines(W * W2), window((T + 1) * W);  // lines[w * W2 + v]
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      for (int64_t w = 0; w < W; ++w) {
-        std::fill(line.begin(), line.end(), acc_t(0));
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t a) {
-          const acc_t g = G[((b * levels * T + l * T + tap) * H + h) * W + w];
-          cpu::sample_level_backward<acc_t>(line.data(), W2, l, static_cast<acc_t>(i) + a, g);
-        });
-        scalar_t* out = GK + (bh * W + w) * W2;
-        for (int64_t v = 0; v < W2; ++v) out[v] = static_cast<scalar_t>(line[v]);
+      std::fill(lines.begin(), lines.end(), acc_t(0));
+      for (int64_t l = 0; l < levels; ++l) {
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        cpu::tap_window_gradient(window.data(), G + ((b * levels + l) * T * H + h) * W, H * W,
+                                 windows.weight.data(), T, W);
+        cpu::scatter_windows(lines.data(), W2, 1, l, windows, window.data());
       }
+      cpu::store_rows(GK + bh * W * W2, lines.data(), W, W2, W2);
     }
   });
 }
@@ -192,32 +173,22 @@ void geo_volume_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();  // [B, 1, H, W], accumulated over volumes by the caller
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> window(T + 1);
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> window((T + 1) * W), sum(W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      for (int64_t w = 0; w < W; ++w) {
-        acc_t sum = acc_t(0);
-        for (int64_t l = 0; l < levels; ++l) {
-          const int64_t bins = D >> l, size = int64_t(1) << l;
-          const acc_t slope_scale = static_cast<acc_t>(scale) / static_cast<acc_t>(size);
-          const acc_t x = X[bh * W + w] * slope_scale - static_cast<acc_t>(radius);
-          if (cpu::outside_any_line(x)) continue;
-          const int64_t first = static_cast<int64_t>(std::floor(x));
-          for (int64_t c = 0; c < C; ++c) {
-            const scalar_t* line = V + b * s[0] + c * s[1] + h * s[3] + w * s[4];
-            for (int64_t k = 0; k <= T; ++k) {
-              const int64_t j = first + k;
-              acc_t bin = acc_t(0);
-              if (j >= 0 && j < bins)
-                for (int64_t m = 0; m < size; ++m) bin += static_cast<acc_t>(line[(j * size + m) * s[2]]);
-              window[k] = bin / static_cast<acc_t>(size);
-            }
-            const acc_t* g = G + ((b * OC + l * C * T + c * T) * H + h) * W + w;
-            for (int64_t t = 0; t < T; ++t) sum += g[t * HW] * (window[t + 1] - window[t]) * slope_scale;
-          }
+      std::fill(sum.begin(), sum.end(), acc_t(0));
+      for (int64_t l = 0; l < levels; ++l) {
+        set_geo_windows(windows, X + bh * W, scale, l, radius, D >> l);
+        if (s[4] == 1) windows.group(V + b * s[0] + h * s[3]);
+        const acc_t slope_scale = static_cast<acc_t>(scale) / static_cast<acc_t>(int64_t(1) << l);
+        for (int64_t c = 0; c < C; ++c) {
+          cpu::gather_windows(window.data(), V + b * s[0] + c * s[1] + h * s[3], s[4], s[2], l, windows);
+          cpu::accumulate_slopes(sum.data(), slope_scale, G + ((b * OC + (l * C + c) * T) * H + h) * W, HW,
+                                 window.data(), T, W);
         }
-        GD[bh * W + w] += sum;
       }
+      for (int64_t w = 0; w < W; ++w) GD[bh * W + w] += sum[w];
     }
   });
 }
@@ -330,17 +301,17 @@ void corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
+    cpu::TapWindows<acc_t> windows(W, radius);
+    std::vector<acc_t> window((T + 1) * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      for (int64_t w = 0; w < W; ++w) {
-        const scalar_t* line = K + b * s[0] + h * s[1] + w * s[2];
-        const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s[3]]); };
-        acc_t sum = acc_t(0);
-        cpu::for_each_corr_tap(w, X[bh * W + w], levels, radius, [&](int64_t l, int64_t tap, int64_t i, acc_t) {
-          const acc_t slope = cpu::pooled_bin<acc_t>(read, W2, l, i + 1) - cpu::pooled_bin<acc_t>(read, W2, l, i);
-          sum -= G[((b * levels * T + l * T + tap) * H + h) * W + w] * slope / static_cast<acc_t>(int64_t(1) << l);
-        });
-        GD[bh * W + w] = sum;
+      acc_t* sum = GD + bh * W;
+      std::fill(sum, sum + W, acc_t(0));
+      for (int64_t l = 0; l < levels; ++l) {
+        cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
+        cpu::gather_windows(window.data(), K + b * s[0] + h * s[1], s[2], s[3], l, windows);
+        cpu::accumulate_slopes(sum, -acc_t(1) / static_cast<acc_t>(int64_t(1) << l),
+                               G + ((b * levels + l) * T * H + h) * W, H * W, window.data(), T, W);
       }
     }
   });

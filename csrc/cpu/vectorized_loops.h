@@ -1,10 +1,23 @@
 // The inner loops of the CPU kernels over contiguous rows: a[i] += x[i] * y[i],
-// a[i] += s * x[i] and sum_i x[i] * y[i]. Each is built once per instruction set
-// (AVX-512, AVX2, baseline) and chosen at load time, so the library stays
-// portable while the hot loops are vectorised.
+// a[i] += s * x[i], sum_i x[i] * y[i], and the row-wise loops of the geometry
+// lookups (linear_sampling.h). Each is built once per instruction set (AVX-512,
+// AVX2, baseline) and chosen at load time, so the library stays portable while
+// the hot loops are vectorised; the lookups' window gather and tap stores are
+// built for AVX-512 alone and taken where the CPU has it.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
+#include <cstring>
+#include <type_traits>
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#define IGEV_EXT_AVX512_KERNELS 1  // the AVX-512 kernels below: GCC/Clang vector extensions and intrinsics
+#include <immintrin.h>
+#else
+#define IGEV_EXT_AVX512_KERNELS 0
+#endif
 
 namespace igev_ext::cpu {
 
@@ -51,5 +64,180 @@ IGEV_EXT_TARGET_CLONES inline T dot_lanes(const T* __restrict x, const T* __rest
 
 inline float dot(const float* x, const float* y, int64_t n) { return dot_lanes(x, y, n); }
 inline double dot(const double* x, const double* y, int64_t n) { return dot_lanes(x, y, n); }
+
+// The lanes of the vector window gather: 64 bytes of T (one AVX-512 register) and the integer type of
+// the same width, for per-lane comparisons.
+template <typename T>
+struct Lanes {
+  static constexpr int64_t count = 64 / sizeof(T);
+  using Index = std::conditional_t<sizeof(T) == 4, int32_t, int64_t>;
+};
+
+#if IGEV_EXT_AVX512_KERNELS
+
+// The kernels below are built for AVX-512 only and called where the CPU has it: the window gather keeps a
+// dozen 64-byte vectors in registers, which AVX2 (16 registers of 32 bytes) would spill, losing to the
+// scalar path; the tap stores write each cache line with one 64-byte streaming store.
+inline bool cpu_has_avx512() {
+  static const bool available = __builtin_cpu_supports("avx512f");
+  return available;
+}
+
+// One group of the window gather below: acc[k] lane i = bin low + rel[i] + k. For each start j of the
+// group's windows, one comparison finds its lanes and each slot k merges the vector of bin row j + k
+// into them (one masked load per start and slot). kChecked: some of those rows lie outside [0, bins);
+// they are skipped (their slots read 0).
+template <bool kChecked, int64_t kSlots, typename T, typename Size>
+__attribute__((target("avx512f"), always_inline)) inline void gather_window_group(
+    T* __restrict window, int64_t n, const T* __restrict group_lines, int64_t bin_stride, Size size, int64_t bins,
+    int64_t low, int64_t high, const typename Lanes<T>::Index* __restrict rel) {
+  using Index = typename Lanes<T>::Index;
+  typedef T Vec __attribute__((vector_size(64)));
+  typedef Index Mask __attribute__((vector_size(64)));
+  const T mean = T(1) / static_cast<T>(size);  // exact: a power of two
+  const int64_t row_stride = size * bin_stride;  // between pooled bins
+  Mask start;
+  std::memcpy(&start, rel, sizeof start);
+  Vec acc[kSlots];
+  for (int64_t k = 0; k < kSlots; ++k) acc[k] = Vec{};
+  for (int64_t j = low; j <= high; ++j) {
+    const Mask hit = start == static_cast<Index>(j - low);  // the lanes whose window starts at bin j
+    const T* base = group_lines + j * row_stride;
+    for (int64_t k = 0; k < kSlots; ++k) {
+      if (kChecked && (j + k < 0 || j + k >= bins)) continue;
+      Vec v, u;
+      std::memcpy(&v, base + k * row_stride, sizeof v);
+      for (int64_t m = 1; m < size; ++m) {
+        std::memcpy(&u, base + k * row_stride + m * bin_stride, sizeof u);
+        v += u;
+      }
+      acc[k] = (Vec)(((Mask)v & hit) | ((Mask)acc[k] & ~hit));
+    }
+  }
+  for (int64_t k = 0; k < kSlots; ++k) {
+    const Vec out = acc[k] * mean;
+    std::memcpy(window + k * n, &out, sizeof out);
+  }
+}
+
+// The window gather of linear_sampling.h for `groups` groups of Lanes<T>::count pixels whose lines are
+// contiguous in w (pixel w at lines + w), kSlots bins per window: group g is pixels origin[g] + i, lane
+// i with slot 0 at bin low[g] + rel[g * count + i] (rel far negative: an empty window); groups whose
+// windows start more than max_spread bins apart are left to the caller. The kSlots window vectors of
+// a group stay in registers while every bin row they need is merged in as a whole vector (pooled over
+// `size` rows): (spread + 1) * kSlots masked loads per group instead of one scalar load per pixel and
+// slot. window[k * n + w] as gather_windows. GCC/Clang vector extensions; loads and stores through
+// memcpy (unaligned, no aliasing questions).
+template <int64_t kSlots, typename T, typename Size>
+__attribute__((target("avx512f"))) void gather_window_lanes(T* __restrict window, int64_t n, const T* __restrict lines,
+                                                            int64_t bin_stride, Size size, int64_t bins,
+                                                            const int64_t* __restrict origin,
+                                                            const int64_t* __restrict low,
+                                                            const int64_t* __restrict high,
+                                                            const typename Lanes<T>::Index* __restrict rel,
+                                                            int64_t groups, int64_t max_spread) {
+  for (int64_t g = 0; g < groups; ++g) {
+    if (high[g] - low[g] > max_spread) continue;
+    T* group_window = window + origin[g];
+    const T* group_lines = lines + origin[g];
+    const auto* group_rel = rel + g * Lanes<T>::count;
+    if (low[g] >= 0 && high[g] + kSlots <= bins)  // every row of every window inside the level
+      gather_window_group<false, kSlots>(group_window, n, group_lines, bin_stride, size, bins, low[g], high[g],
+                                         group_rel);
+    else
+      gather_window_group<true, kSlots>(group_window, n, group_lines, bin_stride, size, bins, low[g], high[g],
+                                        group_rel);
+  }
+}
+
+// interpolate_taps and stream_rows (row_buffers.h) in one pass: tap = fma(a, window[t + 1], (1 - a) *
+// window[t]), each whole 64-byte line of an output row computed in a vector and streamed with one
+// store, the row's partial lines at either end computed alike in scalars (std::fma: the same roundings,
+// whatever the row's alignment) and stored plainly.
+template <typename T>
+__attribute__((target("avx512f"))) void stream_taps(T* __restrict y, int64_t y_stride, const T* __restrict window,
+                                                    const T* __restrict a, int64_t taps, int64_t n) {
+  typedef T Vec __attribute__((vector_size(64)));
+  constexpr int64_t kCount = Lanes<T>::count;
+  for (int64_t t = 0; t < taps; ++t) {
+    T* out = y + t * y_stride;
+    const T *lo = window + t * n, *hi = lo + n;
+    int64_t w = 0;
+    for (; w < n && reinterpret_cast<std::uintptr_t>(out + w) % 64 != 0; ++w)
+      out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
+    for (; w + kCount <= n; w += kCount) {
+      Vec va, vlo, vhi;
+      std::memcpy(&va, a + w, sizeof va);
+      std::memcpy(&vlo, lo + w, sizeof vlo);
+      std::memcpy(&vhi, hi + w, sizeof vhi);
+      const Vec low_term = (T(1) - va) * vlo;
+      if constexpr (std::is_same_v<T, float>)
+        _mm512_stream_ps(out + w, _mm512_fmadd_ps((__m512)va, (__m512)vhi, (__m512)low_term));
+      else
+        _mm512_stream_pd(out + w, _mm512_fmadd_pd((__m512d)va, (__m512d)vhi, (__m512d)low_term));
+    }
+    for (; w < n; ++w) out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
+  }
+}
+
+#endif
+
+// The taps of a row of lookups from their windows [taps + 1][n]: y[t * y_stride + w] =
+// (1 - a[w]) * window[t * n + w] + a[w] * window[(t + 1) * n + w], one contiguous output row per tap.
+template <typename T>
+IGEV_EXT_TARGET_CLONES inline void interpolate_taps(T* __restrict y, int64_t y_stride, const T* __restrict window,
+                                                    const T* __restrict a, int64_t taps, int64_t n) {
+  for (int64_t t = 0; t < taps; ++t)
+    for (int64_t w = 0; w < n; ++w)
+      y[t * y_stride + w] = (T(1) - a[w]) * window[t * n + w] + a[w] * window[(t + 1) * n + w];
+}
+
+// Its adjoint: the windows' gradient [taps + 1][n] from the taps' gradient rows g[t * g_stride + w]:
+// window[k * n + w] = a[w] * g[k - 1] + (1 - a[w]) * g[k], the terms of taps -1 and `taps` absent.
+template <typename T>
+IGEV_EXT_TARGET_CLONES inline void tap_window_gradient(T* __restrict window, const T* __restrict g, int64_t g_stride,
+                                                       const T* __restrict a, int64_t taps, int64_t n) {
+  for (int64_t w = 0; w < n; ++w) window[w] = (T(1) - a[w]) * g[w];
+  for (int64_t k = 1; k < taps; ++k)
+    for (int64_t w = 0; w < n; ++w)
+      window[k * n + w] = a[w] * g[(k - 1) * g_stride + w] + (T(1) - a[w]) * g[k * g_stride + w];
+  for (int64_t w = 0; w < n; ++w) window[taps * n + w] = a[w] * g[(taps - 1) * g_stride + w];
+}
+
+// The disparity gradient of a row of lookups: sum[w] += g[t * g_stride + w] * (window[(t + 1) * n + w] -
+// window[t * n + w]) * s for t = 0..taps-1 in order, s the position's derivative (the slope of each tap's segment).
+template <typename T>
+IGEV_EXT_TARGET_CLONES inline void accumulate_slopes(T* __restrict sum, T s, const T* __restrict g, int64_t g_stride,
+                                                     const T* __restrict window, int64_t taps, int64_t n) {
+  for (int64_t t = 0; t < taps; ++t)
+    for (int64_t w = 0; w < n; ++w) sum[w] += g[t * g_stride + w] * (window[(t + 1) * n + w] - window[t * n + w]) * s;
+}
+
+// out[k] = sum_c x[c * x_stride] * rows[c * row_stride + k] for the kWindowLanes lanes k: one pixel's
+// feature against kWindowLanes consecutive bins of rows laid out [c][bin] (the caller pads them so
+// every lane is readable). Vectorised over k (a broadcast and one FMA per channel), with four
+// interleaved partial sums over c (independent FMA chains) combined in a fixed order: the result is
+// the same on every run and thread count.
+constexpr int64_t kWindowLanes = 16;
+
+template <typename T>
+IGEV_EXT_TARGET_CLONES inline void window_dot(T* __restrict out, const T* __restrict x, int64_t x_stride,
+                                              const T* __restrict rows, int64_t row_stride, int64_t n) {
+  T s0[kWindowLanes] = {}, s1[kWindowLanes] = {}, s2[kWindowLanes] = {}, s3[kWindowLanes] = {};
+  int64_t c = 0;
+  for (; c + 4 <= n; c += 4) {
+    const T x0 = x[c * x_stride], x1 = x[(c + 1) * x_stride], x2 = x[(c + 2) * x_stride], x3 = x[(c + 3) * x_stride];
+    const T *r0 = rows + c * row_stride, *r1 = r0 + row_stride, *r2 = r1 + row_stride, *r3 = r2 + row_stride;
+    for (int64_t k = 0; k < kWindowLanes; ++k) {
+      s0[k] += x0 * r0[k];
+      s1[k] += x1 * r1[k];
+      s2[k] += x2 * r2[k];
+      s3[k] += x3 * r3[k];
+    }
+  }
+  for (; c < n; ++c)
+    for (int64_t k = 0; k < kWindowLanes; ++k) s0[k] += x[c * x_stride] * rows[c * row_stride + k];
+  for (int64_t k = 0; k < kWindowLanes; ++k) out[k] = (s0[k] + s1[k]) + (s2[k] + s3[k]);
+}
 
 }  // namespace igev_ext::cpu
