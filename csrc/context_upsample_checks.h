@@ -30,4 +30,11 @@ inline int64_t check_context_upsample(const at::Tensor& disp_low, const at::Tens
   return f;
 }
 
+inline void check_context_upsample_grad(const at::Tensor& grad, const at::Tensor& up_weights) {
+  TORCH_CHECK(grad.dim() == 4 && grad.size(0) == up_weights.size(0) && grad.size(1) == 1 &&
+                  grad.size(2) == up_weights.size(2) && grad.size(3) == up_weights.size(3),
+              "context_upsample_backward: grad must be [B, 1, H, W] for up_weights ", up_weights.sizes(), ", got ",
+              grad.sizes());
+}
+
 }  // namespace igev_ext

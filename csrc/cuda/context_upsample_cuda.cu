@@ -108,10 +108,7 @@ at::Tensor context_upsample_forward_cuda(const at::Tensor& disp_low, const at::T
 std::tuple<at::Tensor, at::Tensor> context_upsample_backward_cuda(const at::Tensor& grad, const at::Tensor& disp_low,
                                                                   const at::Tensor& up_weights) {
   const int64_t f = check_context_upsample(disp_low, up_weights);
-  TORCH_CHECK(grad.dim() == 4 && grad.size(0) == up_weights.size(0) && grad.size(1) == 1 &&
-                  grad.size(2) == up_weights.size(2) && grad.size(3) == up_weights.size(3),
-              "context_upsample_backward: grad must be [B, 1, H, W] for up_weights ", up_weights.sizes(), ", got ",
-              grad.sizes());
+  check_context_upsample_grad(grad, up_weights);
   const c10::cuda::CUDAGuard device_guard(disp_low.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_disp = empty_output(disp_low.sizes(), disp_low.options());
