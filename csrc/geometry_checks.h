@@ -4,6 +4,8 @@
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <vector>
+
 namespace igev_ext {
 
 // Lookups return (and sample in) fp32, fp64 for fp64 sources so float64 gradchecks are exact.
@@ -64,6 +66,24 @@ inline void check_corr_features(const at::Tensor& left, const at::Tensor& right,
               right.device(), " and ", disp.device());
   TORCH_CHECK(levels >= 1, "feature_corr_lookup: levels must be >= 1, got ", levels);
   TORCH_CHECK(radius >= 0, "feature_corr_lookup: radius must be >= 0, got ", radius);
+}
+
+// A backward's output gradient must have the forward output's shape `expected`.
+inline void check_lookup_grad(const char* op, const at::Tensor& grad, const std::vector<int64_t>& expected) {
+  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), op, ": grad must have shape ", at::IntArrayRef(expected),
+              ", got ", grad.sizes());
+}
+
+// One output gradient per volume, each [B, levels * C * (2r+1), H, W].
+inline void check_geo_volume_grads(const char* op, at::TensorList grads, at::TensorList volumes,
+                                   at::IntArrayRef levels, int64_t radius) {
+  TORCH_CHECK(grads.size() == volumes.size(), op, ": expected ", volumes.size(), " gradients, got ", grads.size());
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    const std::vector<int64_t> expected{v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)};
+    TORCH_CHECK(grads[i].sizes() == at::IntArrayRef(expected), op, ": grads[", i, "] must have shape ",
+                at::IntArrayRef(expected), ", got ", grads[i].sizes());
+  }
 }
 
 }  // namespace igev_ext

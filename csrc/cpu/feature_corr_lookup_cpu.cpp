@@ -226,9 +226,8 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Te
                                                                     const at::Tensor& right, const at::Tensor& disp,
                                                                     int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  const std::vector<int64_t> expected{left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)};
-  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), "feature_corr_lookup_backward: grad must have shape ",
-              at::IntArrayRef(expected), ", got ", grad.sizes());
+  check_lookup_grad("feature_corr_lookup_backward", grad,
+                    {left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)});
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   if (grad_left.numel() == 0 || grad_right.numel() == 0) {

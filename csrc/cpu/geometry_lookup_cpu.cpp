@@ -216,14 +216,10 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
                                                        const at::Tensor& disp, at::ArrayRef<double> scales,
                                                        at::IntArrayRef levels, int64_t radius) {
   check_geo_volumes(volumes, disp, scales, levels, radius);
-  TORCH_CHECK(grads.size() == volumes.size(), "geo_volume_lookup_backward: expected ", volumes.size(),
-              " gradients, got ", grads.size());
+  check_geo_volume_grads("geo_volume_lookup_backward", grads, volumes, levels, radius);
   std::vector<at::Tensor> grad_volumes;
   for (size_t i = 0; i < volumes.size(); ++i) {
     const auto& v = volumes[i];
-    const std::vector<int64_t> expected{v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)};
-    TORCH_CHECK(grads[i].sizes() == at::IntArrayRef(expected), "geo_volume_lookup_backward: grads[", i,
-                "] must have shape ", at::IntArrayRef(expected), ", got ", grads[i].sizes());
     auto grad_volume = empty_output(v.sizes(), v.options());
     if (grad_volume.numel() > 0) {
       const auto g = grads[i].to(lookup_dtype(v)).contiguous();
@@ -242,8 +238,7 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
 at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
                                                at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
   check_geo_volumes(volumes, disp, scales, levels, radius);
-  TORCH_CHECK(grads.size() == volumes.size(), "geo_volume_lookup_disp_backward: expected ", volumes.size(),
-              " gradients, got ", grads.size());
+  check_geo_volume_grads("geo_volume_lookup_disp_backward", grads, volumes, levels, radius);
   const auto dtype = lookup_dtype(volumes[0]);
   auto grad_disp = at::zeros(disp.sizes(), disp.options().dtype(dtype));
   const auto x = disp.to(dtype).contiguous();
@@ -276,9 +271,8 @@ at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& dis
 at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                     int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  const std::vector<int64_t> expected{corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)};
-  TORCH_CHECK(grad.sizes() == at::IntArrayRef(expected), "corr_lookup_backward: grad must have shape ",
-              at::IntArrayRef(expected), ", got ", grad.sizes());
+  check_lookup_grad("corr_lookup_backward", grad,
+                    {corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)});
   auto grad_corr = empty_output(corr.sizes(), corr.options());
   if (grad_corr.numel() == 0) return grad_corr;
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
