@@ -1,4 +1,4 @@
-"""What both networks share: argument handling, autocast, input normalisation."""
+"""What both networks share: argument handling, autocast, input normalisation, the feature prologue."""
 
 import argparse
 import contextlib
@@ -63,3 +63,22 @@ def kwargs_from_args(cls, args, **overrides) -> dict:
     kwargs = {name: values[name] for name in names if name in values}
     kwargs.update(overrides)
     return kwargs
+
+
+def matching_features(model, image1: torch.Tensor, image2: torch.Tensor):
+    """The prologue both official forwards share (run inside their autocast): backbone features of
+    both images with the 1/4 stem concatenated to level 0, and the matching descriptors.
+
+    Returns:
+        ``(features_left, stem_2x, match_left, match_right)``: the left image's feature list
+        (``[0]`` is 1/4 resolution, 96 channels with the stem), its 1/2 stem (for the upsampling
+        weights) and the left/right descriptors ``[B, 96, H/4, W/4]``.
+    """
+    features_left, features_right = model.feature(image1), model.feature(image2)
+    stem_2x = model.stem_2(image1)
+    stem_2y = model.stem_2(image2)
+    features_left[0] = torch.cat((features_left[0], model.stem_4(stem_2x)), 1)
+    features_right[0] = torch.cat((features_right[0], model.stem_4(stem_2y)), 1)
+    match_left = model.desc(model.conv(features_left[0]))
+    match_right = model.desc(model.conv(features_right[0]))
+    return features_left, stem_2x, match_left, match_right

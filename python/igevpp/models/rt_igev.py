@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import autocast, check_images, kwargs_from_args, normalize, precision
+from .common import autocast, check_images, kwargs_from_args, matching_features, normalize, precision
 from .extractor import Feature
 from .hourglass import Hourglass
 from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
@@ -100,17 +100,7 @@ class RTIGEV(nn.Module):
             raise ValueError(f"RTIGEV: iters must be >= 1, got {iters}")
         image1, image2 = normalize(image1), normalize(image2)
         with autocast(self, image1.device):
-            features_left = self.feature(image1)
-            features_right = self.feature(image2)
-            stem_2x = self.stem_2(image1)
-            stem_4x = self.stem_4(stem_2x)
-            stem_2y = self.stem_2(image2)
-            stem_4y = self.stem_4(stem_2y)
-            features_left[0] = torch.cat((features_left[0], stem_4x), 1)
-            features_right[0] = torch.cat((features_right[0], stem_4y), 1)
-
-            match_left = self.desc(self.conv(features_left[0]))
-            match_right = self.desc(self.conv(features_right[0]))
+            features_left, stem_2x, match_left, match_right = matching_features(self, image1, image2)
             volume = gwc_volume(match_left, match_right, self.max_disp // 4, 8, self.backend)
             geo_volume = self.cost_agg(volume, features_left)
             del volume
