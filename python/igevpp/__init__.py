@@ -3,13 +3,16 @@
 The networks are :class:`igevpp.models.IGEVPlusPlus` and :class:`igevpp.models.RTIGEV` (also
 importable from here); :func:`load_checkpoint` loads official checkpoints into them. The console
 command ``igev`` (:mod:`igevpp.cli`) runs the tools; ``igev bench`` compares every op's native
-kernels with its pure-torch reference.
+kernels with its pure-torch reference. :func:`compile_for_inference` records a fixed-size inference
+as one CUDA graph.
 """
 
 from .checkpoint import CheckpointMismatchError, LoadReport, load_checkpoint
+from .inference import CapturedInference, compile_for_inference
 
 __version__ = "0.1.0"
-__all__ = ["CheckpointMismatchError", "IGEVPlusPlus", "LoadReport", "RTIGEV", "load_checkpoint", "models"]
+__all__ = ["CapturedInference", "CheckpointMismatchError", "IGEVPlusPlus", "LoadReport", "RTIGEV", "compile_for_inference",
+           "load_checkpoint", "models"]
 
 
 def __getattr__(name):  # the networks import igev_ext: only when asked for

@@ -234,6 +234,7 @@ class ModelCase:
     iters: int
     train_step: bool = False
     dtype: torch.dtype = torch.float32  # the networks' precision_dtype (autocast when not fp32)
+    captured: bool = False  # native inference replayed as one CUDA graph (igevpp.compile_for_inference)
     op = "network"
 
     @property
@@ -253,6 +254,11 @@ class ModelCase:
         shape = (self.batch, 3, self.height, self.width)
         left, right = (torch.rand(shape, generator=generator).to(device) * 255 for _ in range(2))
         if not self.train_step:
+            if self.captured and implementation == "native":
+                from .inference import compile_for_inference
+                captured = compile_for_inference(network, shape, self.iters)
+                return lambda: captured(left, right)
+
             def infer():
                 with torch.no_grad():
                     return network(left, right, iters=self.iters, test_mode=True)
@@ -274,7 +280,7 @@ class ModelCase:
         return None
 
     def describe(self) -> str:
-        work = "train step" if self.train_step else "inference"
+        work = "train step" if self.train_step else "CUDA-graph inference" if self.captured else "inference"
         return f"{self.model} B{self.batch} {self.height}x{self.width}, {work}, {self.iters} iters"
 
 
@@ -296,6 +302,8 @@ def cases(device: str, quick: bool) -> list:
                 ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True)]
     networks = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
+                ModelCase("kitti", "igev++", 1, 384, 1248, 16, captured=True),
+                ModelCase("kitti", "rt-igev", 1, 384, 1248, 6, captured=True),
                 ModelCase("middlebury-F", "igev++", 1, 1984, 2880, 32)]
     lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("train", 8, 64, 192, 22, torch.bfloat16),
                LookupCase("kitti", 1, 96, 312, 32, backward=(False,)),
@@ -382,7 +390,9 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
         for implementation in ("reference", "native"):
             try:
                 fn = case.runner(implementation, backward, device)
-                row[f"{implementation}_peak_mib"] = peak_mib(fn, device)
+                # a captured graph holds its memory from capture on: a replay's peak would read as ~0
+                measured = not (getattr(case, "captured", False) and implementation == "native")
+                row[f"{implementation}_peak_mib"] = peak_mib(fn, device) if measured else None
                 row[f"{implementation}_ms"] = time_ms(fn, device)
                 results[implementation] = _flat(fn())
             except torch.cuda.OutOfMemoryError:  # a row, not the end of the run: the other side may fit
@@ -394,7 +404,7 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
             rows.append(row)
             continue
         row["speedup"] = row["reference_ms"] / row["native_ms"]
-        if row["reference_peak_mib"] is not None:
+        if row["reference_peak_mib"] is not None and row["native_peak_mib"] is not None:
             row["memory_ratio"] = row["native_peak_mib"] / row["reference_peak_mib"]
         row["max_abs_err"] = (results["native"].double() - results["reference"].double()).abs().max().item()
         if bandwidth is not None and not backward and case.floor_bytes() is not None:

@@ -1,0 +1,109 @@
+"""Whole-network inference: torch.compile(fullgraph=True) of the forward, no host syncs in the
+test-mode forward, and the CUDA-graph path (igevpp.compile_for_inference) giving the eager disparity."""
+
+import pytest
+import torch
+
+import igevpp
+from igevpp.models import IGEVPlusPlus, RTIGEV
+
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+MODELS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
+
+
+def images(shape, seed=0, device="cpu"):
+    generator = torch.Generator().manual_seed(seed)
+    return tuple((torch.rand(shape, generator=generator) * 255).to(device) for _ in range(2))
+
+
+@pytest.fixture(params=sorted(MODELS))
+def eval_model(request):
+    torch.manual_seed(0)
+    return MODELS[request.param]().eval()
+
+
+def test_whole_forward_compiles_fullgraph(eval_model):
+    """The network forward, our ops included, traces into one graph and gives the eager disparity."""
+    image1, image2 = images((1, 3, 64, 96))
+    with torch.no_grad():
+        eager = eval_model(image1, image2, iters=2, test_mode=True)
+        compiled = torch.compile(eval_model, fullgraph=True)(image1, image2, iters=2, test_mode=True)
+    assert compiled.shape == eager.shape == (1, 1, 64, 96)
+    torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-3)  # inductor's fused convolution epilogues
+
+
+def test_training_forward_and_backward_compile_fullgraph():
+    """Training (RT-IGEV, train mode, all outputs, parameter gradients) under torch.compile(fullgraph=True)."""
+    torch.manual_seed(0)
+    model = RTIGEV().train()
+    image1, image2 = images((2, 3, 32, 64), seed=1)
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def loss_and_grads(fn):
+        model.load_state_dict(state)
+        model.zero_grad()
+        init_disp, preds = fn(image1, image2, iters=2)
+        loss = init_disp.abs().mean() + sum(p.abs().mean() for p in preds)
+        loss.backward()
+        return loss.detach(), {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+
+    eager_loss, eager_grads = loss_and_grads(model)
+    compiled_loss, compiled_grads = loss_and_grads(torch.compile(model, fullgraph=True))
+    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-4, atol=1e-4)
+    assert compiled_grads.keys() == eager_grads.keys()
+    for name, grad in eager_grads.items():
+        scale = grad.abs().max().clamp_min(1e-6)
+        assert ((compiled_grads[name] - grad).abs().max() / scale).item() < 1e-3, name
+
+
+def test_compile_for_inference_rejects_a_cpu_model():
+    with pytest.raises(ValueError, match="CUDA graphs need the model on a CUDA device"):
+        igevpp.compile_for_inference(RTIGEV().eval(), (1, 3, 64, 96), iters=2)
+
+
+@needs_cuda
+@pytest.mark.parametrize("corr_mode", ["stored", "features"])
+def test_test_mode_forward_has_no_host_syncs(eval_model, corr_mode):
+    """Every op of the inference forward (ours, cuDNN's, autocast's) under sync-debug "error"."""
+    if isinstance(eval_model, RTIGEV) and corr_mode == "features":
+        pytest.skip("RT-IGEV has no all-pairs correlation")
+    model = eval_model.cuda()
+    if isinstance(model, IGEVPlusPlus):
+        model.corr_mode = corr_mode
+    image1, image2 = images((1, 3, 64, 96), device="cuda")
+    with torch.no_grad():
+        model(image1, image2, iters=2, test_mode=True)  # first calls may load cuDNN / cuBLAS handles
+        torch.cuda.synchronize()
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            disparity = model(image1, image2, iters=2, test_mode=True)
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    assert torch.isfinite(disparity).all()
+
+
+@needs_cuda
+def test_captured_inference_equals_eager(eval_model):
+    model = eval_model.cuda()
+    shape = (1, 3, 64, 128)
+    run = igevpp.compile_for_inference(model, shape, iters=3)
+    for seed in (1, 2):  # a second call with new images: the graph reads its input buffers anew
+        image1, image2 = images(shape, seed=seed, device="cuda")
+        with torch.no_grad():
+            eager = model(image1, image2, iters=3, test_mode=True)
+        torch.testing.assert_close(run(image1, image2), eager, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="captured for"):
+        run(*images((1, 3, 64, 96), device="cuda"))
+
+
+@needs_cuda
+def test_compile_reduce_overhead_equals_eager():
+    torch.manual_seed(0)
+    model = RTIGEV().cuda().eval()
+    image1, image2 = images((1, 3, 64, 128), device="cuda")
+    compiled = torch.compile(model, mode="reduce-overhead", fullgraph=True)
+    with torch.no_grad():
+        eager = model(image1, image2, iters=3, test_mode=True)
+        for _ in range(3):  # the graph is recorded after warm-up calls
+            result = compiled(image1, image2, iters=3, test_mode=True).clone()
+    torch.testing.assert_close(result, eager, rtol=1e-4, atol=1e-3)
