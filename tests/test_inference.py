@@ -33,10 +33,11 @@ def test_whole_forward_compiles_fullgraph(eval_model):
 
 
 def test_training_forward_and_backward_compile_fullgraph():
-    """Training (RT-IGEV, train mode, all outputs, parameter gradients) under torch.compile(fullgraph=True)."""
+    """Training (RT-IGEV, train mode, all outputs, parameter gradients) under torch.compile(fullgraph=True),
+    in float64 so that inductor's reordered sums cannot hide a wrong gradient."""
     torch.manual_seed(0)
-    model = RTIGEV().train()
-    image1, image2 = images((2, 3, 32, 64), seed=1)
+    model = RTIGEV().double().train()
+    image1, image2 = (image.double() for image in images((2, 3, 32, 64), seed=1))
     state = {k: v.clone() for k, v in model.state_dict().items()}
 
     def loss_and_grads(fn):
@@ -49,11 +50,11 @@ def test_training_forward_and_backward_compile_fullgraph():
 
     eager_loss, eager_grads = loss_and_grads(model)
     compiled_loss, compiled_grads = loss_and_grads(torch.compile(model, fullgraph=True))
-    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-10, atol=1e-12)
     assert compiled_grads.keys() == eager_grads.keys()
     for name, grad in eager_grads.items():
-        scale = grad.abs().max().clamp_min(1e-6)
-        assert ((compiled_grads[name] - grad).abs().max() / scale).item() < 1e-3, name
+        scale = grad.abs().max().clamp_min(1e-12)
+        assert ((compiled_grads[name] - grad).abs().max() / scale).item() < 1e-8, name
 
 
 def test_compile_for_inference_rejects_a_cpu_model():

@@ -1,12 +1,7 @@
 // Group-wise correlation volume on CUDA (SPEC.md §1).
 //
 // Forward: one block per (b, g, h) image row and 64-pixel strip, looping over
-// all disparities in passes of 64. Feature rows are staged in shared memory in
-// the accumulation type (the left strip once); each thread owns 4 consecutive
-// pixels x 8 consecutive disparities, so the right-feature values it needs form
-// one 11-wide diagonal window that it reads with three aligned 16-byte loads
-// per channel (reuse along the diagonal w - d is what keeps shared-memory
-// traffic below the output write stream).
+// all disparities in tiles of 64 (correlation_tile.cuh) and writing each tile.
 //
 // Backward: the shared gathers of correlation_gather.cuh, reading the stored gV.
 #include <ATen/Dispatch.h>
@@ -19,91 +14,47 @@
 #include "../gwc_volume_checks.h"
 #include "../output_tensor.h"
 #include "correlation_gather.cuh"
+#include "correlation_tile.cuh"
 #include "staging.cuh"
 
 namespace igev_ext {
 namespace {
 
-constexpr int kForwardLanesW = 16;                  // lanes of a warp along w, 4 pixels each
-constexpr int kForwardTileW = 4 * kForwardLanesW;   // 64 pixels per block
-constexpr int kForwardThreads = 128;                // 4 warps x 2 half-warps = 8 disparity octets
-constexpr int kForwardTileD = 8 * (kForwardThreads / kForwardLanesW);  // 64 disparities per pass
-constexpr int kForwardChunkC = 16;                  // channels staged per pass
-
 template <typename scalar_t, typename acc_t>
-__global__ void __launch_bounds__(kForwardThreads)
+__global__ void __launch_bounds__(kTileThreads)
     gwc_volume_forward_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
                                    scalar_t* __restrict__ volume, int64_t C, int64_t H, int64_t W, int64_t D,
                                    int64_t G, acc_t inv_cg, bool vector) {
-  __shared__ __align__(32) acc_t s_left[kForwardChunkC][kForwardTileW];
-  // s_right[.][x] holds right-feature pixel r_start + x of the current pass.
-  __shared__ __align__(32) acc_t s_right[kForwardChunkC][kForwardTileW + kForwardTileD];
-
+  __shared__ CorrelationTileStorage<acc_t> s;
   const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to (b*G + g)*H + h
   const int64_t g = (blockIdx.x / H) % G;
   const int64_t b = blockIdx.x / (H * G);
-  const int64_t w0 = int64_t(blockIdx.y) * kForwardTileW;
-  const int tid = threadIdx.x;
-  const int wq = tid % kForwardLanesW, dq = tid / kForwardLanesW;
+  const int64_t w0 = int64_t(blockIdx.y) * kTileW;
+  const TileThread t(threadIdx.x);
   const int64_t Cg = C / G, HW = H * W;
-  const int64_t w_first = w0 + 4 * wq;  // this thread: pixels w_first + k, k < 4
-  const scalar_t* left_row = left + ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
-  const scalar_t* right_row = right + ((b * C + g * Cg) * H + h) * W;
-  // Window base: s_right[rb + i] is right pixel w_first - d_first - 8 + i.
-  const int rb = 4 * wq - 8 * dq + kForwardTileD - 8;
+  const int64_t w_first = w0 + 4 * t.wq;
+  const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
   bool left_staged = false;
 
-  for (int64_t d0 = 0; d0 < D; d0 += kForwardTileD) {  // block-uniform
-    const int64_t d_first = d0 + 8 * dq;                // and disparities d_first + j, j < 8
+  for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
     acc_t acc[8][4];
-#pragma unroll
-    for (int j = 0; j < 8; ++j)
-#pragma unroll
-      for (int k = 0; k < 4; ++k) acc[j][k] = acc_t(0);
-
-    // A pass whose every pixel has w < d is all zeros: skip the loads.
-    if (w0 + kForwardTileW - 1 >= d0) {
-      for (int64_t c0 = 0; c0 < Cg; c0 += kForwardChunkC) {
-        const int nc = static_cast<int>(::min(static_cast<int64_t>(kForwardChunkC), Cg - c0));
-        if (!left_staged || Cg > kForwardChunkC) {
-          stage_rows(&s_left[0][0], kForwardTileW, left_row + c0 * HW, HW, nc, w0, kForwardTileW, W, vector, tid,
-                     kForwardThreads);
-          left_staged = true;
-        }
-        stage_rows(&s_right[0][0], kForwardTileW + kForwardTileD, right_row + c0 * HW, HW, nc,
-                   w0 - d0 - kForwardTileD, kForwardTileW + kForwardTileD, W, vector, tid, kForwardThreads);
-        __syncthreads();
-        for (int cc = 0; cc < nc; ++cc) {
-          acc_t l[4], r[12];
-          load4(l, &s_left[cc][4 * wq]);
-          load4(r, &s_right[cc][rb]);
-          load4(r + 4, &s_right[cc][rb + 4]);
-          load4(r + 8, &s_right[cc][rb + 8]);
-#pragma unroll
-          for (int j = 0; j < 8; ++j)
-#pragma unroll
-            for (int k = 0; k < 4; ++k) acc[j][k] += l[k] * r[k - j + 8];  // right pixel w - d
-        }
-        __syncthreads();
-      }
-    }
-
+    left_staged = correlation_tile(acc, s, left + row, right + row, Cg, HW, W, w0, d0, vector, left_staged);
+    const int64_t d_first = d0 + 8 * t.dq;
     scalar_t* line = volume + (((b * G + g) * D + d_first) * H + h) * W;  // line (b, g, d_first, h, :)
 #pragma unroll
     for (int j = 0; j < 8; ++j, line += HW) {
       const int64_t d = d_first + j;
       if (d < D && w_first < W) {
-        scalar_t* out = line;
         Pack4<scalar_t> p;
 #pragma unroll
-        for (int k = 0; k < 4; ++k)
+        for (int k = 0; k < 4; ++k)  // V is zero for w < d whatever the features hold (NaN too)
           p.v[k] = (w_first + k >= d) ? static_cast<scalar_t>(acc[j][k] * inv_cg) : scalar_t(0);
         if (vector) {
-          *reinterpret_cast<Pack4<scalar_t>*>(out + w_first) = p;
+          *reinterpret_cast<Pack4<scalar_t>*>(line + w_first) = p;
         } else {
 #pragma unroll
           for (int k = 0; k < 4; ++k)
-            if (w_first + k < W) out[w_first + k] = p.v[k];
+            if (w_first + k < W) line[w_first + k] = p.v[k];
         }
       }
     }
@@ -130,7 +81,7 @@ at::Tensor gwc_volume_forward_cuda(const at::Tensor& left, const at::Tensor& rig
   auto volume = empty_output({B, num_groups, max_disp, H, W}, left.options());
   if (volume.numel() == 0) return volume;
   const auto l = left.contiguous(), r = right.contiguous();
-  const int64_t rows = B * num_groups * H, tiles_w = ceil_div(W, kForwardTileW);
+  const int64_t rows = B * num_groups * H, tiles_w = ceil_div(W, kTileW);
   check_cuda_grid(rows, tiles_w, 1, "gwc_volume");
   const dim3 grid(static_cast<unsigned>(rows), static_cast<unsigned>(tiles_w));
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
@@ -139,7 +90,7 @@ at::Tensor gwc_volume_forward_cuda(const at::Tensor& left, const at::Tensor& rig
     const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
                         aligned4(r.const_data_ptr(), r.element_size()) &&
                         aligned4(volume.const_data_ptr(), volume.element_size());
-    gwc_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid, kForwardThreads, 0, stream>>>(
+    gwc_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid, kTileThreads, 0, stream>>>(
         l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), volume.mutable_data_ptr<scalar_t>(), C, H, W,
         max_disp, num_groups, acc_t(1) / static_cast<acc_t>(C / num_groups), vector);
     C10_CUDA_KERNEL_LAUNCH_CHECK();

@@ -3,12 +3,15 @@
 // with V the group-wise correlation volume of max_disp = k * J bins, recomputed
 // from the features wherever it is needed and never stored.
 //
-// Forward: one thread per output pixel (b, j, h, w) and up to 8 output
-// channels; feature reads are coalesced along w and served mostly by L1/L2.
+// Patch sizes dividing 8 (k = 1, 2, 4, 8: IGEV++'s 2 and 4) take the tiled path:
+// a block per (b, h, 64-pixel strip) computes 64-disparity correlation tiles
+// (correlation_tile.cuh) group by group, and since each thread's 8 disparities
+// hold whole patches it folds them with the weights (forward) or with the output
+// gradient (weight gradient) in registers. Other k take the direct path: a thread
+// per output pixel summing the correlation from global memory.
 // Backward: dL, dR by the shared gathers (correlation_gather.cuh), with gV
-// formed on the fly as sum_o W[o,c,d%k] * gOut[o][d/k]; dW per image row by a
-// fixed-order block reduction into per-row partials, then summed over rows by
-// at::sum (deterministic).
+// formed on the fly as sum_o W[o,c,d%k] * gOut[o][d/k]; dW by per-block partials
+// of a fixed-order reduction, then summed over blocks by at::sum (deterministic).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
@@ -18,9 +21,12 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
+#include <type_traits>
+
 #include "../output_tensor.h"
 #include "../patch_volume_checks.h"
 #include "correlation_gather.cuh"
+#include "correlation_tile.cuh"
 #include "staging.cuh"
 
 namespace igev_ext {
@@ -29,6 +35,176 @@ namespace {
 constexpr int kOutputChunk = 8;  // output channels per thread (IGEV++ has 8)
 constexpr int kForwardThreads = 128;
 constexpr int kWeightGradThreads = 256;
+
+// Patch sizes of the tiled path: k divides a thread's 8 disparities of a correlation tile.
+template <typename F>
+bool dispatch_tiled_patch_size(int64_t k, F&& f) {
+  switch (k) {
+    case 1: f(std::integral_constant<int, 1>{}); return true;
+    case 2: f(std::integral_constant<int, 2>{}); return true;
+    case 4: f(std::integral_constant<int, 4>{}); return true;
+    case 8: f(std::integral_constant<int, 8>{}); return true;
+    default: return false;
+  }
+}
+
+// Output channels per block of the tiled forward: 16 accumulator quads per thread whatever k.
+template <int K>
+constexpr int tiled_output_chunk() { return 16 / (8 / K) < 8 ? 16 / (8 / K) : 8; }
+
+// Zeroes the tile where the volume is zero by definition (w < d) or outside the row (w >= W),
+// whatever the features hold (NaN/inf there must not reach a sum).
+template <typename acc_t>
+__device__ __forceinline__ void mask_tile(acc_t (&v)[8][4], int64_t w_first, int64_t d_first, int64_t W) {
+#pragma unroll
+  for (int j = 0; j < 8; ++j)
+#pragma unroll
+    for (int k = 0; k < 4; ++k)
+      if (w_first + k < d_first + j || w_first + k >= W) v[j][k] = acc_t(0);
+}
+
+template <typename scalar_t, typename acc_t, int K>
+__global__ void __launch_bounds__(kTileThreads)
+    patch_volume_forward_tiled_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
+                                           const acc_t* __restrict__ weight, scalar_t* __restrict__ out, int64_t C,
+                                           int64_t H, int64_t W, int64_t G, int64_t O, int64_t J, acc_t inv_cg,
+                                           bool vector) {
+  constexpr int kBins = 8 / K;  // patches in a thread's 8 disparities
+  constexpr int kChunk = tiled_output_chunk<K>();
+  __shared__ CorrelationTileStorage<acc_t> s;
+  const int64_t chunks = ceil_div(O, kChunk);
+  const int64_t o0 = (blockIdx.x % chunks) * kChunk;  // blockIdx.x decodes to (b*H + h)*chunks + chunk
+  const int64_t h = (blockIdx.x / chunks) % H;
+  const int64_t b = blockIdx.x / (chunks * H);
+  const int64_t w0 = int64_t(blockIdx.y) * kTileW;
+  const TileThread t(threadIdx.x);
+  const int64_t Cg = C / G, HW = H * W, D = J * K;
+  const int64_t w_first = w0 + 4 * t.wq;
+
+  for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
+    const int64_t d_first = d0 + 8 * t.dq;      // this thread's patches: j = d_first / K + jb, jb < kBins
+    acc_t sum[kChunk][kBins][4];
+#pragma unroll
+    for (int o = 0; o < kChunk; ++o)
+#pragma unroll
+      for (int jb = 0; jb < kBins; ++jb)
+#pragma unroll
+        for (int k = 0; k < 4; ++k) sum[o][jb][k] = acc_t(0);
+    for (int64_t g = 0; g < G; ++g) {
+      const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
+      acc_t v[8][4];  // the left rows change with g: staged for each tile
+      correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, false);
+      mask_tile(v, w_first, d_first, W);
+#pragma unroll
+      for (int o = 0; o < kChunk; ++o) {
+        if (o0 + o >= O) break;
+#pragma unroll
+        for (int tap = 0; tap < K; ++tap) {
+          const acc_t wt = weight[((o0 + o) * G + g) * K + tap];
+#pragma unroll
+          for (int jb = 0; jb < kBins; ++jb)
+#pragma unroll
+            for (int k = 0; k < 4; ++k) sum[o][jb][k] += wt * v[jb * K + tap][k];
+        }
+      }
+    }
+    if (w_first >= W) continue;
+#pragma unroll
+    for (int jb = 0; jb < kBins; ++jb) {
+      const int64_t j = d_first / K + jb;
+      if (j >= J) break;
+#pragma unroll
+      for (int o = 0; o < kChunk; ++o) {
+        if (o0 + o >= O) break;
+        scalar_t* line = out + (((b * O + o0 + o) * J + j) * H + h) * W;  // line (b, o, j, h, :)
+        Pack4<scalar_t> p;
+#pragma unroll
+        for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * inv_cg);
+        if (vector) {
+          *reinterpret_cast<Pack4<scalar_t>*>(line + w_first) = p;
+        } else {
+#pragma unroll
+          for (int k = 0; k < 4; ++k)
+            if (w_first + k < W) line[w_first + k] = p.v[k];
+        }
+      }
+    }
+  }
+}
+
+// dW partials of one block (b, h, 64-pixel strip):
+//   partials[block][o][c][t] = sum_{j, w in strip} gOut[b,o,j,h,w] * V[b,c,kj+t,h,w].
+// Per group, each thread folds its tiles with the output gradient, then the block sums the
+// threads' values in a fixed order (warp shuffle tree, then the warps in index order).
+template <typename scalar_t, typename acc_t, int K>
+__global__ void __launch_bounds__(kTileThreads)
+    patch_volume_weight_grad_tiled_cuda_kernel(const scalar_t* __restrict__ grad, const scalar_t* __restrict__ left,
+                                               const scalar_t* __restrict__ right, acc_t* __restrict__ partials,
+                                               int64_t C, int64_t H, int64_t W, int64_t G, int64_t O, int64_t J,
+                                               acc_t inv_cg, bool vector) {
+  constexpr int kBins = 8 / K, kChunk = 8, kWarps = kTileThreads / 32;
+  __shared__ CorrelationTileStorage<acc_t> s;
+  __shared__ acc_t s_warp[kWarps][kChunk * K];
+  const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to b*H + h
+  const int64_t b = blockIdx.x / H;
+  const int64_t w0 = int64_t(blockIdx.y) * kTileW;
+  const int64_t block = int64_t(blockIdx.x) * gridDim.y + blockIdx.y;
+  const TileThread t(threadIdx.x);
+  const int lane = threadIdx.x % 32, warp = threadIdx.x / 32;
+  const int64_t Cg = C / G, HW = H * W, D = J * K;
+  const int64_t w_first = w0 + 4 * t.wq;
+
+  for (int64_t o0 = 0; o0 < O; o0 += kChunk) {
+    for (int64_t g = 0; g < G; ++g) {
+      const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
+      bool left_staged = false;
+      acc_t p[kChunk][K];
+#pragma unroll
+      for (int o = 0; o < kChunk; ++o)
+#pragma unroll
+        for (int tap = 0; tap < K; ++tap) p[o][tap] = acc_t(0);
+      for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
+        acc_t v[8][4];
+        left_staged = correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, left_staged);
+        const int64_t d_first = d0 + 8 * t.dq;
+        mask_tile(v, w_first, d_first, W);
+        if (w_first >= W) continue;
+#pragma unroll
+        for (int jb = 0; jb < kBins; ++jb) {
+          const int64_t j = d_first / K + jb;
+          if (j >= J) break;
+#pragma unroll
+          for (int o = 0; o < kChunk; ++o) {
+            if (o0 + o >= O) break;
+            acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+            load4_converted(gq, grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first, vector);
+#pragma unroll
+            for (int tap = 0; tap < K; ++tap)
+#pragma unroll
+              for (int k = 0; k < 4; ++k) p[o][tap] += gq[k] * v[jb * K + tap][k];
+          }
+        }
+      }
+#pragma unroll
+      for (int o = 0; o < kChunk; ++o)
+#pragma unroll
+        for (int tap = 0; tap < K; ++tap) {
+          acc_t value = p[o][tap];
+#pragma unroll
+          for (int offset = 16; offset > 0; offset /= 2) value += __shfl_down_sync(0xffffffffu, value, offset);
+          if (lane == 0) s_warp[warp][o * K + tap] = value;
+        }
+      __syncthreads();
+      if (threadIdx.x < kChunk * K) {
+        const int o = threadIdx.x / K, tap = threadIdx.x % K;
+        acc_t total = acc_t(0);
+        for (int i = 0; i < kWarps; ++i) total += s_warp[i][threadIdx.x];
+        if (o0 + o < O) partials[((block * O + o0 + o) * G + g) * K + tap] = total * inv_cg;
+      }
+      __syncthreads();
+    }
+  }
+}
 
 // V[b,c,d,h,w] for w >= d, summed over the group's channels in a fixed order.
 template <typename scalar_t, typename acc_t>
@@ -154,16 +330,30 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
   auto out = empty_output({B, O, J, H, W}, left.options());
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
-  const int64_t blocks_x = B * H * ceil_div(O, kOutputChunk), tiles_w = ceil_div(W, kForwardThreads);
-  check_cuda_grid(blocks_x, tiles_w, J, "patch_volume");
-  const dim3 grid(static_cast<unsigned>(blocks_x), static_cast<unsigned>(tiles_w), static_cast<unsigned>(J));
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+    const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
+    const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
+                        aligned4(r.const_data_ptr(), r.element_size());
+    const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
+      constexpr int K = decltype(patch)::value;
+      const int64_t blocks_x = B * H * ceil_div(O, tiled_output_chunk<K>()), strips = ceil_div(W, kTileW);
+      check_cuda_grid(blocks_x, strips, 1, "patch_volume");
+      patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>
+          <<<dim3(static_cast<unsigned>(blocks_x), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
+              l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
+              out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    });
+    if (tiled) return;
+    const int64_t blocks_x = B * H * ceil_div(O, kOutputChunk), tiles_w = ceil_div(W, kForwardThreads);
+    check_cuda_grid(blocks_x, tiles_w, J, "patch_volume");
+    const dim3 grid(static_cast<unsigned>(blocks_x), static_cast<unsigned>(tiles_w), static_cast<unsigned>(J));
     patch_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid, kForwardThreads, 0, stream>>>(
         l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-        out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, acc_t(1) / static_cast<acc_t>(C / num_groups));
+        out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, inv_cg);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   return out;
@@ -197,13 +387,30 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
         W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
     launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
                                                "patch_volume_backward");
-    auto partials = at::empty({B * H, O, num_groups, k}, wt.options());
-    check_cuda_grid(B * H, 1, 1, "patch_volume_backward");
-    patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t><<<static_cast<unsigned>(B * H), kWeightGradThreads, 0,
-                                                            stream>>>(
-        g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-        partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k, acc_t(1) / static_cast<acc_t>(C / num_groups));
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
+    const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
+    const bool vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size()) &&
+                        aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
+    at::Tensor partials;
+    const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
+      constexpr int K = decltype(patch)::value;
+      const int64_t strips = ceil_div(W, kTileW);
+      check_cuda_grid(B * H, strips, 1, "patch_volume_backward");
+      partials = at::empty({B * H * strips, O, num_groups, k}, wt.options());
+      patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>
+          <<<dim3(static_cast<unsigned>(B * H), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
+              g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+              partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    });
+    if (!tiled) {
+      partials = at::empty({B * H, O, num_groups, k}, wt.options());
+      check_cuda_grid(B * H, 1, 1, "patch_volume_backward");
+      patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t><<<static_cast<unsigned>(B * H), kWeightGradThreads, 0,
+                                                              stream>>>(
+          g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+          partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k, inv_cg);
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    }
     grad_weight = partials.sum(0).to(weight.scalar_type()).reshape(weight.sizes());
   });
   return {grad_left, grad_right, grad_weight};
