@@ -3,7 +3,7 @@
 # suite (CUDA cases included) and the benchmarks, and write a report.
 #   bash scripts/gpu_check.sh [REPORT_DIR]     (default: benchmarks/results/latest)
 # Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_BENCH / SKIP_SANITIZER / SKIP_PROFILE=1,
-# TEST_ARGS (e.g. "-k cuda": the CUDA cases only), BENCH_ARGS (e.g. "--ops geometry_lookup"),
+# TEST_ARGS (default -m "not slow": the CPU-only whole-network compile tests are CI's; e.g. "-k cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
 # VERIFY_ARGS (default "--quick --device cuda").
 # Meant for the device machine (device tool: `run`), where $OUT collects the
 # report; runs anywhere with a CUDA GPU.
@@ -43,7 +43,7 @@ print('CMake CUDA library: loads and matches the reference')" 2>&1 | tee -a "$re
 fi
 
 echo "== tests"
-python3 -m pytest tests ${TEST_ARGS:-} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
+python3 -m pytest tests ${TEST_ARGS:--m "not slow"} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
 [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
 echo "== igev verify (verify.txt)"

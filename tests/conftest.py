@@ -21,3 +21,9 @@ def device(request):
 @pytest.fixture
 def generator():
     return torch.Generator().manual_seed(20261212)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "slow: CPU-heavy whole-network torch.compile tests (minutes); the GPU job deselects them "
+        "(scripts/gpu_check.sh), CI runs them")

@@ -22,6 +22,7 @@ def eval_model(request):
     return MODELS[request.param]().eval()
 
 
+@pytest.mark.slow
 def test_whole_forward_compiles_fullgraph(eval_model):
     """The network forward, our ops included, traces into one graph and gives the eager disparity."""
     image1, image2 = images((1, 3, 64, 96))
@@ -32,6 +33,7 @@ def test_whole_forward_compiles_fullgraph(eval_model):
     torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-3)  # inductor's fused convolution epilogues
 
 
+@pytest.mark.slow
 def test_training_forward_and_backward_compile_fullgraph():
     """Training (RT-IGEV, train mode, all outputs, parameter gradients) under torch.compile(fullgraph=True),
     in float64 so that inductor's reordered sums cannot hide a wrong gradient."""
@@ -52,9 +54,9 @@ def test_training_forward_and_backward_compile_fullgraph():
     compiled_loss, compiled_grads = loss_and_grads(torch.compile(model, fullgraph=True))
     torch.testing.assert_close(compiled_loss, eager_loss, rtol=1e-10, atol=1e-12)
     assert compiled_grads.keys() == eager_grads.keys()
+    scale = max(grad.abs().max().item() for grad in eager_grads.values())  # some gradients are 0 up to rounding
     for name, grad in eager_grads.items():
-        scale = grad.abs().max().clamp_min(1e-12)
-        assert ((compiled_grads[name] - grad).abs().max() / scale).item() < 1e-8, name
+        assert (compiled_grads[name] - grad).abs().max().item() <= 1e-9 * scale, name
 
 
 def test_compile_for_inference_rejects_a_cpu_model():
