@@ -2,7 +2,8 @@
 # The one GPU job: build the extension with CUDA kernels, run the whole test
 # suite (CUDA cases included) and the benchmarks, and write a report.
 #   bash scripts/gpu_check.sh [REPORT_DIR]     (default: benchmarks/results/latest)
-# Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_BENCH / SKIP_SANITIZER / SKIP_PROFILE=1,
+# Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_TESTS (and verify) / SKIP_BENCH / SKIP_SANITIZER /
+# SKIP_PROFILE=1,
 # TEST_ARGS (default -m "not slow": the CPU-only whole-network compile tests are CI's; e.g. "-k cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
 # VERIFY_ARGS (default "--quick --device cuda").
 # Meant for the device machine (device tool: `run`), where $OUT collects the
@@ -42,13 +43,15 @@ print('CMake CUDA library: loads and matches the reference')" 2>&1 | tee -a "$re
     status=1; echo "CMake CUDA build failed (see build.log)"; fi
 fi
 
-echo "== tests"
-python3 -m pytest tests ${TEST_ARGS:--m "not slow"} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
-[ "${PIPESTATUS[0]}" -eq 0 ] || status=1
+if [ "${SKIP_TESTS:-0}" != 1 ]; then
+  echo "== tests"
+  python3 -m pytest tests ${TEST_ARGS:--m "not slow"} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
+  [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
-echo "== igev verify (verify.txt)"
-python3 -m igev_ext.verify ${VERIFY_ARGS:---quick --device cuda} > "$report/verify.txt" 2>&1 || status=1
-tail -8 "$report/verify.txt"
+  echo "== igev verify (verify.txt)"
+  python3 -m igev_ext.verify ${VERIFY_ARGS:---quick --device cuda} > "$report/verify.txt" 2>&1 || status=1
+  tail -8 "$report/verify.txt"
+fi
 
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   echo "== benchmarks"

@@ -33,8 +33,9 @@ inline void check_cuda_grid(int64_t x, int64_t y, int64_t z, const char* op) {
               ": input too large for one launch (grid ", x, " x ", y, " x ", z, ")");
 }
 
-// Gradient: `bins` (D of the implicit volume) and `load4(v, b, g, d, h, w, W)`, which sets
-// v[k] = gV[b,g,d,h,w+k] as acc_t for w + k < W (w % 4 == 0) and leaves the rest.
+// Gradient: `bins` (D of the implicit volume), `kRows` and `load4_rows(v, b, g, d, h, w, W)`, which sets
+// v[r][k] = gV[b,g,d+r,h,w+k] as acc_t for r < kRows, w + k < W (w % 4 == 0; d a multiple of kRows)
+// and leaves the rest.
 // Each thread owns 4 consecutive pixels x 4 channels; per quad of disparities it reads the four
 // gradient rows and, per channel, one aligned 8-wide window of the source (2 x 16-byte loads).
 template <typename scalar_t, typename acc_t, bool kGradRight, typename Gradient>
@@ -66,19 +67,33 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
 
   for (int64_t d0 = 0; d0 < Dv; d0 += kGatherChunkD) {
     // Row dd holds gV[d][w0 + x] (dL; zero where x < d) or the diagonal gV[d][w0 + x + d] (dR), read
-    // in aligned quads of 4 pixels: kQuads cover the 64 pixels from any start.
-    constexpr int kQuads = kGatherTileW / 4 + 1;
-    for (int i = tid; i < kGatherChunkD * kQuads; i += threads) {
-      const int dd = i / kQuads, q = i % kQuads;
-      const int64_t d = d0 + dd;
-      const int64_t row_start = kGradRight ? w0 + d : w0;  // pixel of s_grad[dd][0]
-      const int64_t w = (row_start & ~int64_t(3)) + 4 * q;
-      acc_t v[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-      if (d < Dv && w < W) gradient.load4(v, b, g, d, h, w, W);
+    // in aligned quads of 4 pixels. One load serves Gradient::kRows consecutive rows (a patch of a
+    // patch volume: its rows share their output-gradient values), so the quads cover the union of
+    // those rows' 64 pixels: kQuads from any start for dR, the 16 of the aligned tile for dL.
+    constexpr int kRows = Gradient::kRows;
+    static_assert(kGatherChunkD % kRows == 0, "a chunk of disparities holds whole patches");
+    constexpr int kQuads = kGradRight ? (kGatherTileW + kRows + 5) / 4 : kGatherTileW / 4;
+    for (int i = tid; i < (kGatherChunkD / kRows) * kQuads; i += threads) {
+      const int p = i / kQuads, q = i % kQuads;
+      const int64_t d_rows = d0 + p * kRows;  // rows d_rows + r, r < kRows
+      const int64_t w = ((kGradRight ? w0 + d_rows : w0) & ~int64_t(3)) + 4 * q;
+      acc_t v[kRows][4];
 #pragma unroll
-      for (int k = 0; k < 4; ++k) {
-        const int64_t x = w + k - row_start;
-        if (x >= 0 && x < kGatherTileW) s_grad[dd][x] = (kGradRight || w + k >= d) ? v[k] : acc_t(0);
+      for (int r = 0; r < kRows; ++r)
+#pragma unroll
+        for (int k = 0; k < 4; ++k) v[r][k] = acc_t(0);
+      if (d_rows < Dv && w < W) gradient.load4_rows(v, b, g, d_rows, h, w, W);
+#pragma unroll
+      for (int r = 0; r < kRows; ++r) {
+        const int dd = p * kRows + r;
+        const int64_t d = d_rows + r;
+        const int64_t row_start = kGradRight ? w0 + d : w0;  // pixel of s_grad[dd][0]
+#pragma unroll
+        for (int k = 0; k < 4; ++k) {
+          const int64_t x = w + k - row_start;
+          if (x >= 0 && x < kGatherTileW)
+            s_grad[dd][x] = (d < Dv && (kGradRight || w + k >= d)) ? v[r][k] : acc_t(0);
+        }
       }
     }
     const int64_t start = kGradRight ? w0 + d0 : w0 - d0 - kGatherChunkD;

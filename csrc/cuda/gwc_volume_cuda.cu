@@ -67,8 +67,10 @@ struct StoredVolumeGradient {
   const scalar_t* grad;
   int64_t G, bins, H;
   bool vector;  // W % 4 == 0 and grad aligned: 4-wide loads
-  __device__ void load4(acc_t* v, int64_t b, int64_t g, int64_t d, int64_t h, int64_t w, int64_t W) const {
-    load4_converted(v, grad + (((b * G + g) * bins + d) * H + h) * W + w, W - w, vector);
+  static constexpr int kRows = 1;
+  __device__ void load4_rows(acc_t (&v)[1][4], int64_t b, int64_t g, int64_t d, int64_t h, int64_t w,
+                             int64_t W) const {
+    load4_converted(v[0], grad + (((b * G + g) * bins + d) * H + h) * W + w, W - w, vector);
   }
 };
 

@@ -297,25 +297,27 @@ __global__ void __launch_bounds__(kWeightGradThreads)
   }
 }
 
-// gV[b,c,d,h,w] of the implicit volume: sum_o W[o,c,d%k] * gOut[b,o,d/k,h,w].
-template <typename scalar_t, typename acc_t>
+// gV[b,c,d,h,w] of the implicit volume: sum_o W[o,c,d%k] * gOut[b,o,d/k,h,w]. With kRows = k (the
+// tiled patch sizes) one load of gOut serves the k rows of a patch; kRows = 1 serves any k.
+template <typename scalar_t, typename acc_t, int kRowsPerLoad>
 struct PatchVolumeGradient {
   const scalar_t* grad;
   const acc_t* weight;
   int64_t O, G, J, k, H, bins;
   bool vector;  // W % 4 == 0 and grad aligned: 4-wide loads
-  __device__ void load4(acc_t* v, int64_t b, int64_t c, int64_t d, int64_t h, int64_t w, int64_t W) const {
-    const int64_t j = d / k, t = d % k;
-    acc_t sum[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+  static constexpr int kRows = kRowsPerLoad;
+  __device__ void load4_rows(acc_t (&v)[kRows][4], int64_t b, int64_t c, int64_t d, int64_t h, int64_t w,
+                             int64_t W) const {
+    const int64_t j = d / k, t = d % k;  // t = 0 when kRows = k
     for (int64_t o = 0; o < O; ++o) {
       acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
       load4_converted(g, grad + (((b * O + o) * J + j) * H + h) * W + w, W - w, vector);
-      const acc_t wt = weight[(o * G + c) * k + t];
+      const acc_t* wt = weight + (o * G + c) * k + t;
 #pragma unroll
-      for (int i = 0; i < 4; ++i) sum[i] += wt * g[i];
+      for (int r = 0; r < kRows; ++r)
+#pragma unroll
+        for (int i = 0; i < 4; ++i) v[r][i] += wt[r] * g[i];
     }
-#pragma unroll
-    for (int i = 0; i < 4; ++i) v[i] = sum[i];
   }
 };
 
@@ -382,11 +384,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
       return;
     }
     const auto g = grad.contiguous(), l = left.contiguous(), r = right.contiguous();
-    const PatchVolumeGradient<scalar_t, acc_t> gradient{
-        g.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(), O, num_groups, J, k, H, max_disp,
-        W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
-    launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
-                                               "patch_volume_backward");
+    const bool grad_vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size());
+    const auto gather = [&](auto rows) {
+      const PatchVolumeGradient<scalar_t, acc_t, decltype(rows)::value> gradient{
+          g.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(), O, num_groups, J, k, H, max_disp, grad_vector};
+      launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
+                                                 "patch_volume_backward");
+    };
+    if (!dispatch_tiled_patch_size(k, gather)) gather(std::integral_constant<int, 1>{});
     const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
     const bool vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size()) &&
                         aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
