@@ -69,8 +69,10 @@ if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
 fi
 
 if [ "${SKIP_PROFILE:-0}" != 1 ]; then
-  echo "== kernel profile (benchmarks/profile_ops.py; full table in $report/profile.txt)"
-  python3 benchmarks/profile_ops.py --device cuda > "$report/profile.txt" 2>&1 || status=1
+  echo "== profiles: networks by op family, then kernels per op (benchmarks/profile_network.py, profile_ops.py: $report/profile.txt)"
+  python3 benchmarks/profile_network.py --device cuda 2>&1 | grep -v "^USDT" | tee "$report/profile.txt"
+  [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
+  python3 benchmarks/profile_ops.py --device cuda >> "$report/profile.txt" 2>&1 || status=1
   grep -E "^==|igev_ext|gwc|patch|correlation" "$report/profile.txt" | cut -c1-160 | head -30
 fi
 echo "== gpu_check exit status: $status"

@@ -18,6 +18,7 @@ import time
 from typing import Callable, Optional
 
 import torch
+from torch.autograd.profiler import record_function
 
 import igev_ext
 from igev_ext import reference
@@ -242,6 +243,11 @@ class ModelCase:
         return (self.train_step,)
 
     def runner(self, implementation: str, backward: bool, device: str) -> Callable[[], torch.Tensor]:
+        return self.build(implementation, device)[1]
+
+    def build(self, implementation: str, device: str):
+        """``(network, call)``: the network and the benchmarked call (an inference or a training step,
+        its loss and backward in profiler ranges named "loss" and "backward")."""
         from .models import IGEVPlusPlus, RTIGEV
         from .train import OFFICIAL, sequence_loss
 
@@ -257,12 +263,12 @@ class ModelCase:
             if self.captured and implementation == "native":
                 from .inference import compile_for_inference
                 captured = compile_for_inference(network, shape, self.iters)
-                return lambda: captured(left, right)
+                return network, lambda: captured(left, right)
 
             def infer():
                 with torch.no_grad():
                     return network(left, right, iters=self.iters, test_mode=True)
-            return infer
+            return network, infer
         disp_gt = (torch.rand((self.batch, 1, self.height, self.width), generator=generator) * 64).to(device)
         valid = torch.ones_like(disp_gt)
         settings = OFFICIAL[self.model]
@@ -271,10 +277,13 @@ class ModelCase:
         def step():
             network.zero_grad(set_to_none=True)
             init_disps, iter_preds = network(left, right, iters=self.iters)
-            loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits, max_disp)
-            loss.backward()
+            with record_function("loss"):
+                loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits,
+                                        max_disp)
+            with record_function("backward"):
+                loss.backward()
             return loss.detach()
-        return step
+        return network, step
 
     def floor_bytes(self) -> Optional[int]:
         return None
