@@ -4,7 +4,8 @@
 #   bash scripts/gpu_check.sh [REPORT_DIR]     (default: benchmarks/results/latest)
 # Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_TESTS (and verify) / SKIP_BENCH / SKIP_SANITIZER /
 # SKIP_PROFILE=1,
-# TEST_ARGS (default -m "not slow": the CPU-only whole-network compile tests are CI's; e.g. "-k cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
+# TEST_MARKERS (pytest -m, default "not slow": the CPU-only whole-network compile tests are CI's),
+# TEST_SELECT (pytest -k, e.g. "cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
 # VERIFY_ARGS (default "--quick --device cuda").
 # Meant for the device machine (device tool: `run`), where $OUT collects the
 # report; runs anywhere with a CUDA GPU.
@@ -45,7 +46,9 @@ fi
 
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   echo "== tests"
-  python3 -m pytest tests ${TEST_ARGS:--m "not slow"} -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
+  select=(-m "${TEST_MARKERS:-not slow}")
+  [ -n "${TEST_SELECT:-}" ] && select+=(-k "$TEST_SELECT")
+  python3 -m pytest tests "${select[@]}" -q -rfEs -p no:cacheprovider 2>&1 | tee "$report/tests.log" | grep -E "^(FAILED|ERROR)|passed|failed" | tail -25
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 
   echo "== igev verify (verify.txt)"

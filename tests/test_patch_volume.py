@@ -67,6 +67,28 @@ def test_backward_matches_reference(case, dtype, device, generator):
         assert_close(a, e, dtype, tolerance=8 * TOLERANCES[dtype])
 
 
+# (k, max_disp, W, O): every patch size of the CUDA tiled path (k divides 8) and one of the direct path,
+# rows wider than a 64-pixel strip and not a multiple of 4, output channels not a multiple of the chunk.
+PATCH_SIZES = [(1, 40, 70, 3), (2, 96, 131, 5), (4, 192, 67, 9), (8, 136, 150, 8), (6, 72, 66, 4)]
+
+
+@pytest.mark.parametrize("k,max_disp,width,out_channels", PATCH_SIZES)
+def test_patch_volume_every_patch_size(k, max_disp, width, out_channels, device, generator):
+    left, right = features((2, 24, 2, width), torch.float32, device, generator)
+    weight = torch.randn(out_channels, 4, k, generator=generator, dtype=torch.float64).to(device, torch.float32)
+    inputs = [t.requires_grad_() for t in (left, right, weight)]
+    out = igev_ext.patch_volume(*inputs, max_disp, 4)
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64).to(device, torch.float32)
+    actual = torch.autograd.grad(out, inputs, grad)
+    exact = [t.detach().double().cpu().requires_grad_() for t in inputs]
+    expected_out = reference.patch_volume(*exact, max_disp, 4)
+    expected = torch.autograd.grad(expected_out, exact, grad.double().cpu())
+    assert out.shape == (2, out_channels, max_disp // k, 2, width)
+    assert_close(out, expected_out, torch.float32, tolerance=4 * TOLERANCES[torch.float32])
+    for a, e in zip(actual, expected):  # left, right, weight
+        assert_close(a, e, torch.float32, tolerance=8 * TOLERANCES[torch.float32])
+
+
 def test_weight_layouts_and_dtypes_agree(generator):
     left, right = features((1, 16, 2, 21), torch.float32, "cpu", generator)
     weight5 = torch.randn(8, 8, 4, 1, 1, generator=generator)
