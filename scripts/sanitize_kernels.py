@@ -31,7 +31,8 @@ def main() -> int:
                 return torch.randn(shape, generator=generator).to(args.device, dtype).requires_grad_()
 
             left, right = make(batch, channels, height, width), make(batch, channels, height, width)
-            weight = make(groups, groups, 2)
+            weight = make(groups, groups, 2)  # the tiled path's patch sizes 2 and 4, the direct path's 3
+            weight4, weight3 = make(groups, groups, 4), make(groups, groups, 3)
             volume = make(batch, groups, max_disp, height, width)
             # Disparities in range, negative and far out (touching no bin).
             disp = (torch.rand(batch, 1, height, width, generator=generator) * (max_disp + 10) - 5).to(args.device)
@@ -47,8 +48,10 @@ def main() -> int:
                        igev_ext.feature_corr_lookup(left, right, disp, corr_levels, 4),
                        igev_ext.context_upsample(disp_low, up_weights),
                        igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
-                       igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True))
-            inputs = (left, right, weight, volume, disp_grad, disp_low)
+                       igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True),
+                       igev_ext.patch_volume(left, right, weight4, 4 * max_disp, groups),
+                       igev_ext.patch_volume(left, right, weight3, 3 * max_disp, groups))
+            inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             with torch.no_grad():
                 l64, r64, v64 = left.double(), right.double(), volume.double()
@@ -57,11 +60,16 @@ def main() -> int:
                             reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
                             reference.corr_lookup(reference.all_pairs_correlation(l64, r64), disp.double(), corr_levels, 4),
                             reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4),
-                            reference.context_upsample(disp_low.double(), up_weights.double()))
-            if width == 1:  # grid_sample normalises by W - 1: the reference has no value to compare with
-                outputs, expected = outputs[:3] + outputs[5:6], expected[:3] + expected[5:6]
+                            reference.context_upsample(disp_low.double(), up_weights.double()),
+                            None, None,  # the disparity-gradient passes: checked by their gradients' finiteness
+                            reference.patch_volume(l64, r64, weight4.double(), 4 * max_disp, groups),
+                            reference.patch_volume(l64, r64, weight3.double(), 3 * max_disp, groups))
+            # grid_sample normalises by W - 1: at W = 1 the reference correlation lookups have no value
+            skipped = {3, 4} if width == 1 else set()
             tolerance = {torch.float64: 1e-9, torch.float32: 1e-4}.get(dtype, 5e-2)
-            for out, exp in zip(outputs, expected):
+            for index, (out, exp) in enumerate(zip(outputs, expected)):
+                if exp is None or index in skipped:
+                    continue
                 error = (out.double() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)
                 if not error <= tolerance:
                     failures += 1
