@@ -472,13 +472,13 @@ def main(device: str = "auto", json_path: Optional[str] = None, quick: bool = Fa
     if not selected:
         print(f"igev bench: no benchmark matches --ops {' '.join(ops)}", file=sys.stderr)
         return 2
-    rows = [row for case in selected for row in run_case(case, device, bandwidth)]
-    print(format_table(rows))
-    if json_path:
-        text = json.dumps({"environment": env, "rows": rows}, indent=2)
-        if json_path == "-":
-            print(text)
-        else:
+    rows = []
+    for case in selected:
+        rows += run_case(case, device, bandwidth)
+        if json_path and json_path != "-":  # rewritten after every case: a run cut short keeps its rows
             with open(json_path, "w") as f:
-                f.write(text + "\n")
+                f.write(json.dumps({"environment": env, "rows": rows}, indent=2) + "\n")
+    print(format_table(rows))
+    if json_path == "-":
+        print(json.dumps({"environment": env, "rows": rows}, indent=2))
     return 0
