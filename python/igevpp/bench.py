@@ -132,6 +132,8 @@ class MultiRangeCase:
 @dataclasses.dataclass(frozen=True)
 class LookupCase:
     """IGEV++'s geometry encoding at one working point: construction, then ``iterations`` lookups.
+    Forward only is inference (each iteration's features freed before the next, as in the network);
+    forward+backward keeps them all, as training does.
 
     ``corr_mode`` picks the native correlation source ("stored" or "features"); the reference always
     stores it, as the official code does. ``per_iteration``: the encoding is built before the timed
@@ -169,13 +171,19 @@ class LookupCase:
             encoding = build()
             return lambda: tuple(encoding(disp))
 
-        def forward():
+        def forward():  # training: every iteration's features stay alive for the backward
             encoding = build()
             return tuple(f for _ in range(self.iterations) for f in encoding(disp))
 
+        def infer():  # inference: each iteration's features are consumed before the next lookup
+            encoding = build()
+            for _ in range(self.iterations):
+                features_now = tuple(encoding(disp))
+            return features_now
+
         if backward:
             return _forward_backward(forward, (*volumes, *features), _fixed_grads(device, torch.float32))
-        return forward
+        return infer
 
     def floor_bytes(self) -> Optional[int]:
         """No single byte floor: construction and iterations mix reads of different reuse."""
