@@ -406,3 +406,23 @@ def test_wide_rows_match_float64_math(dtype, layout, device, generator):
     native_grad = torch.autograd.grad(out, source, grad.to(device, out.dtype))[0]
     torch.testing.assert_close(native_grad.cpu().double(), expected_grad, rtol=0,
                                atol=2e-5 if dtype == torch.float32 else 1e-10)
+
+
+def test_volume_past_2_pow_31_elements(device):
+    """int64 offsets: a bfloat16 volume of 2^31 + 2^23 elements (4.3 GB) read in place; the last rows,
+    whose bins lie past element 2^31, equal the reference lookup of those rows alone."""
+    batch, channels, bins, height, width = 1, 8, 48, 2048, 2752
+    assert batch * channels * bins * height * width > 2**31
+    generator = torch.Generator().manual_seed(3)
+    rows = torch.randn(batch, channels, bins, 2, width, generator=generator).to(device, torch.bfloat16)
+    volume = torch.empty(batch, channels, bins, height, width, dtype=torch.bfloat16, device=device)
+    volume.copy_(rows[:, :, :, :1].expand_as(volume))  # only the tested rows need their own values
+    volume[:, :, :, -2:] = rows
+    disp = (torch.rand(batch, 1, 2, width, generator=generator) * (bins + 8) - 4).to(device)
+    full_disp = torch.zeros(batch, 1, height, width, device=device)
+    full_disp[:, :, -2:] = disp
+    out = igev_ext.geo_volume_lookup([volume], full_disp, (0.5,), (2,), 3)[0]
+    del volume
+    expected = reference.geo_volume_lookup([rows.float()], disp, (0.5,), (2,), 3)[0]
+    assert out.shape == (batch, channels * 2 * 7, height, width)
+    torch.testing.assert_close(out[:, :, -2:], expected, rtol=1e-5, atol=1e-5)

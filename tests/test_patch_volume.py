@@ -257,3 +257,29 @@ def test_nan_propagates_like_the_reference(device, generator):
     for out, exp in zip(outputs, expected):
         torch.testing.assert_close(out, exp, equal_nan=True, rtol=1e-5, atol=1e-5)
         assert torch.isnan(out).any()
+
+
+def test_output_past_2_pow_31_elements(device):
+    """int64 offsets: a bfloat16 patch volume of 2.4e9 elements (4.9 GB); the last output channel lies past
+    element 2^31 and equals float64 math on the features. Bins d >= W (j >= W / 2) are zero."""
+    batch, groups, height, width, out_channels, max_disp = 1, 8, 64, 1024, 9, 8224
+    bins = max_disp // 2
+    assert batch * out_channels * bins * height * width > 2**31
+    generator = torch.Generator().manual_seed(5)
+    left = torch.randn(batch, groups, height, width, generator=generator)
+    right = torch.randn(batch, groups, height, width, generator=generator)
+    weight = torch.randn(out_channels, groups, 2, generator=generator)
+    out = igev_ext.patch_volume(left.to(device, torch.bfloat16), right.to(device, torch.bfloat16),
+                                weight.to(device), max_disp, groups)
+    assert out.shape == (batch, out_channels, bins, height, width)
+    l64, r64 = left.bfloat16().double(), right.bfloat16().double()  # the kernel's inputs, exactly
+    for j in (0, 301, width // 2 - 1):
+        expected = torch.zeros(batch, height, width, dtype=torch.float64)
+        for t in range(2):
+            d = 2 * j + t
+            correlation = torch.zeros(batch, groups, height, width, dtype=torch.float64)
+            correlation[..., d:] = l64[..., d:] * r64[..., : width - d]
+            expected += torch.einsum("c,bchw->bhw", weight[-1, :, t].double(), correlation)
+        torch.testing.assert_close(out[:, -1, j].double().cpu(), expected, rtol=1e-2, atol=2e-2)
+    assert torch.all(out[:, -1, width // 2:] == 0)
+    del out
