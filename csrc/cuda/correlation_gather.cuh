@@ -135,13 +135,7 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
       Pack4<scalar_t> p;
 #pragma unroll
       for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(acc[i][k] * inv_cg);
-      if (vector) {
-        *reinterpret_cast<Pack4<scalar_t>*>(out) = p;
-      } else {
-#pragma unroll
-        for (int k = 0; k < 4; ++k)
-          if (x0 + k < W) out[k] = p.v[k];
-      }
+      store4(out, p, W - x0, vector);
     }
   }
 }

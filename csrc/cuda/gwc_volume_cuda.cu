@@ -49,13 +49,7 @@ __global__ void __launch_bounds__(kTileThreads)
 #pragma unroll
         for (int k = 0; k < 4; ++k)  // V is zero for w < d whatever the features hold (NaN too)
           p.v[k] = (w_first + k >= d) ? static_cast<scalar_t>(acc[j][k] * inv_cg) : scalar_t(0);
-        if (vector) {
-          *reinterpret_cast<Pack4<scalar_t>*>(line + w_first) = p;
-        } else {
-#pragma unroll
-          for (int k = 0; k < 4; ++k)
-            if (w_first + k < W) line[w_first + k] = p.v[k];
-        }
+        store4(line + w_first, p, W - w_first, vector);
       }
     }
   }

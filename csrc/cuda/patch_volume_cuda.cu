@@ -120,13 +120,7 @@ __global__ void __launch_bounds__(kTileThreads)
         Pack4<scalar_t> p;
 #pragma unroll
         for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * inv_cg);
-        if (vector) {
-          *reinterpret_cast<Pack4<scalar_t>*>(line + w_first) = p;
-        } else {
-#pragma unroll
-          for (int k = 0; k < 4; ++k)
-            if (w_first + k < W) line[w_first + k] = p.v[k];
-        }
+        store4(line + w_first, p, W - w_first, vector);
       }
     }
   }

@@ -1,4 +1,5 @@
-"""What both networks share: argument handling, autocast, input normalisation, the feature prologue."""
+"""What both networks share: argument handling, autocast, input normalisation, the feature prologue and
+the final upsampling (:class:`StereoNetwork`)."""
 
 import argparse
 import contextlib
@@ -6,6 +7,11 @@ import inspect
 from typing import Union
 
 import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .layers import upcast
+from .volumes import context_upsample
 
 PRECISIONS = ("float16", "bfloat16", "float32")
 
@@ -82,3 +88,25 @@ def matching_features(model, image1: torch.Tensor, image2: torch.Tensor):
     match_left = model.desc(model.conv(features_left[0]))
     match_right = model.desc(model.conv(features_right[0]))
     return features_left, stem_2x, match_left, match_right
+
+
+class StereoNetwork(nn.Module):
+    """The methods IGEV++ and RT-IGEV share. Subclasses hold the official modules ``spx_2_gru`` and
+    ``spx_gru`` and the attributes ``backend``, ``mixed_precision`` and ``precision_dtype``."""
+
+    @classmethod
+    def from_args(cls, args, **overrides):
+        """Builds the model from the official scripts' ``argparse.Namespace`` (other fields are ignored)."""
+        return cls(**kwargs_from_args(cls, args, **overrides))
+
+    def freeze_bn(self) -> None:
+        """Puts every ``BatchNorm2d`` in eval mode (the official fine-tuning recipe)."""
+        for m in self.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.eval()
+
+    def upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
+        """1/4-resolution disparity to full resolution by the learned convex upsampling."""
+        with autocast(self, disp.device):
+            weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
+        return context_upsample(disp * 4.0, weights, self.backend)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import autocast, check_images, kwargs_from_args, matching_features, normalize, precision
+from .common import StereoNetwork, autocast, check_images, matching_features, normalize, precision
 from .extractor import Feature, MultiBasicEncoder
 from .hourglass import Hourglass
 from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
@@ -14,7 +14,7 @@ from .update import MultiUpdateBlock
 from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
 
 
-class IGEVPlusPlus(nn.Module):
+class IGEVPlusPlus(StereoNetwork):
     """IGEV++: multi-range geometry encoding volumes (small/medium/large disparity ranges, built by
     adaptive patch matching) and a three-level ConvGRU that refines the disparity at 1/4 resolution.
 
@@ -104,26 +104,9 @@ class IGEVPlusPlus(nn.Module):
                                             BasicConv(128, 128, kernel_size=3, stride=1, padding=1),
                                             nn.Conv2d(128, 3, 3, 1, 1, bias=False))
 
-    @classmethod
-    def from_args(cls, args, **overrides) -> "IGEVPlusPlus":
-        """Builds the model from the official scripts' ``argparse.Namespace`` (other fields are ignored)."""
-        return cls(**kwargs_from_args(cls, args, **overrides))
-
-    def freeze_bn(self) -> None:
-        """Puts every ``BatchNorm2d`` in eval mode (the official fine-tuning recipe)."""
-        for m in self.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
-
     def _regress(self, geo_volume: torch.Tensor, disp_range: int, interval: int) -> torch.Tensor:
         prob = F.softmax(upcast(self.classifier(geo_volume).squeeze(1)), dim=1)  # fp32, as autocast's softmax
         return disparity_regression(prob, disp_range, interval)
-
-    def upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
-        """1/4-resolution disparity to full resolution by the learned convex upsampling."""
-        with autocast(self, disp.device):
-            weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
-        return context_upsample(disp * 4.0, weights, self.backend)
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12, test_mode: bool = False):
         """Disparity of ``image1`` (left) against ``image2`` (right), both ``[B, 3, H, W]`` in ``[0, 255]``

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import autocast, check_images, kwargs_from_args, matching_features, normalize, precision
+from .common import StereoNetwork, autocast, check_images, matching_features, normalize, precision
 from .extractor import Feature
 from .hourglass import Hourglass
 from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
@@ -14,7 +14,7 @@ from .update import UpdateBlock
 from .volumes import Geometry, check_backend, context_upsample, gwc_volume
 
 
-class RTIGEV(nn.Module):
+class RTIGEV(StereoNetwork):
     """RT-IGEV, the real-time IGEV: one 48-bin geometry encoding volume and one ConvGRU at 1/4.
 
     The state dict has exactly the official names and shapes. Keyword arguments are the official
@@ -68,23 +68,6 @@ class RTIGEV(nn.Module):
         self.desc = nn.Conv2d(96, 96, kernel_size=1, padding=0, stride=1)
         self.cost_agg = Hourglass(8, widths=(2, 4, 6), norm="batch", first_conv=False, out_channels=8)
         self.classifier = nn.Conv3d(8, 1, 3, 1, 1, bias=False)
-
-    @classmethod
-    def from_args(cls, args, **overrides) -> "RTIGEV":
-        """Builds the model from the official scripts' ``argparse.Namespace`` (other fields are ignored)."""
-        return cls(**kwargs_from_args(cls, args, **overrides))
-
-    def freeze_bn(self) -> None:
-        """Puts every ``BatchNorm2d`` in eval mode."""
-        for m in self.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
-
-    def upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
-        """1/4-resolution disparity to full resolution by the learned convex upsampling."""
-        with autocast(self, disp.device):
-            weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
-        return context_upsample(disp * 4.0, weights, self.backend)
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12,
                 flow_init: Optional[torch.Tensor] = None, test_mode: bool = False):
