@@ -95,7 +95,8 @@ class _Draw:
 
 def _gwc_case(draw: _Draw) -> Case:
     groups = draw.choice([1, 2, 4, 8])
-    b, c, h, w, d = draw.int(1, 3), groups * draw.int(1, 5), draw.int(1, 4), draw.int(1, 21), draw.int(1, 24)
+    # widths and disparities past one 64-wide tile of the CUDA kernels
+    b, c, h, w, d = draw.int(1, 3), groups * draw.int(1, 5), draw.int(1, 4), draw.int(1, 80), draw.int(1, 72)
     left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w)
     return Case(f"B{b} C{c} H{h} W{w} D{d} G{groups}", [left, right],
                 lambda impl, l, r: [impl.gwc_volume(l, r, d, groups)],
@@ -104,7 +105,7 @@ def _gwc_case(draw: _Draw) -> Case:
 
 def _multi_range_case(draw: _Draw) -> Case:
     groups, bins = draw.choice([1, 2, 4, 8]), draw.int(1, 7)
-    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 19)
+    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 70)
     ranges = (bins, 2 * bins, 4 * bins)
     left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w)
     weights = [draw.tensor(draw.int(1, 9), groups, k, scale=0.5) for k in (2, 4)]
@@ -114,9 +115,10 @@ def _multi_range_case(draw: _Draw) -> Case:
 
 
 def _patch_case(draw: _Draw) -> Case:
-    groups, k, bins = draw.choice([1, 2, 4]), draw.choice([1, 2, 3, 4]), draw.int(1, 6)
-    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 17)
-    left, right, weight = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w), draw.tensor(draw.int(1, 5), groups, k)
+    # k dividing 8 takes the CUDA tiled path, other k the direct one; output channels past a tile's chunk
+    groups, k, bins = draw.choice([1, 2, 4]), draw.choice([1, 2, 3, 4, 5, 8]), draw.int(1, 9)
+    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 80)
+    left, right, weight = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w), draw.tensor(draw.int(1, 10), groups, k)
     return Case(f"B{b} C{c} H{h} W{w} k{k} D{k * bins} G{groups}", [left, right, weight],
                 lambda impl, l, r, wt: [impl.patch_volume(l, r, wt, k * bins, groups)],
                 lambda l, r, wt: (torch.ops.igev_ext.patch_volume.default, (l, r, wt, k * bins, groups)))
