@@ -259,6 +259,27 @@ def test_nan_propagates_like_the_reference(device, generator):
         assert torch.isnan(out).any()
 
 
+@pytest.mark.parametrize("k", [2, 3])  # the CUDA tiled and direct paths
+def test_inf_gradient_where_the_volume_is_zero_by_definition(k, device, generator):
+    """An output gradient of inf at a pixel w < k*j (whose volume bins are 0 by definition, not by value)
+    reaches no gradient: all of them equal float64 math with that entry 0 (conv3d's backward, the
+    reference, would give inf * 0 = NaN in the weight gradient)."""
+    left, right = features((1, 8, 2, 70), torch.float32, device, generator)
+    weight = torch.randn(5, 4, k, generator=generator, dtype=torch.float64).to(device, torch.float32)
+    inputs = [t.requires_grad_() for t in (left, right, weight)]
+    out = igev_ext.patch_volume(*inputs, 10 * k, 4)
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64)
+    grad[0, 2, 9, 1, 3] = float("inf")  # w = 3 < k * 9
+    actual = torch.autograd.grad(out, inputs, grad.to(device, torch.float32))
+    exact = [t.detach().double().cpu().requires_grad_() for t in inputs]
+    finite = grad.clone()
+    finite[0, 2, 9, 1, 3] = 0.0
+    expected = torch.autograd.grad(reference.patch_volume(*exact, 10 * k, 4), exact, finite)
+    for a, e in zip(actual, expected):  # left, right, weight
+        assert torch.isfinite(a).all()
+        assert_close(a, e, torch.float32, tolerance=8 * TOLERANCES[torch.float32])
+
+
 def test_output_past_2_pow_31_elements(device):
     """int64 offsets: a bfloat16 patch volume of 2.4e9 elements (4.9 GB); the last output channel lies past
     element 2^31 and equals float64 math on the features. Bins d >= W (j >= W / 2) are zero."""

@@ -52,15 +52,14 @@ bool dispatch_tiled_patch_size(int64_t k, F&& f) {
 template <int K>
 constexpr int tiled_output_chunk() { return 16 / (8 / K) < 8 ? 16 / (8 / K) : 8; }
 
-// Zeroes the tile where the volume is zero by definition (w < d) or outside the row (w >= W),
-// whatever the features hold (NaN/inf there must not reach a sum).
-template <typename acc_t>
-__device__ __forceinline__ void mask_tile(acc_t (&v)[8][4], int64_t w_first, int64_t d_first, int64_t W) {
+// The tile's elements that are volume entries: w >= d (the volume is zero below, by definition) and
+// w < W. The folds skip the others outright, as the CPU kernels do, so NaN/inf in the features, the
+// weights or the output gradient reaches no sum it is not part of.
+__device__ __forceinline__ void tile_mask(bool (&valid)[8][4], int64_t w_first, int64_t d_first, int64_t W) {
 #pragma unroll
   for (int j = 0; j < 8; ++j)
 #pragma unroll
-    for (int k = 0; k < 4; ++k)
-      if (w_first + k < d_first + j || w_first + k >= W) v[j][k] = acc_t(0);
+    for (int k = 0; k < 4; ++k) valid[j][k] = w_first + k >= d_first + j && w_first + k < W;
 }
 
 template <typename scalar_t, typename acc_t, int K>
@@ -83,6 +82,8 @@ __global__ void __launch_bounds__(kTileThreads)
 
   for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
     const int64_t d_first = d0 + 8 * t.dq;      // this thread's patches: j = d_first / K + jb, jb < kBins
+    bool valid[8][4];
+    tile_mask(valid, w_first, d_first, W);
     acc_t sum[kChunk][kBins][4];
 #pragma unroll
     for (int o = 0; o < kChunk; ++o)
@@ -94,7 +95,6 @@ __global__ void __launch_bounds__(kTileThreads)
       const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
       acc_t v[8][4];  // the left rows change with g: staged for each tile
       correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, false);
-      mask_tile(v, w_first, d_first, W);
 #pragma unroll
       for (int o = 0; o < kChunk; ++o) {
         if (o0 + o >= O) break;
@@ -104,7 +104,8 @@ __global__ void __launch_bounds__(kTileThreads)
 #pragma unroll
           for (int jb = 0; jb < kBins; ++jb)
 #pragma unroll
-            for (int k = 0; k < 4; ++k) sum[o][jb][k] += wt * v[jb * K + tap][k];
+            for (int k = 0; k < 4; ++k)
+              sum[o][jb][k] += valid[jb * K + tap][k] ? wt * v[jb * K + tap][k] : acc_t(0);
         }
       }
     }
@@ -161,8 +162,9 @@ __global__ void __launch_bounds__(kTileThreads)
         acc_t v[8][4];
         left_staged = correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, left_staged);
         const int64_t d_first = d0 + 8 * t.dq;
-        mask_tile(v, w_first, d_first, W);
         if (w_first >= W) continue;
+        bool valid[8][4];
+        tile_mask(valid, w_first, d_first, W);
 #pragma unroll
         for (int jb = 0; jb < kBins; ++jb) {
           const int64_t j = d_first / K + jb;
@@ -175,7 +177,8 @@ __global__ void __launch_bounds__(kTileThreads)
 #pragma unroll
             for (int tap = 0; tap < K; ++tap)
 #pragma unroll
-              for (int k = 0; k < 4; ++k) p[o][tap] += gq[k] * v[jb * K + tap][k];
+              for (int k = 0; k < 4; ++k)
+                p[o][tap] += valid[jb * K + tap][k] ? gq[k] * v[jb * K + tap][k] : acc_t(0);
           }
         }
       }
