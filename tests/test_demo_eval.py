@@ -153,6 +153,21 @@ def test_demo_refusals(capsys):
     assert "both --left and --right" in capsys.readouterr().err
     assert cli.main(["demo", "--left", "missing.png", "--right", "missing.png", "--device", "cpu"]) == 2
     assert "missing.png" in capsys.readouterr().err
+    assert cli.main(["demo", "--left", "a.png", "--right", "b.png", "--device", "cpu", "--cuda-graph"]) == 2
+    assert "--cuda-graph needs a CUDA device" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_demo_prediction_with_a_cuda_graph_equals_eager():
+    from igevpp.demo import build_model, predict
+
+    generator = np.random.default_rng(0)
+    left, right = (generator.integers(0, 256, (50, 90, 3), dtype=np.uint8) for _ in range(2))
+    model = build_model("rt-igev", "native", None, torch.device("cuda"), "float32", log=lambda line: None)
+    eager, _ = predict(model, left, right, iters=2, warmup=True)
+    graphed, seconds = predict(model, left, right, iters=2, warmup=True, cuda_graph=True)
+    assert graphed.shape == eager.shape == (50, 90) and seconds > 0
+    np.testing.assert_allclose(graphed, eager, rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.parametrize("dataset", sorted(MAKERS))

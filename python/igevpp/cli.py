@@ -38,7 +38,7 @@ _MODEL_KEYS = ("checkpoint", "model", "iters", "backend", "device", "precision")
 def _demo(args) -> int:
     from . import demo
 
-    return _run_tool("demo", demo.main, args, ("left", "right", "gt", "out") + _MODEL_KEYS)
+    return _run_tool("demo", demo.main, args, ("left", "right", "gt", "out", "cuda_graph") + _MODEL_KEYS)
 
 
 def _add_demo(commands) -> None:
@@ -53,6 +53,8 @@ def _add_demo(commands) -> None:
     demo.add_argument("--out", default="demo_output/",
                       help="directory (existing or ending in /: <left stem>_disp.png/.pfm) or file prefix "
                            "(<prefix>.png/.pfm); default demo_output/")
+    demo.add_argument("--cuda-graph", action="store_true",
+                      help="record the forward as one CUDA graph (igevpp.compile_for_inference) and time a replay")
     _add_model_arguments(demo, "GRU iterations (default 16 for igev++, 8 for rt-igev, as the official demos)")
     demo.set_defaults(run=_demo)
 

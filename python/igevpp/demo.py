@@ -117,7 +117,7 @@ def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
 
 @torch.no_grad()
 def predict(model: nn.Module, left: np.ndarray, right: np.ndarray, iters: int,
-            warmup: bool = False) -> Tuple[np.ndarray, float]:
+            warmup: bool = False, cuda_graph: bool = False) -> Tuple[np.ndarray, float]:
     """The disparity of ``left`` against ``right``, padded to multiples of 32 and cropped back.
 
     Args:
@@ -125,25 +125,35 @@ def predict(model: nn.Module, left: np.ndarray, right: np.ndarray, iters: int,
         left, right: ``uint8`` ``[H, W, 3]`` (:func:`igevpp.io.read_image`), one shape.
         iters: GRU iterations.
         warmup: Run the network once untimed first (so the timing leaves out CUDA's start-up).
+        cuda_graph: Record the forward for this padded shape as a CUDA graph
+            (:func:`igevpp.compile_for_inference`) and time a replay.
 
     Returns:
         tuple: ``float32`` ``[H, W]`` disparity and the seconds the (timed) forward took.
 
     Raises:
-        UsageError: The images differ in shape.
+        UsageError: The images differ in shape, or ``cuda_graph`` without a CUDA model.
     """
     if left.shape != right.shape:
         raise UsageError(f"the left and right images must have one shape, got {left.shape} and {right.shape}")
     device = next(model.parameters()).device
+    if cuda_graph and device.type != "cuda":
+        raise UsageError(f"--cuda-graph needs a CUDA device, the model is on {device}")
     image1, image2 = image_tensor(left, device), image_tensor(right, device)
     padder = InputPadder(image1.shape)
     image1, image2 = padder.pad(image1, image2)
+    def run(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return model(a, b, iters=iters, test_mode=True)
+
+    if cuda_graph:
+        from .inference import compile_for_inference
+        run = compile_for_inference(model, image1.shape, iters)
     if warmup:
-        model(image1, image2, iters=iters, test_mode=True)
+        run(image1, image2)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     start = time.perf_counter()
-    disp = model(image1, image2, iters=iters, test_mode=True)
+    disp = run(image1, image2)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     seconds = time.perf_counter() - start
@@ -177,7 +187,7 @@ def _output_paths(out: str, stem: str) -> Tuple[str, str]:
 def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[str] = None,
          checkpoint: Optional[str] = None, model: str = "igev++", iters: Optional[int] = None,
          backend: str = "native", device: str = "auto", out: str = "demo_output/",
-         precision: str = "float32") -> int:
+         precision: str = "float32", cuda_graph: bool = False) -> int:
     """``igev demo``: see ``igev demo --help``. Returns the exit status.
 
     Raises:
@@ -192,6 +202,8 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
     if iters < 1:
         raise UsageError(f"--iters must be >= 1, got {iters}")
     torch_device = resolve_device(device)
+    if cuda_graph and torch_device.type != "cuda":
+        raise UsageError(f"--cuda-graph needs a CUDA device, got --device {device} ({torch_device})")
     if left is None:
         left_image, right_image, gt_disp, gt_valid, stem = _default_pair()
         source = "skimage.data.stereo_motorcycle() (Middlebury 2014 Motorcycle, 1/4 resolution)"
@@ -210,14 +222,18 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
     if gt_disp is not None and gt_disp.shape != left_image.shape[:2]:
         raise UsageError(f"the ground truth is {gt_disp.shape}, the images {left_image.shape[:2]}")
 
-    print(f"igev demo: {model}, backend {backend}, device {torch_device}, iters {iters}, {precision}")
+    print(f"igev demo: {model}, backend {backend}, device {torch_device}, iters {iters}, {precision}"
+          + (", CUDA graph" if cuda_graph else ""))
     net = build_model(model, backend, checkpoint, torch_device, precision, log=lambda line: print("  " + line))
     height, width = left_image.shape[:2]
     padder = InputPadder((height, width))
     print(f"  pair: {source}: {height}x{width}, run at {height + sum(padder.padding[2:])}x"
           f"{width + sum(padder.padding[:2])}")
-    disp, seconds = predict(net, left_image, right_image, iters, warmup=torch_device.type == "cuda")
+    disp, seconds = predict(net, left_image, right_image, iters, warmup=torch_device.type == "cuda",
+                            cuda_graph=cuda_graph)
     timing = "after one warm-up run" if torch_device.type == "cuda" else "one run, no warm-up"
+    if cuda_graph:
+        timing = "a CUDA-graph replay, " + timing
     print(f"  runtime: {seconds * 1e3:.1f} ms per forward ({timing})")
     if gt_disp is not None:
         mask = metrics.valid_mask(gt_disp, gt_valid, positive=True)
