@@ -110,3 +110,16 @@ def test_compile_reduce_overhead_equals_eager():
         for _ in range(3):  # the graph is recorded after warm-up calls
             result = compiled(image1, image2, iters=3, test_mode=True).clone()
     torch.testing.assert_close(result, eager, rtol=1e-4, atol=1e-3)
+
+
+@needs_cuda
+def test_captured_inference_under_autocast_equals_eager():
+    """The official mixed precision (bf16 autocast) inside the captured graph: its weight casts replay too."""
+    torch.manual_seed(0)
+    model = RTIGEV(mixed_precision=True, precision_dtype="bfloat16").cuda().eval()
+    shape = (1, 3, 64, 128)
+    run = igevpp.compile_for_inference(model, shape, iters=2)
+    image1, image2 = images(shape, seed=3, device="cuda")
+    with torch.no_grad():
+        eager = model(image1, image2, iters=2, test_mode=True)
+    torch.testing.assert_close(run(image1, image2), eager, rtol=1e-4, atol=1e-3)
