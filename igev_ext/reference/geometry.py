@@ -98,11 +98,19 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
                     levels: Sequence[int], radius: int = 4, corr=None, left=None, right=None,
                     corr_levels: int = 2) -> list:
     """Every volume lookup, then the correlation lookup (of ``corr``, else of ``left``/``right``)."""
-    outputs = geo_volume_lookup(volumes, disp, scales, levels, radius) if len(volumes) else []
+    return compose_geometry_lookup((geo_volume_lookup, corr_lookup, feature_corr_lookup), volumes, disp, scales,
+                                   levels, radius, corr, left, right, corr_levels)
+
+
+def compose_geometry_lookup(parts, volumes, disp, scales, levels, radius, corr, left, right, corr_levels) -> list:
+    """The fused lookup's outputs from its parts ``(geo_volume_lookup, corr_lookup, feature_corr_lookup)``
+    (these references, or the export-friendly ones of ``igevpp.export_ops``), in its order."""
+    volume_lookup, stored_corr_lookup, features_corr_lookup = parts
+    outputs = volume_lookup(volumes, disp, scales, levels, radius) if len(volumes) else []
     if corr is not None:
-        outputs.append(corr_lookup(corr, disp, corr_levels, radius))
+        outputs.append(stored_corr_lookup(corr, disp, corr_levels, radius))
     elif left is not None and right is not None:
-        outputs.append(feature_corr_lookup(left, right, disp, corr_levels, radius))
+        outputs.append(features_corr_lookup(left, right, disp, corr_levels, radius))
     return outputs
 
 

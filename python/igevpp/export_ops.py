@@ -31,6 +31,8 @@ import torch
 import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
+from igev_ext.reference.geometry import compose_geometry_lookup
+
 
 def _lookup_dtype(tensor: torch.Tensor) -> torch.dtype:
     """The lookups compute in fp32 (fp64 stays fp64), as the ops."""
@@ -189,12 +191,8 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
                     levels: Sequence[int], radius: int, corr: Optional[torch.Tensor], left: Optional[torch.Tensor],
                     right: Optional[torch.Tensor], corr_levels: int) -> List[torch.Tensor]:
     """``igev_ext.geometry_lookup``: the volume lookups, then the correlation lookup when given one."""
-    outputs = geo_volume_lookup(volumes, disp, scales, levels, radius) if len(volumes) else []
-    if corr is not None:
-        outputs.append(corr_lookup(corr, disp, corr_levels, radius))
-    elif left is not None and right is not None:
-        outputs.append(feature_corr_lookup(left, right, disp, corr_levels, radius))
-    return outputs
+    return compose_geometry_lookup((geo_volume_lookup, corr_lookup, feature_corr_lookup), volumes, disp, scales,
+                                   levels, radius, corr, left, right, corr_levels)
 
 
 def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
