@@ -335,7 +335,8 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
     const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
     const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
     const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
-                        aligned4(r.const_data_ptr(), r.element_size());
+                        aligned4(r.const_data_ptr(), r.element_size()) &&
+                        aligned4(out.const_data_ptr(), out.element_size());
     const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
       constexpr int K = decltype(patch)::value;
       const int64_t blocks_x = B * H * ceil_div(O, tiled_output_chunk<K>()), strips = ceil_div(W, kTileW);
