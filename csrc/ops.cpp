@@ -15,6 +15,13 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "patch_volume_backward(Tensor grad, Tensor left, Tensor right, Tensor weight, int max_disp, "
       "int num_groups) -> (Tensor, Tensor, Tensor)");
+  // IGEV++'s volumes in one pass over V (max(ranges) bins): V[:, :, :J], J = ranges[0], then per later range r
+  // (k = r / J) the patch volume of weights[i] over V[:, :, :r]. Backward: grads of unused outputs may be None.
+  m.def(
+      "multi_range_volumes(Tensor left, Tensor right, Tensor[] weights, int[] ranges, int num_groups) -> Tensor[]");
+  m.def(
+      "multi_range_volumes_backward(Tensor?[] grads, Tensor left, Tensor right, Tensor[] weights, int[] ranges, "
+      "int num_groups) -> (Tensor, Tensor, Tensor[])");
   // SPEC.md §4: per volume [B, C, D, H, W], its `levels` pyramid (avg-pool 2 along D) sampled at
   // disp * scale / 2^l + t, t = -radius..radius -> [B, levels*C*(2r+1), H, W] fp32, channel (l*C + c)*T + t + r.
   m.def(

@@ -44,7 +44,7 @@ else:
     )
 
 
-_OPS = ("gwc_volume", "patch_volume", "geo_volume_lookup", "corr_lookup", "feature_corr_lookup", "context_upsample")
+_OPS = ("gwc_volume", "patch_volume", "multi_range_volumes", "geo_volume_lookup", "corr_lookup", "feature_corr_lookup", "context_upsample")
 
 # (op, device type) pairs the loaded library has kernels for, looked up once (dynamo traces a set lookup).
 _KERNELS = frozenset(

@@ -67,6 +67,37 @@ torch.library.register_autograd("igev_ext::patch_volume", _patch_volume_backward
                                 setup_context=_patch_volume_setup_context)
 
 
+@torch.library.register_fake("igev_ext::multi_range_volumes")
+def _multi_range_volumes_fake(left, right, weights, ranges, num_groups):
+    batch, _, height, width = left.shape
+    return [left.new_empty((batch, channels, ranges[0], height, width))
+            for channels in (num_groups, *(weight.shape[0] for weight in weights))]
+
+
+@torch.library.register_fake("igev_ext::multi_range_volumes_backward")
+def _multi_range_volumes_backward_fake(grads, left, right, weights, ranges, num_groups):
+    return (torch.empty_like(left, memory_format=torch.contiguous_format),
+            torch.empty_like(right, memory_format=torch.contiguous_format),
+            [weight.new_empty(weight.shape) for weight in weights])
+
+
+def _multi_range_volumes_setup_context(ctx, inputs, output):
+    left, right, weights, ranges, num_groups = inputs
+    ctx.save_for_backward(left, right, *weights)
+    ctx.ranges, ctx.num_groups = ranges, num_groups
+
+
+def _multi_range_volumes_backward(ctx, grads):
+    left, right, *weights = ctx.saved_tensors
+    grad_left, grad_right, grad_weights = torch.ops.igev_ext.multi_range_volumes_backward(
+        list(grads), left, right, weights, ctx.ranges, ctx.num_groups)
+    return grad_left, grad_right, grad_weights, None, None
+
+
+torch.library.register_autograd("igev_ext::multi_range_volumes", _multi_range_volumes_backward,
+                                setup_context=_multi_range_volumes_setup_context)
+
+
 def _lookup_dtype(source):
     """Lookups are fp32, fp64 for fp64 sources."""
     return torch.float64 if source.dtype == torch.float64 else torch.float32

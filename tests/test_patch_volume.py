@@ -10,14 +10,16 @@ from igev_ext import reference
 
 from helpers import TOLERANCES, assert_close, features
 
-# (B, C, H, W, G, ranges, O): the IGEV++ ranges with W < 192 and W % 4 != 0, B > 1; other patch sizes;
-# O != G; Cg > 16.
+# (B, C, H, W, G, ranges, O): the IGEV++ ranges with W < 192 and W % 4 != 0, B > 1; other patch sizes
+# (the CUDA gather's rows of four for k = 2, 4, 8, single rows for k = 3, 5); O != G; Cg > 16; four ranges.
 CASES = [
     (2, 16, 3, 37, 8, (48, 96, 192), 8),
     (1, 8, 2, 50, 8, (48, 96, 192), 8),
     (2, 12, 2, 13, 4, (4, 12, 20), 5),
     (1, 40, 2, 9, 2, (3, 6), 3),
     (3, 8, 1, 1, 8, (8, 16, 32), 8),
+    (1, 8, 2, 70, 4, (5, 10, 40), 3),
+    (1, 8, 2, 19, 2, (3, 6, 12, 24), 2),
 ]
 
 
@@ -118,6 +120,37 @@ def test_opcheck(device, generator):
     grad = torch.randn(2, 8, 6, 3, 13, generator=generator).to(device)
     torch.library.opcheck(torch.ops.igev_ext.patch_volume_backward.default,
                           (grad, left.detach(), right.detach(), weight.detach(), 12, 4))
+
+
+def test_opcheck_multi_range(device, generator):
+    case = (2, 8, 3, 13, 4, (3, 6, 12), 5)
+    left, right = features(case, torch.float32, device, generator)
+    weights = [w.requires_grad_() for w in make_weights(case, torch.float32, device, generator)]
+    torch.library.opcheck(torch.ops.igev_ext.multi_range_volumes.default,
+                          (left.requires_grad_(), right.requires_grad_(), weights, [3, 6, 12], 4))
+    outputs = reference.multi_range_volumes(left, right, weights, (3, 6, 12), 4)
+    grads = [torch.randn(o.shape, generator=generator).to(device) for o in outputs]
+    for used in (grads, [None, grads[1], None]):
+        torch.library.opcheck(torch.ops.igev_ext.multi_range_volumes_backward.default,
+                              (used, left.detach(), right.detach(), [w.detach() for w in weights], [3, 6, 12], 4))
+
+
+@pytest.mark.parametrize("used", [(0,), (1,), (2,), (0, 2)])
+def test_backward_with_unused_outputs(used, device, generator):
+    """Outputs that reach no loss get no gradient (None to the backward op): the rest match float64 math."""
+    case = (2, 16, 2, 70, 8, (8, 16, 32), 6)
+    left, right = features(case, torch.float32, device, generator)
+    weights = make_weights(case, torch.float32, device, generator)
+    inputs = [t.requires_grad_() for t in (left, right, *weights)]
+    outputs = igev_ext.multi_range_volumes(left, right, weights, case[5], case[4])
+    grads = [torch.randn(o.shape, generator=generator, dtype=torch.float64) for o in outputs]
+    actual = torch.autograd.grad([outputs[i] for i in used], inputs, [grads[i].to(device, torch.float32) for i in used])
+    exact = [t.detach().double().cpu().requires_grad_() for t in inputs]
+    expected = torch.autograd.grad([reference.multi_range_volumes(exact[0], exact[1], exact[2:], case[5], case[4])[i]
+                                    for i in used], exact, [grads[i] for i in used], allow_unused=True)
+    for a, e, t in zip(actual, expected, exact):
+        assert_close(a, torch.zeros_like(t) if e is None else e, torch.float32,
+                     tolerance=8 * TOLERANCES[torch.float32])
 
 
 def test_torch_compile_fullgraph(device, generator):
@@ -225,6 +258,25 @@ def test_bad_inputs_raise(case):
     for op in (igev_ext.multi_range_volumes, reference.multi_range_volumes):
         with pytest.raises(error, match=re.escape(message)):
             op(left, left, args["weights"], args["ranges"], 8)
+
+
+def test_multi_range_op_checks():
+    """The dispatcher ops check their arguments themselves (for callers of torch.ops.igev_ext)."""
+    left = torch.ones(1, 16, 2, 9)
+    op = torch.ops.igev_ext.multi_range_volumes
+    with pytest.raises(RuntimeError, match=re.escape("ranges must be strictly increasing, got [4, 4]")):
+        op(left, left, [torch.ones(8, 8, 1)], [4, 4], 8)
+    with pytest.raises(RuntimeError, match=re.escape("range 10 is not a whole multiple of the smallest range 4")):
+        op(left, left, [torch.ones(8, 8, 2)], [4, 10], 8)
+    with pytest.raises(RuntimeError, match=re.escape("expected one weight per range after the first (1 for ranges")):
+        op(left, left, [], [4, 8], 8)
+    with pytest.raises(RuntimeError, match=re.escape("the weight of range 8 must have patch size k = 2, got shape")):
+        op(left, left, [torch.ones(8, 8, 4)], [4, 8], 8)
+    backward = torch.ops.igev_ext.multi_range_volumes_backward
+    with pytest.raises(RuntimeError, match=re.escape("grads[1] must have shape [1, 8, 4, 2, 9], got [1, 8, 5, 2, 9]")):
+        backward([None, torch.ones(1, 8, 5, 2, 9)], left, left, [torch.ones(8, 8, 2)], [4, 8], 8)
+    with pytest.raises(RuntimeError, match=re.escape("expected one gradient per range (2), got 1")):
+        backward([None], left, left, [torch.ones(8, 8, 2)], [4, 8], 8)
 
 
 def test_patch_volume_checks():

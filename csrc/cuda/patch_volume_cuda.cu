@@ -16,6 +16,7 @@
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
 #include <ATen/ops/empty.h>
+#include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/ops/zeros_like.h>
 #include <c10/cuda/CUDAException.h>
 #include <c10/cuda/CUDAGuard.h>
@@ -318,43 +319,139 @@ struct PatchVolumeGradient {
   }
 };
 
+constexpr int kMaxRanges = 4;  // outputs of one multi_range_volumes call on CUDA (IGEV++ has 3)
+
+// One output of multi_range_volumes seen from the gather: its gradient [B, O, J, H, W] (null: none reached
+// it) over V's first k*J bins, through weight [O, G, k] (acc_t), or the plain slice (weight null, k = 1).
+template <typename scalar_t, typename acc_t>
+struct RangeGradient {
+  const scalar_t* grad;
+  const acc_t* weight;
+  int64_t O, k;
+};
+
+// gV of every output together: the slice's gradient rows plus each patch range's
+// sum_o W[o,c,d%k] * gOut[o][d/k], where d is inside that range. kRows = 4 when every k divides 4 or is a
+// multiple of it (the rows of a load then hold whole patches, or lie in one patch); else 1.
+template <typename scalar_t, typename acc_t, int kRowsPerLoad>
+struct MultiRangeGradient {
+  RangeGradient<scalar_t, acc_t> ranges[kMaxRanges];
+  int count;
+  int64_t G, J, H, bins;  // bins: the largest range
+  bool vector;
+  static constexpr int kRows = kRowsPerLoad;
+  __device__ void load4_rows(acc_t (&v)[kRows][4], int64_t b, int64_t c, int64_t d, int64_t h, int64_t w,
+                             int64_t W) const {
+    for (int i = 0; i < count; ++i) {
+      const RangeGradient<scalar_t, acc_t>& range = ranges[i];
+      if (range.grad == nullptr || d >= range.k * J) continue;
+      if (range.weight == nullptr) {  // the slice: row d + r is its own output bin of channel c
+        for (int r = 0; r < kRows && d + r < J; ++r) {
+          acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+          load4_converted(g, range.grad + (((b * G + c) * J + d + r) * H + h) * W + w, W - w, vector);
+#pragma unroll
+          for (int k = 0; k < 4; ++k) v[r][k] += g[k];
+        }
+        continue;
+      }
+      // Row d + r of V reads output bin (d + r) / k at tap (d + r) % k; one load serves `span` rows.
+      const int span = range.k >= kRows ? kRows : static_cast<int>(range.k);
+      for (int first = 0; first < kRows; first += span) {
+        const int64_t j = (d + first) / range.k, t = (d + first) % range.k;
+        if (j >= J) break;
+        for (int64_t o = 0; o < range.O; ++o) {
+          acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+          load4_converted(g, range.grad + (((b * range.O + o) * J + j) * H + h) * W + w, W - w, vector);
+          const acc_t* wt = range.weight + (o * G + c) * range.k + t;
+          for (int r = 0; r < span; ++r)
+#pragma unroll
+            for (int k = 0; k < 4; ++k) v[first + r][k] += wt[r] * g[k];
+        }
+      }
+    }
+  }
+};
+
+// out[b, o, j, h, w] of one patch range (checked inputs, wt [O, G, k] in acc_t, l and r contiguous).
+template <typename scalar_t, typename acc_t>
+void launch_patch_volume_forward(const at::Tensor& l, const at::Tensor& r, const at::Tensor& wt, at::Tensor& out,
+                                 int64_t max_disp, int64_t num_groups, cudaStream_t stream) {
+  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
+  const int64_t O = wt.size(0), k = wt.size(2), J = max_disp / k;
+  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
+  const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
+                      aligned4(r.const_data_ptr(), r.element_size()) &&
+                      aligned4(out.const_data_ptr(), out.element_size());
+  const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
+    constexpr int K = decltype(patch)::value;
+    const int64_t blocks_x = B * H * ceil_div(O, tiled_output_chunk<K>()), strips = ceil_div(W, kTileW);
+    check_cuda_grid(blocks_x, strips, 1, "patch_volume");
+    patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>
+        <<<dim3(static_cast<unsigned>(blocks_x), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
+            l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
+            out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  if (tiled) return;
+  const int64_t blocks_x = B * H * ceil_div(O, kOutputChunk), tiles_w = ceil_div(W, kForwardThreads);
+  check_cuda_grid(blocks_x, tiles_w, J, "patch_volume");
+  const dim3 grid(static_cast<unsigned>(blocks_x), static_cast<unsigned>(tiles_w), static_cast<unsigned>(J));
+  patch_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid, kForwardThreads, 0, stream>>>(
+      l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
+      out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, inv_cg);
+  C10_CUDA_KERNEL_LAUNCH_CHECK();
+}
+
+// dW of one patch range, in the weight's dtype and shape: per-block partials of a fixed-order
+// reduction, summed over blocks by at::sum (g, l, r contiguous; wt [O, G, k] in acc_t).
+template <typename scalar_t, typename acc_t>
+at::Tensor patch_volume_weight_grad(const at::Tensor& g, const at::Tensor& l, const at::Tensor& r,
+                                    const at::Tensor& wt, const at::Tensor& weight, int64_t max_disp,
+                                    int64_t num_groups, cudaStream_t stream) {
+  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
+  const int64_t O = wt.size(0), k = wt.size(2), J = max_disp / k;
+  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
+  const bool vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size()) &&
+                      aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
+  at::Tensor partials;
+  const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
+    constexpr int K = decltype(patch)::value;
+    const int64_t strips = ceil_div(W, kTileW);
+    check_cuda_grid(B * H, strips, 1, "patch_volume_backward");
+    partials = at::empty({B * H * strips, O, num_groups, k}, wt.options());
+    patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>
+        <<<dim3(static_cast<unsigned>(B * H), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
+            g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+            partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
+  if (!tiled) {
+    partials = at::empty({B * H, O, num_groups, k}, wt.options());
+    check_cuda_grid(B * H, 1, 1, "patch_volume_backward");
+    patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t><<<static_cast<unsigned>(B * H), kWeightGradThreads, 0,
+                                                            stream>>>(
+        g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+        partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k, inv_cg);
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  }
+  return partials.sum(0).to(weight.scalar_type()).reshape(weight.sizes());
+}
+
 at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& right, const at::Tensor& weight,
                                      int64_t max_disp, int64_t num_groups) {
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
   TORCH_CHECK(left.is_cuda(), "patch_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   const auto w3 = patch_weight_3d(weight);
-  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3);
-  const int64_t O = w3.size(0), k = w3.size(2), J = max_disp / k;
-  auto out = empty_output({B, O, J, H, W}, left.options());
+  auto out = empty_output({left.size(0), w3.size(0), max_disp / w3.size(2), left.size(2), left.size(3)},
+                          left.options());
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
-    const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
-    const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
-                        aligned4(r.const_data_ptr(), r.element_size()) &&
-                        aligned4(out.const_data_ptr(), out.element_size());
-    const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
-      constexpr int K = decltype(patch)::value;
-      const int64_t blocks_x = B * H * ceil_div(O, tiled_output_chunk<K>()), strips = ceil_div(W, kTileW);
-      check_cuda_grid(blocks_x, strips, 1, "patch_volume");
-      patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>
-          <<<dim3(static_cast<unsigned>(blocks_x), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
-              l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-              out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-    if (tiled) return;
-    const int64_t blocks_x = B * H * ceil_div(O, kOutputChunk), tiles_w = ceil_div(W, kForwardThreads);
-    check_cuda_grid(blocks_x, tiles_w, J, "patch_volume");
-    const dim3 grid(static_cast<unsigned>(blocks_x), static_cast<unsigned>(tiles_w), static_cast<unsigned>(J));
-    patch_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid, kForwardThreads, 0, stream>>>(
-        l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-        out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, inv_cg);
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
+    launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, out, max_disp, num_groups, stream);
   });
   return out;
 }
@@ -367,8 +464,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
               left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   const auto w3 = patch_weight_3d(weight);
-  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3);
-  const int64_t O = w3.size(0), k = w3.size(2), J = max_disp / k;
+  const int64_t H = left.size(2), W = left.size(3), O = w3.size(0), k = w3.size(2), J = max_disp / k;
   check_patch_volume_grad(grad, left, weight, max_disp);
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
@@ -390,33 +486,100 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
                                                  "patch_volume_backward");
     };
     if (!dispatch_tiled_patch_size(k, gather)) gather(std::integral_constant<int, 1>{});
-    const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
-    const bool vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size()) &&
-                        aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
-    at::Tensor partials;
-    const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
-      constexpr int K = decltype(patch)::value;
-      const int64_t strips = ceil_div(W, kTileW);
-      check_cuda_grid(B * H, strips, 1, "patch_volume_backward");
-      partials = at::empty({B * H * strips, O, num_groups, k}, wt.options());
-      patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>
-          <<<dim3(static_cast<unsigned>(B * H), static_cast<unsigned>(strips)), kTileThreads, 0, stream>>>(
-              g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-              partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-    if (!tiled) {
-      partials = at::empty({B * H, O, num_groups, k}, wt.options());
-      check_cuda_grid(B * H, 1, 1, "patch_volume_backward");
-      patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t><<<static_cast<unsigned>(B * H), kWeightGradThreads, 0,
-                                                              stream>>>(
-          g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-          partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k, inv_cg);
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    }
-    grad_weight = partials.sum(0).to(weight.scalar_type()).reshape(weight.sizes());
+    grad_weight = patch_volume_weight_grad<scalar_t, acc_t>(g, l, r, wt, weight, max_disp, num_groups, stream);
   });
   return {grad_left, grad_right, grad_weight};
+}
+
+// The slice is the gwc_volume op's own kernel; each patch range the patch_volume forward's.
+std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left, const at::Tensor& right,
+                                                         at::TensorList weights, at::IntArrayRef ranges,
+                                                         int64_t num_groups) {
+  check_multi_range_inputs(left, right, weights, ranges, num_groups);
+  TORCH_CHECK(left.is_cuda(), "multi_range_volumes (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
+  TORCH_CHECK(ranges.size() <= kMaxRanges, "multi_range_volumes (CUDA kernel): at most ", kMaxRanges,
+              " ranges, got ", ranges);
+  const c10::cuda::CUDAGuard device_guard(left.device());
+  static const auto gwc_volume = c10::Dispatcher::singleton()
+                                     .findSchemaOrThrow("igev_ext::gwc_volume", "")
+                                     .typed<at::Tensor(const at::Tensor&, const at::Tensor&, int64_t, int64_t)>();
+  const auto l = left.contiguous(), r = right.contiguous();
+  std::vector<at::Tensor> outputs{gwc_volume.call(l, r, ranges[0], num_groups)};
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
+  for (size_t i = 0; i < weights.size(); ++i) {
+    const auto w3 = patch_weight_3d(weights[i]);
+    outputs.push_back(empty_output({l.size(0), w3.size(0), ranges[0], l.size(2), l.size(3)}, l.options()));
+    if (outputs.back().numel() == 0) continue;
+    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cuda", [&] {
+      using acc_t = at::opmath_type<scalar_t>;
+      const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+      launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, outputs.back(), ranges[i + 1], num_groups, stream);
+    });
+  }
+  return outputs;
+}
+
+// One gather per feature over the largest range for every output's gradient together; the weight
+// gradients per patch range.
+std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_backward_cuda(
+    const c10::List<std::optional<at::Tensor>>& grads, const at::Tensor& left, const at::Tensor& right,
+    at::TensorList weights, at::IntArrayRef ranges, int64_t num_groups) {
+  check_multi_range_inputs(left, right, weights, ranges, num_groups);
+  const auto grad_list = check_multi_range_grads(grads, left, weights, ranges, num_groups);
+  TORCH_CHECK(left.is_cuda(), "multi_range_volumes_backward (CUDA kernel): inputs must be CUDA tensors, got ",
+              left.device());
+  TORCH_CHECK(ranges.size() <= kMaxRanges, "multi_range_volumes_backward (CUDA kernel): at most ", kMaxRanges,
+              " ranges, got ", ranges);
+  const c10::cuda::CUDAGuard device_guard(left.device());
+  auto grad_left = empty_output(left.sizes(), left.options());
+  auto grad_right = empty_output(right.sizes(), right.options());
+  std::vector<at::Tensor> grad_weights;
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "multi_range_volumes_backward_cuda", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    std::vector<at::Tensor> wts, g;
+    for (const auto& weight : weights)
+      wts.push_back(patch_weight_3d(weight).to(c10::CppTypeToScalarType<acc_t>::value).contiguous());
+    for (const auto& grad : grad_list) g.push_back(grad.defined() ? grad.contiguous() : grad);
+    if (grad_left.numel() == 0) {
+      for (const auto& weight : weights)
+        grad_weights.push_back(at::zeros_like(weight, weight.options().memory_format(at::MemoryFormat::Contiguous)));
+      return;
+    }
+    const auto l = left.contiguous(), r = right.contiguous();
+    const int64_t W = l.size(3);
+    bool vector = W % 4 == 0, rows_of_four = true;
+    RangeGradient<scalar_t, acc_t> specs[kMaxRanges] = {};
+    for (size_t i = 0; i < ranges.size(); ++i) {
+      const scalar_t* grad = g[i].defined() ? g[i].const_data_ptr<scalar_t>() : nullptr;
+      if (grad != nullptr) vector = vector && aligned4(grad, g[i].element_size());
+      if (i == 0) {
+        specs[i] = {grad, nullptr, num_groups, 1};
+        continue;
+      }
+      const int64_t k = wts[i - 1].size(2);
+      rows_of_four = rows_of_four && (4 % k == 0 || k % 4 == 0);
+      specs[i] = {grad, wts[i - 1].const_data_ptr<acc_t>(), wts[i - 1].size(0), k};
+    }
+    const auto gather = [&](auto rows) {
+      MultiRangeGradient<scalar_t, acc_t, decltype(rows)::value> gradient{};
+      for (size_t i = 0; i < ranges.size(); ++i) gradient.ranges[i] = specs[i];
+      gradient.count = static_cast<int>(ranges.size());
+      gradient.G = num_groups, gradient.J = ranges[0], gradient.H = l.size(2), gradient.bins = ranges.back();
+      gradient.vector = vector;
+      launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
+                                                 "multi_range_volumes_backward");
+    };
+    if (rows_of_four) gather(std::integral_constant<int, 4>{});
+    else gather(std::integral_constant<int, 1>{});
+    for (size_t i = 0; i < weights.size(); ++i)
+      grad_weights.push_back(
+          g[i + 1].defined()
+              ? patch_volume_weight_grad<scalar_t, acc_t>(g[i + 1], l, r, wts[i], weights[i], ranges[i + 1],
+                                                          num_groups, stream)
+              : at::zeros_like(weights[i], weights[i].options().memory_format(at::MemoryFormat::Contiguous)));
+  });
+  return {grad_left, grad_right, grad_weights};
 }
 
 }  // namespace
@@ -424,6 +587,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
 TORCH_LIBRARY_IMPL(igev_ext, CUDA, m) {
   m.impl("patch_volume", &patch_volume_forward_cuda);
   m.impl("patch_volume_backward", &patch_volume_backward_cuda);
+  m.impl("multi_range_volumes", &multi_range_volumes_forward_cuda);
+  m.impl("multi_range_volumes_backward", &multi_range_volumes_backward_cuda);
 }
 
 }  // namespace igev_ext

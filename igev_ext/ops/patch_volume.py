@@ -4,7 +4,6 @@ import torch
 
 from .. import _backend
 from .._checks import check_multi_range_args, check_patch_volume_args
-from .gwc_volume import gwc_volume
 
 
 def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, max_disp: int,
@@ -57,5 +56,5 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
         tuple of Tensor[B, O, J, H, W]: One volume per range (``O = G`` for the slice).
     """
     check_multi_range_args(left, right, weights, ranges, num_groups)
-    return (gwc_volume(left, right, ranges[0], num_groups),) + tuple(
-        patch_volume(left, right, weight, value, num_groups) for value, weight in zip(ranges[1:], weights))
+    return tuple(_backend.implementation("multi_range_volumes", left.device).multi_range_volumes(
+        left, right, list(weights), list(ranges), num_groups))
