@@ -123,6 +123,29 @@ def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, 
     return F.conv3d(volume, weight.reshape(out_channels, groups, k, 1, 1).to(volume.dtype), stride=(k, 1, 1))
 
 
+def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequence[torch.Tensor],
+                        ranges: Sequence[int], num_groups: int) -> List[torch.Tensor]:
+    """The slice ``V[:, :, :ranges[0]]``, then ``conv3d(V[:, :, :r], weight, stride=(k, 1, 1))`` per later range
+    ``r`` (``igev_ext.multi_range_volumes``), from one volume ``V`` of ``max(ranges)`` bins.
+
+    Args:
+        left, right: Features ``[B, C, H, W]``.
+        weights: One ``[O, G, k]`` or ``[O, G, k, 1, 1]`` per range after the first, ``k = r / ranges[0]``.
+        ranges: Strictly increasing, each a multiple of the first.
+        num_groups: Groups ``G``.
+
+    Returns:
+        ``[B, O, ranges[0], H, W]`` per range, in the features' dtype.
+    """
+    volume = gwc_volume(left, right, ranges[-1], num_groups)
+    outputs = [volume[:, :, : ranges[0]]]
+    for value, weight in zip(ranges[1:], weights):
+        out_channels, groups, k = weight.shape[:3]
+        outputs.append(F.conv3d(volume[:, :, :value], weight.reshape(out_channels, groups, k, 1, 1).to(volume.dtype),
+                                stride=(k, 1, 1)))
+    return outputs
+
+
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
                       levels: Sequence[int], radius: int) -> List[torch.Tensor]:
     """Each volume's ``levels`` pyramid (average-pooled by 2 along D) sampled at
@@ -227,6 +250,7 @@ def decompositions() -> dict:
         raise RuntimeError(f"the igev_ext ops are not registered ({info}); build the library (bash scripts/setup.sh)")
     ops = torch.ops.igev_ext
     return {ops.gwc_volume.default: gwc_volume, ops.patch_volume.default: patch_volume,
+            ops.multi_range_volumes.default: multi_range_volumes,
             ops.geo_volume_lookup.default: geo_volume_lookup, ops.corr_lookup.default: corr_lookup,
             ops.feature_corr_lookup.default: feature_corr_lookup, ops.geometry_lookup.default: geometry_lookup,
             ops.context_upsample.default: context_upsample}
