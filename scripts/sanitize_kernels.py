@@ -50,7 +50,11 @@ def main() -> int:
                        igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
                        igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True),
                        igev_ext.patch_volume(left, right, weight4, 4 * max_disp, groups),
-                       igev_ext.patch_volume(left, right, weight3, 3 * max_disp, groups))
+                       igev_ext.patch_volume(left, right, weight3, 3 * max_disp, groups),
+                       # the fused op's gathers: rows of four (k = 2, 4) and single rows (k = 3)
+                       *igev_ext.multi_range_volumes(left, right, (weight, weight4),
+                                                     (max_disp, 2 * max_disp, 4 * max_disp), groups),
+                       *igev_ext.multi_range_volumes(left, right, (weight3,), (max_disp, 3 * max_disp), groups))
             inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             with torch.no_grad():
@@ -63,7 +67,11 @@ def main() -> int:
                             reference.context_upsample(disp_low.double(), up_weights.double()),
                             None, None,  # the disparity-gradient passes: checked by their gradients' finiteness
                             reference.patch_volume(l64, r64, weight4.double(), 4 * max_disp, groups),
-                            reference.patch_volume(l64, r64, weight3.double(), 3 * max_disp, groups))
+                            reference.patch_volume(l64, r64, weight3.double(), 3 * max_disp, groups),
+                            *reference.multi_range_volumes(l64, r64, (weight.double(), weight4.double()),
+                                                           (max_disp, 2 * max_disp, 4 * max_disp), groups),
+                            *reference.multi_range_volumes(l64, r64, (weight3.double(),), (max_disp, 3 * max_disp),
+                                                           groups))
             # grid_sample normalises by W - 1: at W = 1 the reference correlation lookups have no value
             skipped = {3, 4} if width == 1 else set()
             tolerance = {torch.float64: 1e-9, torch.float32: 1e-4}.get(dtype, 5e-2)

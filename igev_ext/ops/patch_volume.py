@@ -41,7 +41,9 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
     (``k = 1``) is the plain slice ``V[:, :, :J]`` and takes no weight; every later range takes one
     weight ``[O, G, k]`` (or ``[O, G, k, 1, 1]``), in order, and gives
     ``conv3d(V[:, :, :r], weight, stride=(k, 1, 1))``. ``V`` (``max(ranges)`` bins) is never built:
-    see :func:`patch_volume`.
+    see :func:`patch_volume`. One dispatcher op computes every output: on the CPU each correlation
+    line of ``V`` once for all ranges, forward and backward; on CUDA the backward forms the gradient
+    of ``V`` from every output's gradient at once and gathers each feature gradient in one pass.
 
     Args:
         left (Tensor[B, C, H, W]): Left features.
