@@ -30,6 +30,7 @@ MODULE_FAMILIES = {
 }
 OP_FAMILIES = {  # igev_ext op -> family; their backward ops are counted under "backward: igev_ext ops"
     "gwc_volume": "volumes (igev_ext)", "patch_volume": "volumes (igev_ext)",
+    "multi_range_volumes": "volumes (igev_ext)",
     "geo_volume_lookup": "lookups (igev_ext)", "corr_lookup": "lookups (igev_ext)",
     "feature_corr_lookup": "lookups (igev_ext)", "geometry_lookup": "lookups (igev_ext)",
     "context_upsample": "context upsampling (igev_ext)",

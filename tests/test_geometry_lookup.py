@@ -112,28 +112,30 @@ def test_half_volumes_are_read_in_place(dtype, device, generator):
 
 
 def test_compat_classes_over_several_iterations(device, generator):
-    """IGEV++ and RT-IGEV call patterns: one object, several iterations, gradients accumulate."""
+    """IGEV++ and RT-IGEV call patterns: one object, several iterations, gradients accumulate. The oracle is
+    the official structure in float64 on the CPU (on CUDA its fp32 grid_sample rounds by more than ours)."""
     volumes = [torch.randn(2, 8, bins, 4, 6, generator=generator).to(device).requires_grad_()
                for bins in (48, 48, 48)]
     left, right = (torch.randn(2, 16, 4, 6, generator=generator).to(device).requires_grad_() for _ in range(2))
+    inputs = (*volumes, left, right)
+    exact = [t.detach().double().cpu().requires_grad_() for t in inputs]
     coords = torch.arange(6, device=device).float().reshape(1, 1, 6, 1).repeat(2, 4, 1, 1)
     native = Combined_Geo_Encoding_Volume(*volumes, left, right, radius=4)
     rt_native = Geo_Encoding_Volume(volumes[0], num_levels=2, radius=4)
-    official = reference.CombinedGeoEncodingVolume(volumes, left, right, radius=4)
+    official = reference.CombinedGeoEncodingVolume(exact[:3], *exact[3:], radius=4)
     disp = torch.rand(2, 1, 4, 6, generator=generator).to(device) * 30
     native_loss, reference_loss = 0, 0
     for iteration in range(3):
         feats = native(disp, coords)
-        expected = official(disp)
+        expected = official(disp.double().cpu())
         for f, e in zip(feats, expected):
-            torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
-        torch.testing.assert_close(rt_native(disp), expected[0], rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(f.cpu().double(), e, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(rt_native(disp).cpu().double(), expected[0], rtol=1e-5, atol=1e-5)
         native_loss = native_loss + sum((f * (k + 1)).sum() for k, f in enumerate(feats))
         reference_loss = reference_loss + sum((e * (k + 1)).sum() for k, e in enumerate(expected))
         disp = disp + torch.randn(disp.shape, generator=generator).to(device)
-    inputs = (*volumes, left, right)
-    for g, e in zip(torch.autograd.grad(native_loss, inputs), torch.autograd.grad(reference_loss, inputs)):
-        torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-4)
+    for g, e in zip(torch.autograd.grad(native_loss, inputs), torch.autograd.grad(reference_loss, exact)):
+        torch.testing.assert_close(g.cpu().double(), e, rtol=1e-4, atol=1e-4)
 
 
 def test_gradcheck_float64(device, generator):

@@ -117,14 +117,16 @@ def compose_geometry_lookup(parts, volumes, disp, scales, levels, radius, corr, 
 class CombinedGeoEncodingVolume:
     """IGEV++'s ``Combined_Geo_Encoding_Volume`` as the official code does it: the volumes permuted to
     ``[B*H*W, C, 1, D]`` fp32 copies and the pyramids and correlation built once at construction, then
-    ``grid_sample`` per call. ``(disp) -> (geo_feat0, geo_feat1, geo_feat2, init_corr)``."""
+    ``grid_sample`` per call. ``(disp) -> (geo_feat0, geo_feat1, geo_feat2, init_corr)``. float64 volumes
+    stay float64 (a float64 oracle), as in the functions above."""
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
                  num_levels: int = 2):
         self.radius, self.num_levels = radius, num_levels
         batch, _, _, height, width = volumes[0].shape
         self.shape = (batch, height, width)
-        lines = [v.float().permute(0, 3, 4, 1, 2).reshape(batch * height * width, v.shape[1], 1, v.shape[2])
+        self.dtype = torch.float64 if volumes[0].dtype == torch.float64 else torch.float32
+        lines = [v.to(self.dtype).permute(0, 3, 4, 1, 2).reshape(batch * height * width, v.shape[1], 1, v.shape[2])
                  for v in volumes]
         self.small = [lines[0]]
         corr = all_pairs_correlation(left, right).reshape(batch * height * width, 1, 1, -1)
@@ -133,12 +135,12 @@ class CombinedGeoEncodingVolume:
             self.small.append(F.avg_pool2d(self.small[-1], [1, 2], stride=[1, 2]))
             self.corr.append(F.avg_pool2d(self.corr[-1], [1, 2], stride=[1, 2]))
         self.medium, self.large = lines[1], lines[2]
-        self.x = torch.arange(width, device=volumes[0].device, dtype=torch.float32).view(1, 1, width).expand(
+        self.x = torch.arange(width, device=volumes[0].device, dtype=self.dtype).view(1, 1, width).expand(
             batch, height, width).reshape(-1, 1, 1, 1)
 
     def __call__(self, disp: torch.Tensor):
         batch, height, width = self.shape
-        d = disp.float().reshape(batch * height * width, 1, 1, 1)
+        d = disp.to(self.dtype).reshape(batch * height * width, 1, 1, 1)
         taps = _taps(self.radius, disp.device)
         geo0 = torch.cat([_lookup(line, d / 2**i + taps, batch, height, width) for i, line in enumerate(self.small)],
                          dim=1)
