@@ -58,7 +58,11 @@ def main() -> int:
             inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             with torch.no_grad():
-                l64, r64, v64 = left.double(), right.double(), volume.double()
+                # float64 references on the CPU: the sanitizer then sees our kernels, not the reference's
+                # torch ops (im2col's resize copies uninitialised bytes, which initcheck reports).
+                l64, r64, v64 = (t.double().cpu() for t in (left, right, volume))
+                weight, weight4, weight3, disp, disp_low, up_weights = (
+                    t.cpu() for t in (weight, weight4, weight3, disp, disp_low, up_weights))
                 expected = (reference.gwc_volume(l64, r64, max_disp, groups),
                             reference.patch_volume(l64, r64, weight.double(), 2 * max_disp, groups),
                             reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
@@ -78,7 +82,7 @@ def main() -> int:
             for index, (out, exp) in enumerate(zip(outputs, expected)):
                 if exp is None or index in skipped:
                     continue
-                error = (out.double() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)
+                error = (out.double().cpu() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)
                 if not error <= tolerance:
                     failures += 1
                     print(f"FAIL shape {(batch, channels, height, width, max_disp, groups)} {dtype}: error {error}")

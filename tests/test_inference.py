@@ -85,8 +85,20 @@ def test_test_mode_forward_has_no_host_syncs(eval_model, corr_mode):
     assert torch.isfinite(disparity).all()
 
 
+@pytest.fixture
+def deterministic_cudnn():
+    """cuDNN's default convolution algorithms are not deterministic: two eager IGEV++ forwards differ by
+    ~3e-5 px (H100, 3 iterations) and the GRU iterations can grow that to 1e-2. With deterministic
+    algorithms the same kernels on the same data give the same bits, captured or not."""
+    previous = torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark
+    torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    yield
+    torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = previous
+
+
 @needs_cuda
-def test_captured_inference_equals_eager(eval_model):
+def test_captured_inference_equals_eager(eval_model, deterministic_cudnn):
+    """The replayed graph runs exactly the eager forward's kernels: bitwise the same disparity."""
     model = eval_model.cuda()
     shape = (1, 3, 64, 128)
     run = igevpp.compile_for_inference(model, shape, iters=3)
@@ -94,7 +106,7 @@ def test_captured_inference_equals_eager(eval_model):
         image1, image2 = images(shape, seed=seed, device="cuda")
         with torch.no_grad():
             eager = model(image1, image2, iters=3, test_mode=True)
-        torch.testing.assert_close(run(image1, image2), eager, rtol=1e-5, atol=1e-4)
+        torch.testing.assert_close(run(image1, image2), eager, rtol=0, atol=0)
     with pytest.raises(ValueError, match="captured for"):
         run(*images((1, 3, 64, 96), device="cuda"))
 
