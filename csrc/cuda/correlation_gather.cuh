@@ -6,6 +6,8 @@
 // The gradient tile is staged skewed for dR (row d shifted by d), so the
 // diagonal becomes a column and both cases read shared memory alike. Each
 // output element is summed by one thread in increasing d: deterministic, no atomics.
+// A launch may cover image rows [h_begin, h_begin + rows) only: the volume's
+// gradient can then come in chunks of rows.
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -42,14 +44,14 @@ template <typename scalar_t, typename acc_t, bool kGradRight, typename Gradient>
 __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannelsPerThread)
     correlation_gather_cuda_kernel(Gradient gradient, const scalar_t* __restrict__ source,
                                    scalar_t* __restrict__ grad_out, int64_t C, int64_t H, int64_t W, int64_t G,
-                                   acc_t inv_cg, bool vector) {
+                                   int64_t h_begin, int64_t rows, acc_t inv_cg, bool vector) {
   __shared__ __align__(32) acc_t s_grad[kGatherChunkD][kGatherTileW];
   // s_source[.][y] holds source pixel start + y of the current pass.
   __shared__ __align__(32) acc_t s_source[kGatherChunkC][kGatherSourceW];
 
-  const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to (b*G + g)*H + h
-  const int64_t g = (blockIdx.x / H) % G;
-  const int64_t b = blockIdx.x / (H * G);
+  const int64_t h = h_begin + blockIdx.x % rows;  // blockIdx.x decodes to (b*G + g)*rows + h - h_begin
+  const int64_t g = (blockIdx.x / rows) % G;
+  const int64_t b = blockIdx.x / (rows * G);
   const int64_t w0 = int64_t(blockIdx.y) * kGatherTileW;
   const int64_t c_block = int64_t(blockIdx.z) * kGatherChunkC;  // first channel of the block, within group g
   const int64_t Cg = C / G, HW = H * W;
@@ -140,15 +142,18 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
   }
 }
 
-// Writes grad_left and grad_right ([B, C, H, W], contiguous) from the implicit volume's gradient.
+// Writes grad_left and grad_right ([B, C, H, W], contiguous) from the implicit volume's gradient, in image
+// rows [h_begin, h_begin + rows) (default: all).
 template <typename scalar_t, typename acc_t, typename Gradient>
 void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left, const at::Tensor& right,
                                at::Tensor& grad_left, at::Tensor& grad_right, int64_t num_groups,
-                               cudaStream_t stream, const char* op) {
+                               cudaStream_t stream, const char* op, int64_t h_begin = 0, int64_t rows = -1) {
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), Cg = C / num_groups;
-  const int64_t rows = B * num_groups * H, tiles_w = ceil_div(W, kGatherTileW), tiles_c = ceil_div(Cg, kGatherChunkC);
-  check_cuda_grid(rows, tiles_w, tiles_c, op);
-  const dim3 grid(static_cast<unsigned>(rows), static_cast<unsigned>(tiles_w), static_cast<unsigned>(tiles_c));
+  if (rows < 0) rows = H;
+  const int64_t blocks = B * num_groups * rows, tiles_w = ceil_div(W, kGatherTileW);
+  const int64_t tiles_c = ceil_div(Cg, kGatherChunkC);
+  check_cuda_grid(blocks, tiles_w, tiles_c, op);
+  const dim3 grid(static_cast<unsigned>(blocks), static_cast<unsigned>(tiles_w), static_cast<unsigned>(tiles_c));
   // Four thread rows even for small groups: the idle rows still share the staging.
   const dim3 block(kGatherLanesW, kGatherChunkC / kGatherChannelsPerThread);
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
@@ -158,11 +163,11 @@ void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left,
                       aligned4(grad_right.const_data_ptr(), element);
   correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient><<<grid, block, 0, stream>>>(
       gradient, right.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      inv_cg, vector);
+      h_begin, rows, inv_cg, vector);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
   correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient><<<grid, block, 0, stream>>>(
       gradient, left.const_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      inv_cg, vector);
+      h_begin, rows, inv_cg, vector);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 

@@ -12,6 +12,9 @@
 // Backward: dL, dR by the shared gathers (correlation_gather.cuh), with gV
 // formed on the fly as sum_o W[o,c,d%k] * gOut[o][d/k]; dW by per-block partials
 // of a fixed-order reduction, then summed over blocks by at::sum (deterministic).
+// multi_range_volumes: the slice is the gwc forward, each patch range the patch
+// forward; its backward forms V's gradient of every output at once, in chunks of
+// image rows, and gathers each chunk's feature-gradient rows from it.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
@@ -22,6 +25,7 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <type_traits>
 
 #include "../output_tensor.h"
@@ -321,8 +325,8 @@ struct PatchVolumeGradient {
 
 constexpr int kMaxRanges = 4;  // outputs of one multi_range_volumes call on CUDA (IGEV++ has 3)
 
-// One output of multi_range_volumes seen from the gather: its gradient [B, O, J, H, W] (null: none reached
-// it) over V's first k*J bins, through weight [O, G, k] (acc_t), or the plain slice (weight null, k = 1).
+// One output of multi_range_volumes seen from its backward: its gradient [B, O, J, H, W] (null: none
+// reached it) over V's first k*J bins, through weight [O, G, k] (acc_t), or the plain slice (weight null, k = 1).
 template <typename scalar_t, typename acc_t>
 struct RangeGradient {
   const scalar_t* grad;
@@ -330,45 +334,87 @@ struct RangeGradient {
   int64_t O, k;
 };
 
-// gV of every output together: the slice's gradient rows plus each patch range's
-// sum_o W[o,c,d%k] * gOut[o][d/k], where d is inside that range. kRows = 4 when every k divides 4 or is a
-// multiple of it (the rows of a load then hold whole patches, or lie in one patch); else 1.
-template <typename scalar_t, typename acc_t, int kRowsPerLoad>
-struct MultiRangeGradient {
+template <typename scalar_t, typename acc_t>
+struct MultiRangeGradients {
   RangeGradient<scalar_t, acc_t> ranges[kMaxRanges];
   int count;
-  int64_t G, J, H, bins;  // bins: the largest range
-  bool vector;
-  static constexpr int kRows = kRowsPerLoad;
-  __device__ void load4_rows(acc_t (&v)[kRows][4], int64_t b, int64_t c, int64_t d, int64_t h, int64_t w,
-                             int64_t W) const {
-    for (int i = 0; i < count; ++i) {
-      const RangeGradient<scalar_t, acc_t>& range = ranges[i];
-      if (range.grad == nullptr || d >= range.k * J) continue;
-      if (range.weight == nullptr) {  // the slice: row d + r is its own output bin of channel c
-        for (int r = 0; r < kRows && d + r < J; ++r) {
-          acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-          load4_converted(g, range.grad + (((b * G + c) * J + d + r) * H + h) * W + w, W - w, vector);
+  int64_t G, J;
+};
+
+constexpr int kChunkFraction = 8;   // a chunk of V's gradient holds at most 1/8 of V's bytes
+constexpr int kChunkGroups = 8;     // groups per thread of the chunk kernel
+constexpr int kChunkThreads = 64;   // threads along w, 4 pixels each (IGEV++ rows are 180-200 px at 1/4)
+
+// V's gradient over image rows [h_begin, h_begin + rows), every group and bin, formed once from every
+// output's gradient (the gathers would otherwise form it per group and feature: each output gradient
+// read 2G times, the cost that dominated the backward on the H100):
+//   chunk[b, g, d, h - h_begin, w] = gOut0[b, g, d, h, w] (d < J) + sum_o W[o,g,d%k] gOut[b, o, d/k, h, w] (d < kJ)
+// A thread owns 4 pixels x up to kChunkGroups groups of one bin.
+template <typename scalar_t, typename acc_t>
+__global__ void __launch_bounds__(kChunkThreads)
+    multi_range_volume_gradient_cuda_kernel(MultiRangeGradients<scalar_t, acc_t> spec, acc_t* __restrict__ chunk,
+                                            int64_t h_begin, int64_t rows, int64_t chunk_rows, int64_t bins,
+                                            int64_t H, int64_t W, bool vector) {
+  const int64_t G = spec.G, J = spec.J, group_chunks = ceil_div(G, kChunkGroups);
+  // blockIdx.x decodes to (b*rows + h - h_begin)*group_chunks + group chunk; blockIdx.z is the bin.
+  const int64_t g0 = (blockIdx.x % group_chunks) * kChunkGroups;
+  const int64_t hh = (blockIdx.x / group_chunks) % rows, h = h_begin + hh;
+  const int64_t b = blockIdx.x / (group_chunks * rows);
+  const int64_t w = (int64_t(blockIdx.y) * kChunkThreads + threadIdx.x) * 4;
+  const int64_t d = blockIdx.z;
+  if (w >= W) return;
+  acc_t acc[kChunkGroups][4];
 #pragma unroll
-          for (int k = 0; k < 4; ++k) v[r][k] += g[k];
-        }
-        continue;
+  for (int gg = 0; gg < kChunkGroups; ++gg)
+#pragma unroll
+    for (int k = 0; k < 4; ++k) acc[gg][k] = acc_t(0);
+  for (int i = 0; i < spec.count; ++i) {
+    const RangeGradient<scalar_t, acc_t>& range = spec.ranges[i];
+    if (range.grad == nullptr || d >= range.k * J) continue;
+    if (range.weight == nullptr) {  // the slice: channel g of its gradient is V's group g
+#pragma unroll
+      for (int gg = 0; gg < kChunkGroups; ++gg) {
+        if (g0 + gg >= G) break;
+        acc_t v[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+        load4_converted(v, range.grad + (((b * G + g0 + gg) * J + d) * H + h) * W + w, W - w, vector);
+#pragma unroll
+        for (int k = 0; k < 4; ++k) acc[gg][k] += v[k];
       }
-      // Row d + r of V reads output bin (d + r) / k at tap (d + r) % k; one load serves `span` rows.
-      const int span = range.k >= kRows ? kRows : static_cast<int>(range.k);
-      for (int first = 0; first < kRows; first += span) {
-        const int64_t j = (d + first) / range.k, t = (d + first) % range.k;
-        if (j >= J) break;
-        for (int64_t o = 0; o < range.O; ++o) {
-          acc_t g[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-          load4_converted(g, range.grad + (((b * range.O + o) * J + j) * H + h) * W + w, W - w, vector);
-          const acc_t* wt = range.weight + (o * G + c) * range.k + t;
-          for (int r = 0; r < span; ++r)
+      continue;
+    }
+    const int64_t j = d / range.k, t = d % range.k;
+    for (int64_t o = 0; o < range.O; ++o) {
+      acc_t v[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+      load4_converted(v, range.grad + (((b * range.O + o) * J + j) * H + h) * W + w, W - w, vector);
+      const acc_t* wt = range.weight + (o * G + g0) * range.k + t;  // W[o, g0 + gg, t] = wt[gg * k]
 #pragma unroll
-            for (int k = 0; k < 4; ++k) v[first + r][k] += wt[r] * g[k];
-        }
+      for (int gg = 0; gg < kChunkGroups; ++gg) {
+        if (g0 + gg >= G) break;
+#pragma unroll
+        for (int k = 0; k < 4; ++k) acc[gg][k] += wt[gg * range.k] * v[k];
       }
     }
+  }
+#pragma unroll
+  for (int gg = 0; gg < kChunkGroups; ++gg) {
+    if (g0 + gg >= G) break;
+    Pack4<acc_t> p;
+#pragma unroll
+    for (int k = 0; k < 4; ++k) p.v[k] = acc[gg][k];
+    store4(chunk + (((b * G + g0 + gg) * bins + d) * chunk_rows + hh) * W + w, p, W - w, vector);
+  }
+}
+
+// gV of the gathers, read from a chunk [B, G, bins, chunk_rows, W] of rows from h_begin on.
+template <typename acc_t>
+struct VolumeGradientRows {
+  const acc_t* chunk;
+  int64_t G, bins, h_begin, chunk_rows;
+  bool vector;  // W % 4 == 0: 4-wide loads
+  static constexpr int kRows = 1;
+  __device__ void load4_rows(acc_t (&v)[1][4], int64_t b, int64_t g, int64_t d, int64_t h, int64_t w,
+                             int64_t W) const {
+    load4_converted(v[0], chunk + (((b * G + g) * bins + d) * chunk_rows + h - h_begin) * W + w, W - w, vector);
   }
 };
 
@@ -519,8 +565,8 @@ std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left,
   return outputs;
 }
 
-// One gather per feature over the largest range for every output's gradient together; the weight
-// gradients per patch range.
+// The feature gradients from V's gradient formed chunk by chunk from every output's gradient at once; the
+// weight gradients per patch range.
 std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_backward_cuda(
     const c10::List<std::optional<at::Tensor>>& grads, const at::Tensor& left, const at::Tensor& right,
     at::TensorList weights, at::IntArrayRef ranges, int64_t num_groups) {
@@ -547,31 +593,38 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
       return;
     }
     const auto l = left.contiguous(), r = right.contiguous();
-    const int64_t W = l.size(3);
-    bool vector = W % 4 == 0, rows_of_four = true;
-    RangeGradient<scalar_t, acc_t> specs[kMaxRanges] = {};
+    const int64_t B = l.size(0), H = l.size(2), W = l.size(3);
+    MultiRangeGradients<scalar_t, acc_t> spec{};
+    spec.count = static_cast<int>(ranges.size()), spec.G = num_groups, spec.J = ranges[0];
+    bool vector = W % 4 == 0;
     for (size_t i = 0; i < ranges.size(); ++i) {
       const scalar_t* grad = g[i].defined() ? g[i].const_data_ptr<scalar_t>() : nullptr;
       if (grad != nullptr) vector = vector && aligned4(grad, g[i].element_size());
-      if (i == 0) {
-        specs[i] = {grad, nullptr, num_groups, 1};
-        continue;
-      }
-      const int64_t k = wts[i - 1].size(2);
-      rows_of_four = rows_of_four && (4 % k == 0 || k % 4 == 0);
-      specs[i] = {grad, wts[i - 1].const_data_ptr<acc_t>(), wts[i - 1].size(0), k};
+      spec.ranges[i] = i == 0 ? RangeGradient<scalar_t, acc_t>{grad, nullptr, num_groups, 1}
+                              : RangeGradient<scalar_t, acc_t>{grad, wts[i - 1].const_data_ptr<acc_t>(),
+                                                               wts[i - 1].size(0), wts[i - 1].size(2)};
     }
-    const auto gather = [&](auto rows) {
-      MultiRangeGradient<scalar_t, acc_t, decltype(rows)::value> gradient{};
-      for (size_t i = 0; i < ranges.size(); ++i) gradient.ranges[i] = specs[i];
-      gradient.count = static_cast<int>(ranges.size());
-      gradient.G = num_groups, gradient.J = ranges[0], gradient.H = l.size(2), gradient.bins = ranges.back();
-      gradient.vector = vector;
+    // V's gradient in chunks of image rows (in fp32, at most 1/kChunkFraction of V's bytes in the features'
+    // dtype), each chunk's rows of the feature gradients gathered from it.
+    const auto acc_options = l.options().dtype(c10::CppTypeToScalarType<acc_t>::value);
+    const int64_t bins = std::min(ranges.back(), W);
+    const int64_t chunk_rows = std::clamp<int64_t>(
+        H * static_cast<int64_t>(l.element_size()) / (kChunkFraction * static_cast<int64_t>(sizeof(acc_t))), 1, H);
+    auto chunk = at::empty({B, num_groups, bins, chunk_rows, W}, acc_options);
+    const int64_t blocks_w = ceil_div(W, 4 * kChunkThreads);
+    for (int64_t h0 = 0; h0 < H; h0 += chunk_rows) {
+      const int64_t rows = std::min(chunk_rows, H - h0), blocks_x = B * rows * ceil_div(num_groups, kChunkGroups);
+      check_cuda_grid(blocks_x, blocks_w, bins, "multi_range_volumes_backward");
+      multi_range_volume_gradient_cuda_kernel<scalar_t, acc_t>
+          <<<dim3(static_cast<unsigned>(blocks_x), static_cast<unsigned>(blocks_w), static_cast<unsigned>(bins)),
+             kChunkThreads, 0, stream>>>(spec, chunk.mutable_data_ptr<acc_t>(), h0, rows, chunk_rows, bins, H, W,
+                                         vector);
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+      const VolumeGradientRows<acc_t> gradient{chunk.const_data_ptr<acc_t>(), num_groups, bins, h0, chunk_rows,
+                                               W % 4 == 0};
       launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
-                                                 "multi_range_volumes_backward");
-    };
-    if (rows_of_four) gather(std::integral_constant<int, 4>{});
-    else gather(std::integral_constant<int, 1>{});
+                                                 "multi_range_volumes_backward", h0, rows);
+    }
     for (size_t i = 0; i < weights.size(); ++i)
       grad_weights.push_back(
           g[i + 1].defined()
