@@ -228,7 +228,7 @@ def test_cuda_never_allocates_the_full_volume(generator):
     torch.autograd.grad(outputs, inputs, grads)
     torch.cuda.synchronize()
     extra = torch.cuda.max_memory_allocated() - base
-    # Up to three per-op gradients of each feature map and their running sums, plus scratch.
+    # The feature gradients, one chunk of V's gradient (at most 1/8 of V) and the weight partials.
     assert extra <= 8 * feature_bytes + 2**20 < full_volume_bytes, (extra, full_volume_bytes)
 
 
