@@ -133,11 +133,11 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
   for (int i = 0; i < kGatherChannelsPerThread; ++i) {
     const int cc = ty * kGatherChannelsPerThread + i;
     if (cc < nc) {
-      scalar_t* out = grad_out + (b * C + g * Cg + c_block + cc) * HW + h * W + x0;
+      scalar_t* row = grad_out + (b * C + g * Cg + c_block + cc) * HW + h * W;  // (b, channel, h, :)
       Pack4<scalar_t> p;
 #pragma unroll
       for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(acc[i][k] * inv_cg);
-      store4(out, p, W - x0, vector);
+      store4(row, x0, p, W, vector);
     }
   }
 }

@@ -49,7 +49,7 @@ __global__ void __launch_bounds__(kTileThreads)
 #pragma unroll
         for (int k = 0; k < 4; ++k)  // V is zero for w < d whatever the features hold (NaN too)
           p.v[k] = (w_first + k >= d) ? static_cast<scalar_t>(acc[j][k] * inv_cg) : scalar_t(0);
-        store4(line + w_first, p, W - w_first, vector);
+        store4(line, w_first, p, W, vector);
       }
     }
   }

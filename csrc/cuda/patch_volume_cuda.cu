@@ -126,7 +126,7 @@ __global__ void __launch_bounds__(kTileThreads)
         Pack4<scalar_t> p;
 #pragma unroll
         for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * inv_cg);
-        store4(line + w_first, p, W - w_first, vector);
+        store4(line, w_first, p, W, vector);
       }
     }
   }
@@ -401,7 +401,7 @@ __global__ void __launch_bounds__(kChunkThreads)
     Pack4<acc_t> p;
 #pragma unroll
     for (int k = 0; k < 4; ++k) p.v[k] = acc[gg][k];
-    store4(chunk + (((b * G + g0 + gg) * bins + d) * chunk_rows + hh) * W + w, p, W - w, vector);
+    store4(chunk + (((b * G + g0 + gg) * bins + d) * chunk_rows + hh) * W, w, p, W, vector);
   }
 }
 

@@ -58,17 +58,17 @@ __device__ __forceinline__ void load4_converted(acc_t* dst, const scalar_t* __re
   }
 }
 
-// dst[k] = p.v[k] for k < min(4, available); a single 4-wide store when `vector` (dst aligned to 4
-// elements, and 4 available whenever `vector` holds: W % 4 == 0 and dst at a multiple of 4).
+// row[w + k] = p.v[k] for w + k < W, k < 4; a single 4-wide store when `vector` (W % 4 == 0, row aligned to 4
+// elements and w a multiple of 4).
 template <typename scalar_t>
-__device__ __forceinline__ void store4(scalar_t* __restrict__ dst, const Pack4<scalar_t>& p, int64_t available,
+__device__ __forceinline__ void store4(scalar_t* __restrict__ row, int64_t w, const Pack4<scalar_t>& p, int64_t W,
                                        bool vector) {
   if (vector) {
-    *reinterpret_cast<Pack4<scalar_t>*>(dst) = p;
+    *reinterpret_cast<Pack4<scalar_t>*>(row + w) = p;
   } else {
 #pragma unroll
     for (int k = 0; k < 4; ++k)
-      if (k < available) dst[k] = p.v[k];
+      if (w + k < W) row[w + k] = p.v[k];
   }
 }
 
