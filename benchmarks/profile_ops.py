@@ -1,6 +1,6 @@
 """Kernel-level profile of each op's forward+backward at its largest working point on the device.
 
-    python benchmarks/profile_ops.py [--device cuda] [--rows 12]
+    python benchmarks/profile_ops.py [--device cuda] [--rows 12] [--ops geometry_lookup ...]
 
 Prints torch.profiler's table of device kernels (CUDA) or CPU ops, per op case,
 for the native implementation: where the time of each pass goes.
@@ -18,12 +18,13 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--rows", type=int, default=12)
+    parser.add_argument("--ops", nargs="+", metavar="OP", help="only these ops (e.g. geometry_lookup network)")
     args = parser.parse_args()
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if args.device == "cuda" else [])
     sort = "self_cuda_time_total" if args.device == "cuda" else "self_cpu_time_total"
     seen = set()
     for case in cases(args.device, quick=False):
-        if (case.op, case.name) in seen:
+        if (case.op, case.name) in seen or (args.ops and case.op not in args.ops):
             continue
         seen.add((case.op, case.name))
         for backward in getattr(case, "backward", (False, True)):
