@@ -1,5 +1,5 @@
-// Preconditions of the patch_volume ops (SPEC.md §2), shared by the CPU and
-// CUDA entries.
+// Preconditions of the patch_volume and multi_range_volumes ops (SPEC.md §2)
+// and the weight layout their kernels take, shared by the CPU and CUDA entries.
 #pragma once
 
 #include <ATen/core/List.h>
@@ -16,6 +16,19 @@ inline at::Tensor patch_weight_3d(const at::Tensor& weight) {
   TORCH_CHECK(weight.dim() == 3 || (weight.dim() == 5 && weight.size(3) == 1 && weight.size(4) == 1),
               "patch_volume: weight must be [O, G, k] or [O, G, k, 1, 1], got shape ", weight.sizes());
   return weight.dim() == 3 ? weight : weight.flatten(2);
+}
+
+// The patch weight as [O, G, k] in the kernels' accumulation type, contiguous.
+template <typename acc_t>
+at::Tensor accumulation_weight(const at::Tensor& weight) {
+  return patch_weight_3d(weight).to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+}
+
+template <typename acc_t>
+std::vector<at::Tensor> accumulation_weights(at::TensorList weights) {
+  std::vector<at::Tensor> out;
+  for (const auto& weight : weights) out.push_back(accumulation_weight<acc_t>(weight));
+  return out;
 }
 
 inline void check_patch_volume_inputs(const at::Tensor& left, const at::Tensor& right, const at::Tensor& weight,

@@ -181,13 +181,6 @@ std::vector<PatchRange<scalar_t>> patch_ranges(const std::vector<at::Tensor>& we
   return out;
 }
 
-// Each weight as [O, G, k] in the accumulation type, contiguous.
-std::vector<at::Tensor> accumulation_weights(at::TensorList weights, at::ScalarType acc_type) {
-  std::vector<at::Tensor> out;
-  for (const auto& weight : weights) out.push_back(patch_weight_3d(weight).to(acc_type).contiguous());
-  return out;
-}
-
 // Rows' partial weight gradients summed in row order: the same result for any thread count.
 at::Tensor sum_weight_partials(const at::Tensor& partials, const at::Tensor& weight) {
   auto total = at::zeros(partials.sizes().slice(1), partials.options());
@@ -208,7 +201,7 @@ std::vector<at::Tensor> multi_range_volumes_forward_cpu(const at::Tensor& left, 
   if (outputs[0].numel() == 0) return outputs;
   const auto l = left.contiguous(), r = right.contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cpu", [&] {
-    const auto wts = accumulation_weights(weights, c10::CppTypeToScalarType<at::opmath_type<scalar_t>>::value);
+    const auto wts = accumulation_weights<at::opmath_type<scalar_t>>(weights);
     auto specs = patch_ranges<scalar_t>(wts, ranges, num_groups);
     for (size_t i = 0; i < specs.size(); ++i) specs[i].out = outputs[i].mutable_data_ptr<scalar_t>();
     multi_range_volumes_forward_cpu_kernel<scalar_t>(l, r, specs, num_groups);
@@ -226,7 +219,7 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
   std::vector<at::Tensor> grad_weights;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "multi_range_volumes_backward_cpu", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const auto wts = accumulation_weights(weights, c10::CppTypeToScalarType<acc_t>::value);
+    const auto wts = accumulation_weights<acc_t>(weights);
     auto specs = patch_ranges<scalar_t>(wts, ranges, num_groups);
     const int64_t rows = left.size(0) * left.size(2);
     std::vector<at::Tensor> partials, contiguous_grads;
@@ -257,7 +250,7 @@ at::Tensor patch_volume_forward_cpu(const at::Tensor& left, const at::Tensor& ri
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cpu", [&] {
-    const auto wt = w3.to(c10::CppTypeToScalarType<at::opmath_type<scalar_t>>::value).contiguous();
+    const auto wt = accumulation_weight<at::opmath_type<scalar_t>>(weight);
     const std::vector<PatchRange<scalar_t>> specs{
         {wt.const_data_ptr<at::opmath_type<scalar_t>>(), O, w3.size(2), J, out.mutable_data_ptr<scalar_t>(), nullptr,
          nullptr}};
@@ -278,7 +271,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cpu(
   at::Tensor grad_weight;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "patch_volume_backward_cpu", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+    const auto wt = accumulation_weight<acc_t>(weight);
     auto partials = at::zeros({B * H, O, num_groups, k}, wt.options());
     const auto g = grad.contiguous();
     const std::vector<PatchRange<scalar_t>> specs{{wt.const_data_ptr<acc_t>(), O, k, max_disp / k, nullptr,

@@ -418,6 +418,11 @@ struct VolumeGradientRows {
   }
 };
 
+// The weight gradient where no output gradient reaches the weight (or the features are empty).
+at::Tensor zero_weight_grad(const at::Tensor& weight) {
+  return at::zeros_like(weight, weight.options().memory_format(at::MemoryFormat::Contiguous));
+}
+
 // out[b, o, j, h, w] of one patch range (checked inputs, wt [O, G, k] in acc_t, l and r contiguous).
 template <typename scalar_t, typename acc_t>
 void launch_patch_volume_forward(const at::Tensor& l, const at::Tensor& r, const at::Tensor& wt, at::Tensor& out,
@@ -496,7 +501,7 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+    const auto wt = accumulation_weight<acc_t>(weight);
     launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, out, max_disp, num_groups, stream);
   });
   return out;
@@ -518,9 +523,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "patch_volume_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
+    const auto wt = accumulation_weight<acc_t>(weight);
     if (grad_left.numel() == 0) {
-      grad_weight = at::zeros_like(weight, weight.options().memory_format(at::MemoryFormat::Contiguous));
+      grad_weight = zero_weight_grad(weight);
       return;
     }
     const auto g = grad.contiguous(), l = left.contiguous(), r = right.contiguous();
@@ -551,17 +556,17 @@ std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left,
                                      .typed<at::Tensor(const at::Tensor&, const at::Tensor&, int64_t, int64_t)>();
   const auto l = left.contiguous(), r = right.contiguous();
   std::vector<at::Tensor> outputs{gwc_volume.call(l, r, ranges[0], num_groups)};
+  for (const auto& weight : weights)
+    outputs.push_back(empty_output({l.size(0), patch_weight_3d(weight).size(0), ranges[0], l.size(2), l.size(3)},
+                                   l.options()));
+  if (outputs[0].numel() == 0) return outputs;
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  for (size_t i = 0; i < weights.size(); ++i) {
-    const auto w3 = patch_weight_3d(weights[i]);
-    outputs.push_back(empty_output({l.size(0), w3.size(0), ranges[0], l.size(2), l.size(3)}, l.options()));
-    if (outputs.back().numel() == 0) continue;
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cuda", [&] {
-      using acc_t = at::opmath_type<scalar_t>;
-      const auto wt = w3.to(c10::CppTypeToScalarType<acc_t>::value).contiguous();
-      launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, outputs.back(), ranges[i + 1], num_groups, stream);
-    });
-  }
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cuda", [&] {
+    using acc_t = at::opmath_type<scalar_t>;
+    const auto wts = accumulation_weights<acc_t>(weights);
+    for (size_t i = 0; i < wts.size(); ++i)
+      launch_patch_volume_forward<scalar_t, acc_t>(l, r, wts[i], outputs[i + 1], ranges[i + 1], num_groups, stream);
+  });
   return outputs;
 }
 
@@ -583,13 +588,12 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "multi_range_volumes_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    std::vector<at::Tensor> wts, g;
-    for (const auto& weight : weights)
-      wts.push_back(patch_weight_3d(weight).to(c10::CppTypeToScalarType<acc_t>::value).contiguous());
+    const auto wts = accumulation_weights<acc_t>(weights);
+    std::vector<at::Tensor> g;
     for (const auto& grad : grad_list) g.push_back(grad.defined() ? grad.contiguous() : grad);
     if (grad_left.numel() == 0) {
       for (const auto& weight : weights)
-        grad_weights.push_back(at::zeros_like(weight, weight.options().memory_format(at::MemoryFormat::Contiguous)));
+        grad_weights.push_back(zero_weight_grad(weight));
       return;
     }
     const auto l = left.contiguous(), r = right.contiguous();
@@ -630,7 +634,7 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
           g[i + 1].defined()
               ? patch_volume_weight_grad<scalar_t, acc_t>(g[i + 1], l, r, wts[i], weights[i], ranges[i + 1],
                                                           num_groups, stream)
-              : at::zeros_like(weights[i], weights[i].options().memory_format(at::MemoryFormat::Contiguous)));
+              : zero_weight_grad(weights[i]));
   });
   return {grad_left, grad_right, grad_weights};
 }

@@ -118,8 +118,12 @@ def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, 
     Returns:
         ``[B, O, max_disp // k, H, W]`` in the features' dtype.
     """
+    return _patch_conv(gwc_volume(left, right, max_disp, num_groups), weight)
+
+
+def _patch_conv(volume: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``conv3d(volume, weight, stride=(k, 1, 1))`` for a weight ``[O, G, k]`` or ``[O, G, k, 1, 1]``."""
     out_channels, groups, k = weight.shape[:3]
-    volume = gwc_volume(left, right, max_disp, num_groups)
     return F.conv3d(volume, weight.reshape(out_channels, groups, k, 1, 1).to(volume.dtype), stride=(k, 1, 1))
 
 
@@ -139,11 +143,7 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
     """
     volume = gwc_volume(left, right, ranges[-1], num_groups)
     outputs = [volume[:, :, : ranges[0]]]
-    for value, weight in zip(ranges[1:], weights):
-        out_channels, groups, k = weight.shape[:3]
-        outputs.append(F.conv3d(volume[:, :, :value], weight.reshape(out_channels, groups, k, 1, 1).to(volume.dtype),
-                                stride=(k, 1, 1)))
-    return outputs
+    return outputs + [_patch_conv(volume[:, :, :value], weight) for value, weight in zip(ranges[1:], weights)]
 
 
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
