@@ -6,7 +6,8 @@
 # SKIP_PROFILE=1,
 # TEST_MARKERS (pytest -m, default "not slow": the CPU-only whole-network compile tests are CI's),
 # TEST_SELECT (pytest -k, e.g. "cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
-# VERIFY_ARGS (default "--quick --device cuda").
+# VERIFY_ARGS (default "--quick --device cuda"), SANITIZER_TOOLS (default "memcheck racecheck initcheck"),
+# RACECHECK_DTYPES (default "float32 bfloat16").
 # Meant for the device machine (device tool: `run`), where $OUT collects the
 # report; runs anywhere with a CUDA GPU.
 set -uo pipefail
@@ -63,9 +64,11 @@ if [ "${SKIP_BENCH:-0}" != 1 ]; then
 fi
 if [ "${SKIP_SANITIZER:-0}" != 1 ]; then
   echo "== compute-sanitizer (memcheck, racecheck, initcheck) on scripts/sanitize_kernels.py (sanitizer.txt)"
-  for tool in memcheck racecheck initcheck; do
+  for tool in ${SANITIZER_TOOLS:-memcheck racecheck initcheck}; do
     echo "=== $tool" >> "$report/sanitizer.txt"
-    compute-sanitizer --tool "$tool" --error-exitcode 3 python3 scripts/sanitize_kernels.py --device cuda \
+    # racecheck replays every shared-memory access: fp32 and bf16 cover both tile widths in its time
+    dtypes=(); [ "$tool" = racecheck ] && dtypes=(--dtypes ${RACECHECK_DTYPES:-float32 bfloat16})
+    compute-sanitizer --tool "$tool" --error-exitcode 3 python3 scripts/sanitize_kernels.py --device cuda "${dtypes[@]}" \
       >> "$report/sanitizer.txt" 2>&1 || { status=1; echo "$tool: findings or failures (see sanitizer.txt)"; }
     tail -2 "$report/sanitizer.txt"
   done

@@ -16,17 +16,20 @@ import igev_ext
 from igev_ext import reference
 
 SHAPES = [(1, 8, 3, 5, 7, 4), (2, 12, 2, 1, 6, 3), (2, 40, 3, 67, 20, 2), (1, 16, 1, 130, 70, 8)]
-DTYPES = [torch.float32, torch.float64, torch.float16, torch.bfloat16]
+DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--dtypes", nargs="+", choices=list(DTYPES), default=list(DTYPES),
+                        help="a subset for the slow tools (racecheck replays every shared-memory access)")
     args = parser.parse_args()
+    dtypes = [DTYPES[name] for name in args.dtypes]
     generator = torch.Generator().manual_seed(0)
     failures = 0
     for batch, channels, height, width, max_disp, groups in SHAPES:
-        for dtype in DTYPES:
+        for dtype in dtypes:
             def make(*shape):
                 return torch.randn(shape, generator=generator).to(args.device, dtype).requires_grad_()
 
@@ -89,7 +92,7 @@ def main() -> int:
             assert all(torch.isfinite(g).all() for g in grads)
     if args.device == "cuda":
         torch.cuda.synchronize()
-    print(f"sanitize_kernels: {len(SHAPES) * len(DTYPES)} cases on {args.device}, {failures} failures")
+    print(f"sanitize_kernels: {len(SHAPES) * len(dtypes)} cases on {args.device}, {failures} failures")
     return 1 if failures else 0
 
 
