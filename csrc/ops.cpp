@@ -52,9 +52,13 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def("context_upsample(Tensor disp_low, Tensor up_weights) -> Tensor");
   m.def("context_upsample_backward(Tensor grad, Tensor disp_low, Tensor up_weights) -> (Tensor, Tensor)");
   // One call per GRU iteration: every volume lookup, then (with corr, or with left and right for the
-  // on-the-fly mode) the correlation lookup as the last output. A composite of the ops above
-  // (igev_ext/_registrations.py) until a device registers a fused kernel for it.
+  // on-the-fly mode) the correlation lookup as the last output; the lookup kernels above composed in
+  // one op with one autograd step (csrc/geometry_lookup.cpp). Backward: grads of unused outputs may be
+  // None; returns the volumes' gradients and the source's ([corr], [left, right] or []).
   m.def(
       "geometry_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius, Tensor? corr, "
       "Tensor? left, Tensor? right, int corr_levels) -> Tensor[]");
+  m.def(
+      "geometry_lookup_backward(Tensor?[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius, Tensor? corr, Tensor? left, Tensor? right, int corr_levels) -> (Tensor[], Tensor[])");
 }

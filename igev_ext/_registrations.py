@@ -213,14 +213,61 @@ torch.library.register_autograd("igev_ext::feature_corr_lookup", _feature_corr_l
                                 setup_context=_feature_corr_lookup_setup_context)
 
 
-@torch.library.impl("igev_ext::geometry_lookup", "CompositeImplicitAutograd")
-def _geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
-    outputs = list(torch.ops.igev_ext.geo_volume_lookup(volumes, disp, scales, levels, radius)) if volumes else []
+@torch.library.register_fake("igev_ext::geometry_lookup")
+def _geometry_lookup_fake(volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
+    outputs = _geo_volume_lookup_fake(volumes, disp, scales, levels, radius) if volumes else []
     if corr is not None:
-        outputs.append(torch.ops.igev_ext.corr_lookup(corr, disp, corr_levels, radius))
+        outputs.append(_corr_lookup_fake(corr, disp, corr_levels, radius))
     elif left is not None and right is not None:
-        outputs.append(torch.ops.igev_ext.feature_corr_lookup(left, right, disp, corr_levels, radius))
+        outputs.append(_feature_corr_lookup_fake(left, right, disp, corr_levels, radius))
     return outputs
+
+
+@torch.library.register_fake("igev_ext::geometry_lookup_backward")
+def _geometry_lookup_backward_fake(grads, volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
+    sources = [corr] if corr is not None else [left, right] if left is not None and right is not None else []
+    return ([torch.empty_like(v, memory_format=torch.contiguous_format) for v in volumes],
+            [torch.empty_like(t, memory_format=torch.contiguous_format) for t in sources])
+
+
+def _geometry_lookup_setup_context(ctx, inputs, output):
+    volumes, disp, scales, levels, radius, corr, left, right, corr_levels = inputs
+    ctx.save_for_backward(disp, corr, left, right, *volumes)
+    ctx.scales, ctx.levels, ctx.radius, ctx.corr_levels = scales, levels, radius, corr_levels
+
+
+def _geometry_lookup_disp_backward(ctx, grads, volumes, disp, corr, left, right):
+    """The gradient with respect to disp (``disp_grad=True`` only): the components' disparity passes."""
+    outputs = _geometry_lookup_fake(volumes, disp, ctx.scales, ctx.levels, ctx.radius, corr, left, right,
+                                    ctx.corr_levels)
+    grads = [g if g is not None else torch.zeros_like(o) for g, o in zip(grads, outputs)]
+    grad_disp = torch.zeros_like(disp)
+    if volumes:
+        grad_disp = grad_disp + torch.ops.igev_ext.geo_volume_lookup_disp_backward(
+            grads[:len(volumes)], volumes, disp, ctx.scales, ctx.levels, ctx.radius)
+    if corr is not None:
+        grad_disp = grad_disp + torch.ops.igev_ext.corr_lookup_disp_backward(grads[-1], corr, disp, ctx.corr_levels,
+                                                                             ctx.radius)
+    elif left is not None:
+        grad_disp = grad_disp + torch.ops.igev_ext.feature_corr_lookup_disp_backward(
+            grads[-1], left, right, disp, ctx.corr_levels, ctx.radius)
+    return grad_disp
+
+
+def _geometry_lookup_backward(ctx, grads):
+    disp, corr, left, right, *volumes = ctx.saved_tensors
+    grad_volumes, grad_sources = torch.ops.igev_ext.geometry_lookup_backward(
+        list(grads), volumes, disp, ctx.scales, ctx.levels, ctx.radius, corr, left, right, ctx.corr_levels)
+    grad_corr = grad_sources[0] if corr is not None else None
+    grad_left, grad_right = grad_sources if corr is None and left is not None else (None, None)
+    grad_disp = None
+    if ctx.needs_input_grad[1]:
+        grad_disp = _geometry_lookup_disp_backward(ctx, grads, volumes, disp, corr, left, right)
+    return grad_volumes, grad_disp, None, None, None, grad_corr, grad_left, grad_right, None
+
+
+torch.library.register_autograd("igev_ext::geometry_lookup", _geometry_lookup_backward,
+                                setup_context=_geometry_lookup_setup_context)
 
 
 @torch.library.register_fake("igev_ext::context_upsample")

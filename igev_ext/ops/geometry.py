@@ -113,6 +113,13 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
     Returns:
         list of Tensor: one per volume, then one for the correlation if a source was given.
     """
+    impl = _check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
+    return impl.geometry_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
+                                radius, corr, left, right, corr_levels)
+
+
+def _check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
+    """Checks :func:`geometry_lookup`'s arguments; returns the namespace that runs it (native or reference)."""
     if volumes:
         check_geometry_args(volumes, disp, scales, levels, radius)
     if corr is not None:
@@ -124,9 +131,30 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
     needed = (["geo_volume_lookup"] if volumes else []) + (
         ["corr_lookup"] if corr is not None else ["feature_corr_lookup"] if left is not None else [])
     native = all(_backend.implementation(op, disp.device) is torch.ops.igev_ext for op in needed)
-    impl = torch.ops.igev_ext if native else reference
-    return impl.geometry_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
-                                radius, corr, left, right, corr_levels)
+    return torch.ops.igev_ext if native else reference
+
+
+class _SourceLookup:
+    """:func:`geometry_lookup` over fixed sources, called once per GRU iteration.
+
+    The sources are checked against the first disparity of each (shape, dtype, device) and only that
+    is compared afterwards: at kitti size the Python checks cost as much as the kernels.
+    """
+
+    def __init__(self, volumes, scales, levels, radius, corr, features, corr_levels):
+        self.volumes, self.scales, self.levels = list(volumes), [float(s) for s in scales], list(levels)
+        self.radius, self.corr, self.corr_levels = radius, corr, corr_levels
+        self.left, self.right = features if features is not None else (None, None)
+        self._checked, self._impl = None, None
+
+    def __call__(self, disp: torch.Tensor) -> List[torch.Tensor]:
+        signature = (disp.shape, disp.dtype, disp.device) if isinstance(disp, torch.Tensor) else None
+        if signature is None or signature != self._checked:
+            self._impl = _check_geometry_lookup(self.volumes, disp, self.scales, self.levels, self.radius, self.corr,
+                                                self.left, self.right, self.corr_levels)
+            self._checked = signature
+        return self._impl.geometry_lookup(self.volumes, disp.detach(), self.scales, self.levels, self.radius,
+                                          self.corr, self.left, self.right, self.corr_levels)
 
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -170,11 +198,11 @@ class CombinedGeoEncoding:
         self.volumes = tuple(volumes)
         self.radius, self.num_levels = radius, num_levels
         self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
+        self._lookup = _SourceLookup(self.volumes, (1.0, 0.5, 0.25), (num_levels, 1, 1), radius, self.corr,
+                                     self.features, num_levels)
 
     def __call__(self, disp: torch.Tensor):
-        geo_feat0, geo_feat1, geo_feat2, init_corr = _lookup_all(
-            self.volumes, (1.0, 0.5, 0.25), (self.num_levels, 1, 1), disp, self.radius, self.corr, self.features,
-            self.num_levels)
+        geo_feat0, geo_feat1, geo_feat2, init_corr = self._lookup(disp)
         return geo_feat0, geo_feat1, geo_feat2, init_corr
 
 
@@ -185,12 +213,6 @@ def _correlation_source(left, right, corr_mode: str, owner: str):
     if corr_mode == "features":
         return None, (left, right)
     raise ValueError(f"{owner}: corr_mode must be 'stored' or 'features', got {corr_mode!r}")
-
-
-def _lookup_all(volumes, scales, levels, disp, radius, corr, features, corr_levels) -> List[torch.Tensor]:
-    left, right = features if features is not None else (None, None)
-    return geometry_lookup(volumes, disp, scales, levels, radius, corr=corr, left=left, right=right,
-                           corr_levels=corr_levels)
 
 
 class GeoEncoding:
@@ -204,9 +226,10 @@ class GeoEncoding:
 
     def __init__(self, volume: torch.Tensor, num_levels: int = 2, radius: int = 4):
         self.volume, self.num_levels, self.radius = volume, num_levels, radius
+        self._lookup = _SourceLookup((volume,), (1.0,), (num_levels,), radius, None, None, num_levels)
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
-        return geo_volume_lookup((self.volume,), disp, (1.0,), (self.num_levels,), self.radius)[0]
+        return self._lookup(disp)[0]
 
 
 class StereoGeoEncoding:
@@ -227,10 +250,10 @@ class StereoGeoEncoding:
                  num_levels: int = 2, corr_mode: str = "stored"):
         self.volume, self.radius, self.num_levels = volume, radius, num_levels
         self.corr, self.features = _correlation_source(left, right, corr_mode, "StereoGeoEncoding")
+        self._lookup = _SourceLookup((volume,), (1.0,), (num_levels,), radius, self.corr, self.features, num_levels)
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
-        geo, corr = _lookup_all((self.volume,), (1.0,), (self.num_levels,), disp, self.radius, self.corr,
-                                self.features, self.num_levels)
+        geo, corr = self._lookup(disp)
         per_geo, per_corr = geo.shape[1] // self.num_levels, corr.shape[1] // self.num_levels
         return torch.cat([part for level in range(self.num_levels) for part in (
             geo[:, level * per_geo:(level + 1) * per_geo], corr[:, level * per_corr:(level + 1) * per_corr])], dim=1)
