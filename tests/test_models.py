@@ -105,12 +105,21 @@ def test_outputs_equal_the_official(named_model, official, backend):
         assert max_rel(got, want) < 1e-5
     assert torch.allclose(final, outputs[-1], rtol=0, atol=1e-6 * outputs[-1].abs().max().item())
 
+    # Train mode normalises by batch statistics over a few pixels (2 x 4 at 1/16 of this image), so
+    # fp32 rounding grows to ~1e-4 of the output and two fp32 runs agree only to their CPUs' summation
+    # orders. The oracle: the exact (float64, reference-op) result of the same network. Ours must be
+    # closer to the official fp32 outputs than those are to the exact ones.
     model.train()
     with torch.no_grad():
         outputs = flatten(model(image1, image2, iters=iters))
-    for got, want in zip(outputs, official[name]["train"]):
-        assert max_rel(got, want) < 1e-5
     model.load_state_dict(state)  # train mode moved the BatchNorm statistics
+    model.double().backend = "reference"
+    with torch.no_grad():
+        exact = flatten(model(image1.double(), image2.double(), iters=iters))
+    model.float().load_state_dict(state)
+    model.backend = backend
+    for got, want, truth in zip(outputs, official[name]["train"], exact):
+        assert max_rel(got, want) < max_rel(want, truth)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
