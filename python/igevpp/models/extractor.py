@@ -83,8 +83,14 @@ class ResidualBlock(nn.Module):
             self.downsample = nn.Sequential(nn.Conv2d(in_planes, planes, kernel_size=1, stride=stride), self.norm3)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.relu(self.norm1(self.conv1(x)))
-        y = self.relu(self.norm2(self.conv2(y)))
+        # One step per statement, as the official block: a nested call would keep conv1's output alive
+        # through norm1, and y1 through conv2 and norm2 (at full resolution, IGEV++'s peak memory).
+        y = self.conv1(x)
+        y = self.norm1(y)
+        y = self.relu(y)
+        y = self.conv2(y)
+        y = self.norm2(y)
+        y = self.relu(y)
         if self.downsample is not None:
             x = self.downsample(x)
         return self.relu(x + y)
@@ -102,6 +108,10 @@ class MultiBasicEncoder(nn.Module):
         norm_fn (str): ``"batch"`` (the networks), ``"group"``, ``"instance"`` or ``"none"``.
         dropout (float): ``Dropout2d`` probability (0: none; never applied in ``forward``, as officially).
         downsample (int): Stride exponent of the 1/4 trunk (``n_downsample``).
+
+    ``forward(x, num_layers, lean=True)`` runs the trunk's residual blocks in one loop, so no caller
+    keeps a block's input alive once the next block has it (the official layering keeps one more
+    full-resolution activation during ``layer1``: the networks' peak at large images); same values.
     """
 
     def __init__(self, output_dim: Sequence[Sequence[int]] = ((128, 128, 128),), norm_fn: str = "batch",
@@ -140,9 +150,17 @@ class MultiBasicEncoder(nn.Module):
         self.in_planes = dim
         return layers
 
-    def forward(self, x: torch.Tensor, num_layers: int = 3):
-        x = self.relu1(self.norm1(self.conv1(x)))
-        x = self.layer3(self.layer2(self.layer1(x)))
+    def forward(self, x: torch.Tensor, num_layers: int = 3, lean: bool = False):
+        x = self.conv1(x)
+        x = self.norm1(x)
+        x = self.relu1(x)
+        if lean:
+            for block in (*self.layer1, *self.layer2, *self.layer3):
+                x = block(x)
+        else:
+            x = self.layer1(x)
+            x = self.layer2(x)
+            x = self.layer3(x)
         outputs = [[f(x) for f in self.outputs04]]
         if num_layers >= 2:
             y = self.layer4(x)

@@ -108,6 +108,14 @@ class IGEVPlusPlus(StereoNetwork):
         prob = F.softmax(upcast(self.classifier(geo_volume).squeeze(1)), dim=1)  # fp32, as autocast's softmax
         return disparity_regression(prob, disp_range, interval)
 
+    def _context(self, image1: torch.Tensor, lean: bool):
+        """The GRUs' initial hidden states and their context inputs (split into z, r, q parts)."""
+        cnet_list = self.cnet(image1, num_layers=self.n_gru_layers, lean=lean)
+        net_list = [torch.tanh(x[0]) for x in cnet_list]
+        inp_list = [torch.relu(x[1]) for x in cnet_list]
+        inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1)) for i, conv in zip(inp_list, self.context_zqr_convs)]
+        return net_list, inp_list
+
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12, test_mode: bool = False):
         """Disparity of ``image1`` (left) against ``image2`` (right), both ``[B, 3, H, W]`` in ``[0, 255]``
         with ``H`` and ``W`` multiples of 32.
@@ -121,7 +129,12 @@ class IGEVPlusPlus(StereoNetwork):
         if iters < 1:
             raise ValueError(f"IGEVPlusPlus: iters must be >= 1, got {iters}")
         image1, image2 = normalize(image1), normalize(image2)
+        # Native: the context network first, at the lean layering, while no volume is alive (at
+        # full resolution its 64-channel trunk is the peak); the reference keeps the official order.
+        native = self.backend == "native"
         with autocast(self, image1.device):
+            if native:
+                net_list, inp_list = self._context(image1, lean=True)
             features_left, stem_2x, match_left, match_right = matching_features(self, image1, image2)
             volumes = list(multi_range_volumes(match_left, match_right, self.patch0, self.patch1, self.s_disp_range,
                                                self.m_disp_range, self.max_disp // 4, self.backend))
@@ -135,11 +148,8 @@ class IGEVPlusPlus(StereoNetwork):
 
             disp_feature = self.disp_conv(torch.cat(agg_disps, dim=1))
             selective_weights = torch.sigmoid(self.selective_conv(torch.cat([features_left[0], disp_feature], dim=1)))
-            cnet_list = self.cnet(image1, num_layers=self.n_gru_layers)
-            net_list = [torch.tanh(x[0]) for x in cnet_list]
-            inp_list = [torch.relu(x[1]) for x in cnet_list]
-            inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1))
-                        for i, conv in zip(inp_list, self.context_zqr_convs)]
+            if not native:
+                net_list, inp_list = self._context(image1, lean=False)
 
         geometry = CombinedGeometry(geo_volumes, match_left, match_right, self.corr_radius, self.backend,
                                     self.corr_mode)
