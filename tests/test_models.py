@@ -20,6 +20,8 @@ from torch import nn
 import igevpp
 from igevpp import CheckpointMismatchError, load_checkpoint
 from igevpp.models import IGEVPlusPlus, MobileNetV2, RTIGEV
+from igevpp.models.extractor import MultiBasicEncoder
+from igevpp.models.update import ConvGRU
 
 DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
 MODELS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
@@ -302,3 +304,23 @@ def test_load_checkpoint_reports_mismatches():
     assert torch.equal(model.state_dict()["desc.bias"], torch.ones(96))
     with pytest.raises(CheckpointMismatchError):
         load_checkpoint(IGEVPlusPlus(), model.state_dict())  # RT-IGEV weights into IGEV++
+
+
+def test_lean_sequences_give_the_official_values_bitwise():
+    """The native network's memory-lean GRU and context-trunk sequences compute the same values as the
+    official sequences, with and without autograd (only what stays alive differs)."""
+    torch.manual_seed(0)
+    gru = ConvGRU(8, 12)
+    h, a, b = torch.randn(2, 8, 5, 7), torch.randn(2, 7, 5, 7), torch.randn(2, 5, 5, 7)
+    context = [torch.randn(2, 8, 5, 7) for _ in range(3)]
+    with torch.no_grad():
+        assert torch.equal(gru(h, context, a, b, lean=True), gru(h, context, a, b))
+    h.requires_grad_()
+    official, lean = gru(h, context, a, b), gru(h, context, a, b, lean=True)
+    assert torch.equal(lean, official)
+    assert torch.equal(torch.autograd.grad(lean.sum(), h)[0], torch.autograd.grad(official.sum(), h)[0])
+    encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], downsample=2).eval()
+    image = torch.randn(1, 3, 32, 48)
+    with torch.no_grad():
+        for lean, official in zip(encoder(image, lean=True), encoder(image)):
+            assert all(torch.equal(x, y) for x, y in zip(lean, official))

@@ -153,6 +153,8 @@ class IGEVPlusPlus(StereoNetwork):
 
         geometry = CombinedGeometry(geo_volumes, match_left, match_right, self.corr_radius, self.backend,
                                     self.corr_mode)
+        if native:
+            match_left = match_right = None  # the geometry holds what the iterations need of them
         disp = agg_disps[0]
         iter_preds = []
         for itr in range(iters):
@@ -161,7 +163,7 @@ class IGEVPlusPlus(StereoNetwork):
             with autocast(self, image1.device):
                 net_list, mask_feat_4, delta_disp = self.update_block(
                     net_list, inp_list, geo_feat0, geo_feat1, geo_feat2, init_corr, selective_weights, disp,
-                    iter16=self.n_gru_layers == 3, iter08=self.n_gru_layers >= 2)
+                    iter16=self.n_gru_layers == 3, iter08=self.n_gru_layers >= 2, lean=native)
             disp = disp + delta_disp
             if test_mode and itr < iters - 1:
                 continue

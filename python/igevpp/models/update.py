@@ -43,14 +43,33 @@ class ConvGRU(nn.Module):
         self.convr = nn.Conv2d(hidden_dim + input_dim, hidden_dim, kernel_size, padding=kernel_size // 2)
         self.convq = nn.Conv2d(hidden_dim + input_dim, hidden_dim, kernel_size, padding=kernel_size // 2)
 
-    def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor) -> torch.Tensor:
+    def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor,
+                lean: bool = False) -> torch.Tensor:
+        """``lean``: the same values with less alive at once: ``[h, x]`` built from the inputs directly,
+        and without autograd the steps in place (``[h, x]`` overwritten by ``[r*h, x]``)."""
         cz, cr, cq = context
-        x = torch.cat(inputs, dim=1)
-        hx = torch.cat([h, x], dim=1)
-        z = torch.sigmoid(self.convz(hx) + cz)
-        r = torch.sigmoid(self.convr(hx) + cr)
-        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
-        return (1 - z) * h + z * q
+        if not lean:  # the official sequence
+            x = torch.cat(inputs, dim=1)
+            hx = torch.cat([h, x], dim=1)
+            z = torch.sigmoid(self.convz(hx) + cz)
+            r = torch.sigmoid(self.convr(hx) + cr)
+            q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
+            return (1 - z) * h + z * q
+        hx = torch.cat([h, *inputs], dim=1)
+        if torch.is_grad_enabled():  # autograd saved hx and the activations: only the first cat is saved
+            z = torch.sigmoid(self.convz(hx) + cz)
+            r = torch.sigmoid(self.convr(hx) + cr)
+            q = torch.tanh(self.convq(torch.cat([r * h, *inputs], dim=1)) + cq)
+            return (1 - z) * h + z * q
+        # The same operations in place, each on a temporary of its own.
+        z = self.convz(hx).add_(cz).sigmoid_()
+        r = self.convr(hx).add_(cr).sigmoid_()
+        torch.mul(r, h, out=hx[:, :h.shape[1]])  # hx becomes [r*h, x]
+        del r
+        q = self.convq(hx).add_(cq).tanh_()
+        del hx
+        out = torch.rsub(z, 1).mul_(h)
+        return out.add_(z.mul_(q))
 
 
 class GeoEncoder(nn.Module):
@@ -127,25 +146,26 @@ class MultiUpdateBlock(nn.Module):
         self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], 64, 3, padding=1), nn.ReLU(inplace=True))
 
     def forward(self, net: List[torch.Tensor], inp, geo_feat0, geo_feat1, geo_feat2, init_corr, selective_weights,
-                disp, iter04: bool = True, iter08: bool = True, iter16: bool = True, update: bool = True):
+                disp, iter04: bool = True, iter08: bool = True, iter16: bool = True, update: bool = True,
+                lean: bool = False):
         """Updates ``net`` (the hidden states, 1/4 first) in place; returns ``net, mask_feat_4, delta_disp``
-        (only ``net`` when ``update`` is off)."""
+        (only ``net`` when ``update`` is off). ``lean``: the GRUs' lean sequence (same values)."""
         if iter16:
-            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]))
+            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]), lean=lean)
         if iter08:
             if self.n_gru_layers > 2:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]))
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]), lean=lean)
             else:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]))
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), lean=lean)
         if iter04:
             geo_feat = (selective_weights[:, 0:1] * self.geo_encoder0(geo_feat0)
                         + selective_weights[:, 1:2] * self.geo_encoder1(geo_feat1)
                         + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
             disp_features = self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
             if self.n_gru_layers > 1:
-                net[0] = self.gru04(net[0], inp[0], disp_features, interp(net[1], net[0]))
+                net[0] = self.gru04(net[0], inp[0], disp_features, interp(net[1], net[0]), lean=lean)
             else:
-                net[0] = self.gru04(net[0], inp[0], disp_features)
+                net[0] = self.gru04(net[0], inp[0], disp_features, lean=lean)
         if not update:
             return net
         return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
