@@ -8,9 +8,13 @@ from igev_ext import reference
 
 from helpers import TOLERANCES, assert_close, features
 
-# (B, C, H, W, D, G): W < D, W = 1, C = G, B > 1, odd sizes, Cg > 16 (several channel chunks).
+# (B, C, H, W, D, G): W < D, W = 1, C = G, B > 1, odd sizes, Cg > 16 (several channel chunks), and the
+# CUDA kernels' vector paths: W % 4 == 0 (4-wide rows) and W % 8 == 0 (16-byte runs of 2-byte outputs),
+# with partial pixel and disparity tiles.
 SHAPES = [
     (1, 8, 3, 5, 7, 4),
+    (1, 8, 2, 12, 5, 2),
+    (2, 16, 3, 72, 70, 4),
     (2, 12, 4, 17, 6, 3),
     (2, 16, 3, 9, 20, 8),
     (1, 4, 2, 1, 3, 4),
