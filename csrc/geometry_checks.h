@@ -86,4 +86,11 @@ inline void check_geo_volume_grads(const char* op, at::TensorList grads, at::Ten
   }
 }
 
+// A gradient accumulated in place across iterations: a contiguous fp32 (fp64) buffer of its source's shape.
+inline void check_accumulation_buffer(const char* op, const at::Tensor& buffer, size_t index) {
+  TORCH_CHECK(buffer.is_contiguous() && (buffer.scalar_type() == at::kFloat || buffer.scalar_type() == at::kDouble),
+              op, ": accumulation buffer ", index, " must be a contiguous float32 or float64 tensor, got ",
+              buffer.scalar_type(), " with strides ", buffer.strides());
+}
+
 }  // namespace igev_ext

@@ -33,6 +33,12 @@ TORCH_LIBRARY(igev_ext, m) {
   // w / 2^l - disp / 2^l + t -> [B, levels*(2r+1), H, W] fp32, channel l*T + t + r.
   m.def("corr_lookup(Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
   m.def("corr_lookup_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+  // The same gradients added in place to contiguous fp32 (fp64) buffers of the sources' shapes (each bin the
+  // lookup touched): a training step's iterations summed without a full-size gradient per iteration.
+  m.def(
+      "geo_volume_lookup_backward_accumulate(Tensor(a!)[] grad_volumes, Tensor[] grads, Tensor disp, float[] scales, "
+      "int[] levels, int radius) -> ()");
+  m.def("corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) -> ()");
   // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
   m.def(
       "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "

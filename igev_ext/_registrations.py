@@ -152,6 +152,16 @@ torch.library.register_autograd("igev_ext::geo_volume_lookup", _geo_volume_looku
                                 setup_context=_geo_volume_lookup_setup_context)
 
 
+@torch.library.register_fake("igev_ext::geo_volume_lookup_backward_accumulate")
+def _geo_volume_lookup_backward_accumulate_fake(grad_volumes, grads, disp, scales, levels, radius):
+    return None
+
+
+@torch.library.register_fake("igev_ext::corr_lookup_backward_accumulate")
+def _corr_lookup_backward_accumulate_fake(grad_corr, grad, disp, levels, radius):
+    return None
+
+
 @torch.library.register_fake("igev_ext::corr_lookup")
 def _corr_lookup_fake(corr, disp, levels, radius):
     batch, height, width, _ = corr.shape

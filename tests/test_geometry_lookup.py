@@ -428,3 +428,84 @@ def test_volume_past_2_pow_31_elements(device):
     expected = reference.geo_volume_lookup([rows.float()], disp, (0.5,), (2,), 3)[0]
     assert out.shape == (batch, channels * 2 * 7, height, width)
     torch.testing.assert_close(out[:, :, -2:], expected, rtol=1e-5, atol=1e-5)
+
+
+def _training_gradients(encoding_of, sources, disparities, unused=()):
+    """Gradients of every source through several iterations of one encoding (fixed output gradients;
+    the outputs whose index is in `unused` take no part)."""
+    encoding = encoding_of()
+    outputs = [o for d in disparities for i, o in enumerate(encoding(d)) if i not in unused]
+    grads = [torch.randn(o.shape, generator=torch.Generator().manual_seed(i)).to(o.device)
+             for i, o in enumerate(outputs)]
+    return encoding, torch.autograd.grad(outputs, sources, grads, allow_unused=True)
+
+
+@pytest.mark.parametrize("corr_mode", ["stored", "features"])
+@pytest.mark.parametrize("unused", [(), (1, 3)], ids=["all outputs", "some unused"])
+def test_training_sums_source_gradients_in_place_as_autograd(corr_mode, unused, device, generator):
+    """Eager training through the encodings adds the iterations' source gradients in place: bitwise the
+    sums autograd makes of the functional op's per-iteration gradients (fp32)."""
+    volumes = [torch.randn(2, 4, 24, 3, 11, generator=generator).to(device).requires_grad_() for _ in range(3)]
+    left, right = (torch.randn(2, 8, 3, 11, generator=generator).to(device).requires_grad_() for _ in range(2))
+    disparities = [(torch.rand(2, 1, 3, 11, generator=generator) * 40 - 5).to(device) for _ in range(5)]
+    sources = [*volumes, left, right]
+
+    def encoding():
+        return igev_ext.CombinedGeoEncoding(volumes, left, right, corr_mode=corr_mode)
+
+    encoding_in_place, in_place = _training_gradients(encoding, sources, disparities, unused)
+    assert encoding_in_place._lookup._accumulated is not None  # the in-place path ran
+    functional = encoding()
+    functional._lookup._accumulates = lambda: False
+    _, expected = _training_gradients(lambda: functional, sources, disparities, unused)
+    assert functional._lookup._accumulated is None
+    for got, want in zip(in_place, expected):
+        assert torch.equal(got, want)
+
+
+def test_in_place_sums_restart_for_every_backward_pass(device, generator):
+    """retain_graph: a second backward pass sums afresh; a pass over one iteration's graph sums that one."""
+    volume = torch.randn(1, 4, 24, 2, 9, generator=generator).to(device).requires_grad_()
+    disparities = [(torch.rand(1, 1, 2, 9, generator=generator) * 20).to(device) for _ in range(3)]
+    encoding = igev_ext.GeoEncoding(volume)
+    outputs = [encoding(d) for d in disparities]
+    loss = sum(o.square().sum() for o in outputs)
+    first = torch.autograd.grad(loss, volume, retain_graph=True)[0]
+    assert torch.equal(torch.autograd.grad(loss, volume, retain_graph=True)[0], first)
+    one = torch.autograd.grad(outputs[0].sum(), volume)[0]
+    expected = torch.autograd.grad(igev_ext.geo_volume_lookup([volume], disparities[0], (1.0,), (2,), 4)[0].sum(),
+                                   volume)[0]
+    assert torch.equal(one, expected)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_in_place_sums_of_half_volumes_are_fp32(dtype, device, generator):
+    """Half-precision volumes: the iterations' gradients are summed in fp32 and rounded once, so they are
+    at least as close to the float64 sum as autograd's sums in the volume's dtype."""
+    volume = torch.randn(1, 4, 24, 2, 9, generator=generator).to(device, dtype).requires_grad_()
+    disparities = [(torch.rand(1, 1, 2, 9, generator=generator) * 20).to(device) for _ in range(8)]
+    grads = [torch.randn(1, 72, 2, 9, generator=generator).to(device) for _ in disparities]
+    encoding = igev_ext.GeoEncoding(volume)
+    in_place = torch.autograd.grad([encoding(d) for d in disparities], volume, grads)[0]
+    functional = torch.autograd.grad([igev_ext.geo_volume_lookup([volume], d, (1.0,), (2,), 4)[0]
+                                      for d in disparities], volume, grads)[0]
+    volume64 = volume.detach().double().requires_grad_()
+    exact = torch.autograd.grad([reference.geo_volume_lookup([volume64], d.double(), (1.0,), (2,), 4)[0]
+                                 for d in disparities], volume64, [g.double() for g in grads])[0]
+    assert in_place.dtype == dtype
+    assert (in_place.double() - exact).abs().max() <= (functional.double() - exact).abs().max()
+
+
+def test_accumulate_ops_opcheck(device, generator):
+    disp = (torch.rand(1, 1, 2, 5, generator=generator) * 10).to(device)
+    buffers = [torch.zeros(1, 4, 16, 2, 5, device=device), torch.zeros(1, 4, 8, 2, 5, device=device)]
+    grads = [torch.randn(1, 72, 2, 5, generator=generator).to(device),
+             torch.randn(1, 36, 2, 5, generator=generator).to(device)]
+    torch.library.opcheck(torch.ops.igev_ext.geo_volume_lookup_backward_accumulate.default,
+                          (buffers, grads, disp, [1.0, 0.5], [2, 1], 4))
+    corr_buffer = torch.zeros(1, 2, 5, 8, device=device)
+    torch.library.opcheck(torch.ops.igev_ext.corr_lookup_backward_accumulate.default,
+                          (corr_buffer, torch.randn(1, 18, 2, 5, generator=generator).to(device), disp, 2, 4))
+    with pytest.raises(RuntimeError, match="accumulation buffer 0 must be a contiguous float32 or float64"):
+        torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer.half(), torch.zeros(1, 18, 2, 5, device=device),
+                                                           disp, 2, 4)

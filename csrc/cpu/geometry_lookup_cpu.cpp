@@ -17,6 +17,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <utility>
 #include <vector>
 
 #include "../geometry_checks.h"
@@ -72,25 +73,41 @@ void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Te
   });
 }
 
+// Line elements [first, end) of pixel w that its windows of `level` touch (2^l elements per pooled bin);
+// first >= end where none.
+template <typename acc_t>
+std::pair<int64_t, int64_t> touched_elements(const cpu::TapWindows<acc_t>& windows, int64_t level, int64_t w) {
+  return {(windows.first[w] + windows.begin[w]) << level, (windows.first[w] + windows.end[w]) << level};
+}
+
 // dV[b, c, :, h, :] of one row (b, h) and channel c is summed in a [D, W] buffer in a fixed order, then written
 // whole (zeros included, plain stores: see stream_rows): the window gradient of each level from the taps' rows,
-// scattered into the buffer.
-template <typename scalar_t>
+// scattered into the buffer. kAccumulate: added to the fp32 (fp64) gradient buffer grad_volume instead, only
+// the bins the row's windows touch (the others add exact zeros), so a training step's iterations sum in
+// place in the order autograd would sum their gradients.
+template <typename out_t, typename acc_t, bool kAccumulate>
 void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, double scale,
                                            int64_t levels, int64_t radius, at::Tensor& grad_volume) {
-  using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = grad_volume.size(0), C = grad_volume.size(1), D = grad_volume.size(2);
   const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = 2 * radius + 1, OC = grad.size(1);
   const int64_t HW = H * W;
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
-  scalar_t* GV = grad_volume.mutable_data_ptr<scalar_t>();  // contiguous [B, C, D, H, W]
+  out_t* GV = grad_volume.mutable_data_ptr<out_t>();  // contiguous [B, C, D, H, W]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     std::vector<cpu::TapWindows<acc_t>> windows(levels, cpu::TapWindows<acc_t>(W, radius));
     std::vector<acc_t> plane(D * W), window((T + 1) * W);  // plane[d * W + w]; window as in the forward
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      for (int64_t l = 0; l < levels; ++l) set_geo_windows(windows[l], X + bh * W, scale, l, radius, D >> l);
+      int64_t lo = D, hi = 0;  // the bins any window of the row touches
+      for (int64_t l = 0; l < levels; ++l) {
+        set_geo_windows(windows[l], X + bh * W, scale, l, radius, D >> l);
+        if constexpr (kAccumulate)
+          for (int64_t w = 0; w < W; ++w) {
+            const auto [first, last] = touched_elements(windows[l], l, w);
+            if (first < last) lo = std::min(lo, first), hi = std::max(hi, last);
+          }
+      }
       for (int64_t c = 0; c < C; ++c) {
         std::fill(plane.begin(), plane.end(), acc_t(0));
         for (int64_t l = 0; l < levels; ++l) {
@@ -98,7 +115,12 @@ void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Ten
                                    windows[l].weight.data(), T, W);  // grad[b, (l*C + c)*T + t, h, :]
           cpu::scatter_windows(plane.data(), 1, W, l, windows[l], window.data());
         }
-        cpu::store_rows(GV + ((b * C + c) * D * H + h) * W, plane.data(), D, HW, W);  // dV[b, c, :, h, :]
+        out_t* rows = GV + ((b * C + c) * D * H + h) * W;  // dV[b, c, :, h, :]
+        if constexpr (kAccumulate) {
+          if (lo < hi) cpu::add_rows(rows + lo * HW, plane.data() + lo * W, hi - lo, HW, W);
+        } else {
+          cpu::store_rows(rows, plane.data(), D, HW, W);
+        }
       }
     }
   });
@@ -132,29 +154,42 @@ void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& di
 }
 
 // dcorr[b, h, :, :] of one row is summed in a [W, W2] buffer (each pixel's line its own), then written whole
-// (plain stores, as dV).
-template <typename scalar_t>
+// (plain stores, as dV); kAccumulate: added to the fp32 (fp64) buffer grad_corr, each pixel's touched bins only.
+template <typename out_t, typename acc_t, bool kAccumulate>
 void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, int64_t levels, int64_t radius,
                                      at::Tensor& grad_corr) {
-  using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = grad_corr.size(0), H = grad_corr.size(1), W = grad_corr.size(2), W2 = grad_corr.size(3);
   const int64_t T = 2 * radius + 1;
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
-  scalar_t* GK = grad_corr.mutable_data_ptr<scalar_t>();  // contiguous [B, H, W, W2]
+  out_t* GK = grad_corr.mutable_data_ptr<out_t>();  // contiguous [B, H, W, W2]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     cpu::TapWindows<acc_t> windows(W, radius);
     std::vector<acc_t> lines(W * W2), window((T + 1) * W);  // lines[w * W2 + v]
+    std::vector<int64_t> lo(W), hi(W);                       // pixel w's touched bins [lo, hi)
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       std::fill(lines.begin(), lines.end(), acc_t(0));
+      std::fill(lo.begin(), lo.end(), W2);
+      std::fill(hi.begin(), hi.end(), int64_t(0));
       for (int64_t l = 0; l < levels; ++l) {
         cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
         cpu::tap_window_gradient(window.data(), G + ((b * levels + l) * T * H + h) * W, H * W,
                                  windows.weight.data(), T, W);
         cpu::scatter_windows(lines.data(), W2, 1, l, windows, window.data());
+        if constexpr (kAccumulate)
+          for (int64_t w = 0; w < W; ++w) {
+            const auto [first, last] = touched_elements(windows, l, w);
+            if (first < last) lo[w] = std::min(lo[w], first), hi[w] = std::max(hi[w], last);
+          }
       }
-      cpu::store_rows(GK + bh * W * W2, lines.data(), W, W2, W2);
+      out_t* rows = GK + bh * W * W2;  // dcorr[b, h, :, :]
+      if constexpr (kAccumulate) {
+        for (int64_t w = 0; w < W; ++w)
+          if (lo[w] < hi[w]) cpu::add_rows(rows + w * W2 + lo[w], lines.data() + w * W2 + lo[w], 1, 0, hi[w] - lo[w]);
+      } else {
+        cpu::store_rows(rows, lines.data(), W, W2, W2);
+      }
     }
   });
 }
@@ -226,8 +261,9 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
       const auto x = disp.to(lookup_dtype(v)).contiguous();
       AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cpu",
                                       [&] {
-                                        geo_volume_lookup_backward_cpu_kernel<scalar_t>(g, x, scales[i], levels[i],
-                                                                                       radius, grad_volume);
+                                        geo_volume_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>,
+                                                                              false>(g, x, scales[i], levels[i],
+                                                                                     radius, grad_volume);
                                       });
     }
     grad_volumes.push_back(grad_volume);
@@ -278,9 +314,41 @@ at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& co
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
   const auto g = grad.to(lookup_dtype(corr)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cpu", [&] {
-    corr_lookup_backward_cpu_kernel<scalar_t>(g, x, levels, radius, grad_corr);
+    corr_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>, false>(g, x, levels, radius, grad_corr);
   });
   return grad_corr;
+}
+
+void geo_volume_lookup_backward_accumulate_cpu(at::TensorList grad_volumes, at::TensorList grads,
+                                               const at::Tensor& disp, at::ArrayRef<double> scales,
+                                               at::IntArrayRef levels, int64_t radius) {
+  check_geo_volumes(grad_volumes, disp, scales, levels, radius);
+  check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
+  for (size_t i = 0; i < grad_volumes.size(); ++i) {
+    auto grad_volume = grad_volumes[i];
+    check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volume, i);
+    if (grad_volume.numel() == 0) continue;
+    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
+    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
+    AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cpu", [&] {
+      geo_volume_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, scales[i], levels[i], radius,
+                                                                      grad_volume);
+    });
+  }
+}
+
+void corr_lookup_backward_accumulate_cpu(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+                                         int64_t levels, int64_t radius) {
+  check_corr(grad_corr, disp, levels, radius);
+  check_lookup_grad("corr_lookup_backward_accumulate", grad,
+                    {grad_corr.size(0), levels * (2 * radius + 1), grad_corr.size(1), grad_corr.size(2)});
+  check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
+  if (grad_corr.numel() == 0) return;
+  const auto x = disp.to(grad_corr.scalar_type()).contiguous();
+  const auto g = grad.to(grad_corr.scalar_type()).contiguous();
+  AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cpu", [&] {
+    corr_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, levels, radius, grad_corr);
+  });
 }
 
 // grad_disp[b, 0, h, w] = -sum_{l,t} g * (P[i+1] - P[i]) / 2^l on the correlation line.
@@ -334,6 +402,8 @@ TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("geo_volume_lookup_backward", &geo_volume_lookup_backward_cpu);
   m.impl("corr_lookup", &corr_lookup_forward_cpu);
   m.impl("corr_lookup_backward", &corr_lookup_backward_cpu);
+  m.impl("geo_volume_lookup_backward_accumulate", &geo_volume_lookup_backward_accumulate_cpu);
+  m.impl("corr_lookup_backward_accumulate", &corr_lookup_backward_accumulate_cpu);
 }
 
 }  // namespace igev_ext

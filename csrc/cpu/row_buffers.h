@@ -27,6 +27,13 @@ void store_rows(scalar_t* dst, const acc_t* src, int64_t rows, int64_t stride, i
     for (int64_t w = 0; w < width; ++w) dst[r * stride + w] = static_cast<scalar_t>(src[r * width + w]);
 }
 
+// dst[r * stride + w] += src[r * width + w] for r < rows, w < width (a gradient accumulated in place).
+template <typename acc_t>
+void add_rows(acc_t* dst, const acc_t* src, int64_t rows, int64_t stride, int64_t width) {
+  for (int64_t r = 0; r < rows; ++r)
+    for (int64_t w = 0; w < width; ++w) dst[r * stride + w] += src[r * width + w];
+}
+
 // store_rows with non-temporal (streaming) stores where the target has them (x86-64: SSE2) for fp32
 // and fp64 rows: for outputs written once, far larger than the caches, into memory already mapped (the
 // lookups' outputs, which the allocator hands back every iteration), a streaming store of a whole

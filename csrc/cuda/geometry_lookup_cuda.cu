@@ -73,11 +73,13 @@ __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict
 }
 
 // grad_volume[b, c, d, h, w] (contiguous) = sum_l (1 / 2^l) d(taps of level l) / d(bin d >> l).
-// A thread per element: blockIdx.y decodes to d, blockIdx.z to (b, c).
-template <typename scalar_t, typename acc_t>
+// A thread per element: blockIdx.y decodes to d, blockIdx.z to (b, c). kAccumulate: the sum is added to the
+// fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere it is an exact zero and
+// the element is neither read nor written), so the iterations of a training step sum in place.
+template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
                                                        const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
-                                                       int64_t radius, scalar_t* __restrict__ grad_volume) {
+                                                       int64_t radius, out_t* __restrict__ grad_volume) {
   const int64_t HW = n.H * n.W, T = 2 * radius + 1;
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
@@ -86,6 +88,7 @@ __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__
     const acc_t x = disp[b * HW + p] * scale;
     IGEV_EXT_GRID_Y_LOOP(d, n.D) {
       acc_t sum = acc_t(0);
+      bool touched = false;
       for (int64_t l = 0; l < levels; ++l) {
         const int64_t j = d >> l;
         if (j >= (n.D >> l)) continue;  // the odd last sample that pooling drops
@@ -95,8 +98,14 @@ __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__
         if (!window.valid || k < 0 || k > T) continue;
         const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
         sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+        touched = true;
       }
-      grad_volume[(bc * n.D + d) * HW + p] = static_cast<scalar_t>(sum);
+      out_t* element = grad_volume + (bc * n.D + d) * HW + p;
+      if constexpr (kAccumulate) {
+        if (touched) *element += sum;
+      } else {
+        *element = static_cast<out_t>(sum);
+      }
     }
   }
 }
@@ -174,16 +183,18 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
 constexpr int kCorrGradThreads = 128;
 
 // grad_corr[b, h, w, v] (contiguous): blockIdx.x decodes to the pixel (b, h, w), threads run along v
-// (coalesced writes), and share the pixel's windows and tap gradients.
-template <typename scalar_t, typename acc_t>
+// (coalesced writes), and share the pixel's windows and tap gradients. kAccumulate: added to the fp32 (fp64)
+// buffer grad_corr where a window touched the bin, as the volumes' gradient.
+template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kCorrGradThreads)
     corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n, const acc_t* __restrict__ disp,
-                                     int64_t levels, int64_t radius, scalar_t* __restrict__ grad_corr) {
+                                     int64_t levels, int64_t radius, out_t* __restrict__ grad_corr) {
   const int64_t HW = n.H * n.W, T = 2 * radius + 1;
   const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
   const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
   for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
     acc_t sum = acc_t(0);
+    bool touched = false;
     for (int64_t l = 0; l < levels; ++l) {
       const int64_t j = v >> l;
       if (j >= (n.W2 >> l)) continue;
@@ -193,8 +204,14 @@ __global__ void __launch_bounds__(kCorrGradThreads)
       if (!window.valid || k < 0 || k > T) continue;
       const acc_t* g = grad + (b * levels + l) * T * HW + p;
       sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+      touched = true;
     }
-    grad_corr[pixel * n.W2 + v] = static_cast<scalar_t>(sum);
+    out_t* element = grad_corr + pixel * n.W2 + v;
+    if constexpr (kAccumulate) {
+      if (touched) *element += sum;
+    } else {
+      *element = static_cast<out_t>(sum);
+    }
   }
 }
 
@@ -276,7 +293,7 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
     const auto x = disp.to(lookup_dtype(v)).contiguous();
     AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda", [&] {
       using acc_t = at::opmath_type<scalar_t>;
-      geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t>
+      geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
           <<<pixel_grid(v.size(3) * v.size(4), v.size(2), v.size(0) * v.size(1)), kElementThreads, 0, stream>>>(
               g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scales[i]),
               levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
@@ -349,13 +366,59 @@ at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& c
   const auto g = grad.to(lookup_dtype(corr)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    corr_lookup_backward_cuda_kernel<scalar_t, acc_t>
+    corr_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
         <<<static_cast<unsigned int>(x.numel()), kCorrGradThreads, 0, stream>>>(
             g.const_data_ptr<acc_t>(), corr_shape(corr), x.const_data_ptr<acc_t>(), levels, radius,
             grad_corr.mutable_data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   return grad_corr;
+}
+
+void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at::TensorList grads,
+                                                const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                at::IntArrayRef levels, int64_t radius) {
+  check_geo_volumes(grad_volumes, disp, scales, levels, radius);
+  check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
+  const c10::cuda::CUDAGuard device_guard(disp.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
+  for (size_t i = 0; i < grad_volumes.size(); ++i) {
+    const auto& grad_volume = grad_volumes[i];
+    check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volume, i);
+    if (grad_volume.numel() == 0) continue;
+    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
+    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
+    AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cuda", [&] {
+      const auto shape = volume_shape(grad_volume);
+      geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
+          <<<pixel_grid(shape.H * shape.W, shape.D, shape.B * shape.C), kElementThreads, 0, stream>>>(
+              g.const_data_ptr<scalar_t>(), shape, x.const_data_ptr<scalar_t>(), static_cast<scalar_t>(scales[i]),
+              levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    });
+  }
+}
+
+void corr_lookup_backward_accumulate_cuda(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+                                          int64_t levels, int64_t radius) {
+  check_corr(grad_corr, disp, levels, radius);
+  check_lookup_grad("corr_lookup_backward_accumulate", grad,
+                    {grad_corr.size(0), levels * (2 * radius + 1), grad_corr.size(1), grad_corr.size(2)});
+  check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
+  const c10::cuda::CUDAGuard device_guard(disp.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
+  if (grad_corr.numel() == 0) return;
+  TORCH_CHECK(disp.numel() < (int64_t(1) << 31),
+              "corr_lookup_backward_accumulate: at most 2^31 - 1 pixels (a block each), got ", disp.sizes());
+  const auto x = disp.to(grad_corr.scalar_type()).contiguous();
+  const auto g = grad.to(grad_corr.scalar_type()).contiguous();
+  AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cuda", [&] {
+    corr_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
+        <<<static_cast<unsigned int>(x.numel()), kCorrGradThreads, 0, stream>>>(
+            g.const_data_ptr<scalar_t>(), corr_shape(grad_corr), x.const_data_ptr<scalar_t>(), levels, radius,
+            grad_corr.mutable_data_ptr<scalar_t>());
+    C10_CUDA_KERNEL_LAUNCH_CHECK();
+  });
 }
 
 at::Tensor corr_lookup_disp_backward_cuda(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
@@ -387,6 +450,8 @@ TORCH_LIBRARY_IMPL(igev_ext, CUDA, m) {
   m.impl("corr_lookup", &corr_lookup_forward_cuda);
   m.impl("corr_lookup_backward", &corr_lookup_backward_cuda);
   m.impl("corr_lookup_disp_backward", &corr_lookup_disp_backward_cuda);
+  m.impl("geo_volume_lookup_backward_accumulate", &geo_volume_lookup_backward_accumulate_cuda);
+  m.impl("corr_lookup_backward_accumulate", &corr_lookup_backward_accumulate_cuda);
 }
 
 }  // namespace igev_ext

@@ -3,6 +3,7 @@ from typing import List, Optional, Sequence
 import torch
 
 from .. import _backend, reference
+from .accumulated_lookup import AccumulatedLookup
 from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
@@ -138,14 +139,16 @@ class _SourceLookup:
     """:func:`geometry_lookup` over fixed sources, called once per GRU iteration.
 
     The sources are checked against the first disparity of each (shape, dtype, device) and only that
-    is compared afterwards: at kitti size the Python checks cost as much as the kernels.
+    is compared afterwards: at kitti size the Python checks cost as much as the kernels. In eager
+    training with the native kernels the iterations sum the sources' gradients in place
+    (:mod:`.accumulated_lookup`; same values as autograd's sums for fp32 sources).
     """
 
     def __init__(self, volumes, scales, levels, radius, corr, features, corr_levels):
         self.volumes, self.scales, self.levels = list(volumes), [float(s) for s in scales], list(levels)
         self.radius, self.corr, self.corr_levels = radius, corr, corr_levels
         self.left, self.right = features if features is not None else (None, None)
-        self._checked, self._impl = None, None
+        self._checked, self._impl, self._accumulated = None, None, None
 
     def __call__(self, disp: torch.Tensor) -> List[torch.Tensor]:
         signature = (disp.shape, disp.dtype, disp.device) if isinstance(disp, torch.Tensor) else None
@@ -153,8 +156,19 @@ class _SourceLookup:
             self._impl = _check_geometry_lookup(self.volumes, disp, self.scales, self.levels, self.radius, self.corr,
                                                 self.left, self.right, self.corr_levels)
             self._checked = signature
+        if self._accumulates():
+            if self._accumulated is None:
+                self._accumulated = AccumulatedLookup(self.volumes, self.scales, self.levels, self.radius, self.corr,
+                                                      self.left, self.right, self.corr_levels)
+            return self._accumulated(disp.detach())
         return self._impl.geometry_lookup(self.volumes, disp.detach(), self.scales, self.levels, self.radius,
                                           self.corr, self.left, self.right, self.corr_levels)
+
+    def _accumulates(self) -> bool:
+        """Eager autograd through the native kernels, with a volume or the stored correlation to differentiate."""
+        if torch.compiler.is_compiling() or not torch.is_grad_enabled() or self._impl is not torch.ops.igev_ext:
+            return False
+        return any(s.requires_grad for s in (*self.volumes, *([self.corr] if self.corr is not None else [])))
 
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:

@@ -46,9 +46,11 @@ class ConvGRU(nn.Module):
     def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor,
                 lean: bool = False) -> torch.Tensor:
         """``lean``: the same values with less alive at once: ``[h, x]`` built from the inputs directly,
-        and without autograd the steps in place (``[h, x]`` overwritten by ``[r*h, x]``)."""
+        and without autograd the steps in place (``[h, x]`` overwritten by ``[r*h, x]``). Eager only:
+        under torch.compile the official sequence runs (inductor plans the buffers itself, and it
+        reorders the write into a slice of ``[h, x]`` against the convolutions that read it)."""
         cz, cr, cq = context
-        if not lean:  # the official sequence
+        if not lean or torch.compiler.is_compiling():  # the official sequence
             x = torch.cat(inputs, dim=1)
             hx = torch.cat([h, x], dim=1)
             z = torch.sigmoid(self.convz(hx) + cz)

@@ -1,0 +1,103 @@
+"""Eager training: the GRU iterations of one encoding sum their sources' gradients in place.
+
+Through the functional op, every iteration's backward returns a full-size gradient of each volume
+(and of the stored correlation) and autograd adds the 22 of a training step: at the train point
+about 0.5 GB written and 1.5 GB read per iteration. Here each iteration's backward adds into one
+fp32 (fp64) buffer per source, only the bins its taps touched, and one node (:class:`_SourceSink`,
+which every iteration's lookup depends on) hands the sums to autograd once, after all of them ran.
+For fp32 sources the values are autograd's: the same additions in the order autograd makes them
+(latest iteration first). Half-precision sources are summed in fp32 (autograd would sum in their
+dtype) and cast once. Eager only: under ``torch.compile`` the functional op runs (its graph must not
+mutate state across backward nodes).
+"""
+
+from typing import List, Optional
+
+import torch
+
+
+class SourceGradients:
+    """The accumulation buffers of one encoding's sources (volumes, then the stored correlation)."""
+
+    def __init__(self, volumes, scales, levels, radius, corr, corr_levels):
+        self.volumes, self.scales, self.levels, self.radius = volumes, scales, levels, radius
+        self.corr, self.corr_levels = corr, corr_levels
+        self.buffers: Optional[List[torch.Tensor]] = None
+
+    def sources(self) -> List[torch.Tensor]:
+        return [*self.volumes, *([self.corr] if self.corr is not None else [])]
+
+    def add(self, grads, disp: torch.Tensor) -> None:
+        """Adds one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;
+        None where unused)."""
+        if self.buffers is None:
+            self.buffers = [torch.zeros(s.shape, dtype=torch.float64 if s.dtype == torch.float64 else torch.float32,
+                                        device=s.device) for s in self.sources()]
+        used = [i for i in range(len(self.volumes)) if grads[i] is not None]
+        if used:
+            torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(
+                [self.buffers[i] for i in used], [grads[i] for i in used], disp, [self.scales[i] for i in used],
+                [self.levels[i] for i in used], self.radius)
+        if self.corr is not None and grads[len(self.volumes)] is not None:
+            torch.ops.igev_ext.corr_lookup_backward_accumulate(self.buffers[-1], grads[len(self.volumes)], disp,
+                                                               self.corr_levels, self.radius)
+
+    def take(self) -> List[Optional[torch.Tensor]]:
+        """The sums in the sources' dtypes (None each if no iteration added), and a fresh start for the
+        next backward pass (``retain_graph``)."""
+        buffers, self.buffers = self.buffers, None
+        if buffers is None:
+            return [None] * len(self.sources())
+        return [b if b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(buffers, self.sources())]
+
+
+class _SourceSink(torch.autograd.Function):
+    """``(gradients, *sources) -> token``: the iterations' lookups take the token, so this node's backward,
+    which returns the summed source gradients, runs after every one of theirs."""
+
+    @staticmethod
+    def forward(ctx, gradients: SourceGradients, *sources):
+        ctx.gradients = gradients
+        return sources[0].new_empty(0)
+
+    @staticmethod
+    def backward(ctx, _token_grad):
+        return (None, *ctx.gradients.take())
+
+
+class _AccumulatedLookup(torch.autograd.Function):
+    """One iteration's :func:`geometry_lookup` whose backward adds the sources' gradient to the buffers
+    (the features of the on-the-fly correlation get theirs through autograd, as usual)."""
+
+    @staticmethod
+    def forward(ctx, token, gradients: SourceGradients, disp, left, right):
+        ctx.gradients, ctx.token_like = gradients, token
+        ctx.save_for_backward(disp, left, right)
+        g = gradients
+        return tuple(torch.ops.igev_ext.geometry_lookup(g.volumes, disp, g.scales, g.levels, g.radius, g.corr, left,
+                                                        right, g.corr_levels))
+
+    @staticmethod
+    def backward(ctx, *grads):
+        disp, left, right = ctx.saved_tensors
+        g = ctx.gradients
+        g.add(grads, disp)
+        grad_left = grad_right = None
+        if left is not None and grads[-1] is not None and any(ctx.needs_input_grad[3:5]):
+            grad_left, grad_right = torch.ops.igev_ext.feature_corr_lookup_backward(grads[-1], left, right, disp,
+                                                                                    g.corr_levels, g.radius)
+        return torch.zeros_like(ctx.token_like), None, None, grad_left, grad_right
+
+
+class AccumulatedLookup:
+    """``(disp) -> outputs`` of :func:`geometry_lookup` over fixed sources, with in-place gradient sums."""
+
+    def __init__(self, volumes, scales, levels, radius, corr, left, right, corr_levels):
+        self.gradients = SourceGradients(volumes, scales, levels, radius, corr, corr_levels)
+        self.left, self.right = left, right
+        self._token = None
+
+    def __call__(self, disp: torch.Tensor) -> List[torch.Tensor]:
+        if self._token is None:
+            self._token = _SourceSink.apply(self.gradients, *self.gradients.sources())
+        return list(_AccumulatedLookup.apply(self._token, self.gradients, disp, self.left, self.right))
