@@ -86,11 +86,34 @@ inline void check_geo_volume_grads(const char* op, at::TensorList grads, at::Ten
   }
 }
 
+// The output gradient of a lookup into corr [B, H, W, W2]: [B, levels * (2r+1), H, W].
+inline void check_corr_lookup_grad(const char* op, const at::Tensor& grad, const at::Tensor& corr, int64_t levels,
+                                   int64_t radius) {
+  check_lookup_grad(op, grad, {corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)});
+}
+
 // A gradient accumulated in place across iterations: a contiguous fp32 (fp64) buffer of its source's shape.
 inline void check_accumulation_buffer(const char* op, const at::Tensor& buffer, size_t index) {
   TORCH_CHECK(buffer.is_contiguous() && (buffer.scalar_type() == at::kFloat || buffer.scalar_type() == at::kDouble),
               op, ": accumulation buffer ", index, " must be a contiguous float32 or float64 tensor, got ",
               buffer.scalar_type(), " with strides ", buffer.strides());
+}
+
+// geo_volume_lookup_backward_accumulate: the buffers stand for the volumes.
+inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::TensorList grads, const at::Tensor& disp,
+                                          at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
+  check_geo_volumes(grad_volumes, disp, scales, levels, radius);
+  check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
+  for (size_t i = 0; i < grad_volumes.size(); ++i)
+    check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volumes[i], i);
+}
+
+// corr_lookup_backward_accumulate: the buffer stands for the correlation.
+inline void check_corr_accumulation(const at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+                                    int64_t levels, int64_t radius) {
+  check_corr(grad_corr, disp, levels, radius);
+  check_corr_lookup_grad("corr_lookup_backward_accumulate", grad, grad_corr, levels, radius);
+  check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
 }
 
 }  // namespace igev_ext

@@ -354,8 +354,7 @@ at::Tensor corr_lookup_forward_cuda(const at::Tensor& corr, const at::Tensor& di
 at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                      int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  check_lookup_grad("corr_lookup_backward", grad,
-                    {corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)});
+  check_corr_lookup_grad("corr_lookup_backward", grad, corr, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_corr = empty_output(corr.sizes(), corr.options());
@@ -378,13 +377,11 @@ at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& c
 void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at::TensorList grads,
                                                 const at::Tensor& disp, at::ArrayRef<double> scales,
                                                 at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(grad_volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
+  check_geo_volume_accumulation(grad_volumes, grads, disp, scales, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   for (size_t i = 0; i < grad_volumes.size(); ++i) {
     const auto& grad_volume = grad_volumes[i];
-    check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volume, i);
     if (grad_volume.numel() == 0) continue;
     const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
     const auto x = disp.to(grad_volume.scalar_type()).contiguous();
@@ -401,10 +398,7 @@ void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at:
 
 void corr_lookup_backward_accumulate_cuda(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
                                           int64_t levels, int64_t radius) {
-  check_corr(grad_corr, disp, levels, radius);
-  check_lookup_grad("corr_lookup_backward_accumulate", grad,
-                    {grad_corr.size(0), levels * (2 * radius + 1), grad_corr.size(1), grad_corr.size(2)});
-  check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
+  check_corr_accumulation(grad_corr, grad, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   if (grad_corr.numel() == 0) return;
