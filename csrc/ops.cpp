@@ -38,7 +38,9 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "geo_volume_lookup_backward_accumulate(Tensor(a!)[] grad_volumes, Tensor[] grads, Tensor disp, float[] scales, "
       "int[] levels, int radius) -> ()");
-  m.def("corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) -> ()");
+  m.def(
+      "corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) "
+      "-> ()");
   // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
   m.def(
       "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "

@@ -388,7 +388,7 @@ def test_nan_and_inf_propagate_like_the_reference(device, generator):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("layout", ["contiguous", "channels_last"])
 def test_wide_rows_match_float64_math(dtype, layout, device, generator):
-    """Rows of 16+ pixels take the CPU's vectorised window gather (AVX-512 where the CPU has it, for
+    """Rows of 16+ pixels take the CPU's vectorised window gather (AVX-512 or AVX2 where the CPU has it, for
     contiguous fp32/fp64 rows at radius 4); smooth, ragged, negative and far disparities."""
     volume = torch.randn(2, 8, 48, 3, 120, generator=generator, dtype=torch.float64)
     disp = torch.linspace(-3, 50, 120, dtype=torch.float64).view(1, 1, 1, 120) + torch.rand(

@@ -172,9 +172,10 @@ void gather_pixel_windows(T* window, const scalar_t* lines, int64_t pixel_stride
   });
 }
 
-// The same for the whole row. On AVX-512 CPUs, grouped windows (TapWindows::group) over lines contiguous in w
-// (pixel_stride 1) of the accumulation type, with the models' window size, take the vector gather by groups
-// of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel by pixel.
+// The same for the whole row. On AVX-512 and AVX2 CPUs, grouped windows (TapWindows::group) over lines
+// contiguous in w (pixel_stride 1) of the accumulation type, with the models' window size, take the vector
+// gather by groups of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel
+// by pixel.
 template <typename T, typename scalar_t>
 void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int64_t bin_stride, int64_t level,
                     const TapWindows<T>& windows) {
@@ -182,11 +183,13 @@ void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int6
   const int64_t W = windows.width();
 #if IGEV_EXT_AVX512_KERNELS
   if constexpr (std::is_same_v<T, scalar_t>) {
-    if (pixel_stride == 1 && windows.slots == Windows::kVectorSlots && windows.groups() > 0 && cpu_has_avx512()) {
+    if (pixel_stride == 1 && windows.slots == Windows::kVectorSlots && windows.groups() > 0 &&
+        (cpu_has_avx512() || cpu_has_avx2())) {
       with_pool_size(level, [&](auto size) {
-        gather_window_lanes<Windows::kVectorSlots>(window, W, lines, bin_stride, size, windows.bins,
-                                                   windows.origin.data(), windows.low.data(), windows.high.data(),
-                                                   windows.rel.data(), windows.groups(), Windows::kMaxSpread);
+        const auto gather = cpu_has_avx512() ? gather_window_lanes<Windows::kVectorSlots, T, decltype(size)>
+                                             : gather_window_lanes_avx2<Windows::kVectorSlots, T, decltype(size)>;
+        gather(window, W, lines, bin_stride, size, windows.bins, windows.origin.data(), windows.low.data(),
+               windows.high.data(), windows.rel.data(), windows.groups(), Windows::kMaxSpread);
       });
       for (int64_t g = 0; g < windows.groups(); ++g)
         if (windows.spread(g)) {

@@ -2,8 +2,8 @@
 // a[i] += s * x[i], sum_i x[i] * y[i], and the row-wise loops of the geometry
 // lookups (linear_sampling.h). Each is built once per instruction set (AVX-512,
 // AVX2, baseline) and chosen at load time, so the library stays portable while
-// the hot loops are vectorised; the lookups' window gather and tap stores are
-// built for AVX-512 alone and taken where the CPU has it.
+// the hot loops are vectorised; the lookups' window gather is built for AVX-512
+// and AVX2, their tap stores for AVX-512, each taken where the CPU has it.
 #pragma once
 
 #include <algorithm>
@@ -75,25 +75,29 @@ struct Lanes {
 
 #if IGEV_EXT_AVX512_KERNELS
 
-// The kernels below are built for AVX-512 only and called where the CPU has it: the window gather keeps a
-// dozen 64-byte vectors in registers, which AVX2 (16 registers of 32 bytes) would spill, losing to the
-// scalar path; the tap stores write each cache line with one 64-byte streaming store.
+// The kernels below are built for one instruction set each and called where the CPU has it: the window
+// gather keeps its 10 slot vectors in registers (a 64-byte group in AVX-512's 32 registers, as two 32-byte
+// halves in AVX2's 16); the tap stores write each cache line with one 64-byte streaming store (AVX-512).
 inline bool cpu_has_avx512() {
   static const bool available = __builtin_cpu_supports("avx512f");
   return available;
 }
 
-// One group of the window gather below: acc[k] lane i = bin low + rel[i] + k. For each start j of the
-// group's windows, one comparison finds its lanes and each slot k merges the vector of bin row j + k
-// into them (one masked load per start and slot). kChecked: some of those rows lie outside [0, bins);
-// they are skipped (their slots read 0).
-template <bool kChecked, int64_t kSlots, typename T, typename Size>
-__attribute__((target("avx512f"), always_inline)) inline void gather_window_group(
-    T* __restrict window, int64_t n, const T* __restrict group_lines, int64_t bin_stride, Size size, int64_t bins,
-    int64_t low, int64_t high, const typename Lanes<T>::Index* __restrict rel) {
+inline bool cpu_has_avx2() {
+  static const bool available = __builtin_cpu_supports("avx2");
+  return available;
+}
+
+// One vector of a group of the window gather below: acc[k] lane i = bin low + rel[i] + k. For each start j
+// of the group's windows, one comparison finds its lanes and each slot k merges the vector of bin row
+// j + k into them (one masked load per start and slot). kChecked: some of those rows lie outside [0, bins);
+// they are skipped (their slots read 0). Vec / Mask: the vector width of the caller's instruction set.
+template <bool kChecked, int64_t kSlots, typename Vec, typename Mask, typename T, typename Size>
+__attribute__((always_inline)) inline void gather_window_vector(T* __restrict window, int64_t n,
+                                                                const T* __restrict group_lines, int64_t bin_stride,
+                                                                Size size, int64_t bins, int64_t low, int64_t high,
+                                                                const typename Lanes<T>::Index* __restrict rel) {
   using Index = typename Lanes<T>::Index;
-  typedef T Vec __attribute__((vector_size(64)));
-  typedef Index Mask __attribute__((vector_size(64)));
   const T mean = T(1) / static_cast<T>(size);  // exact: a power of two
   const int64_t row_stride = size * bin_stride;  // between pooled bins
   Mask start;
@@ -126,8 +130,39 @@ __attribute__((target("avx512f"), always_inline)) inline void gather_window_grou
 // windows start more than max_spread bins apart are left to the caller. The kSlots window vectors of
 // a group stay in registers while every bin row they need is merged in as a whole vector (pooled over
 // `size` rows): (spread + 1) * kSlots masked loads per group instead of one scalar load per pixel and
-// slot. window[k * n + w] as gather_windows. GCC/Clang vector extensions; loads and stores through
-// memcpy (unaligned, no aliasing questions).
+// slot. window[k * n + w] as gather_windows. A group is one 64-byte vector (AVX-512) or two 32-byte
+// ones done one after the other (AVX2: the 10 slot registers of a 64-byte group would not fit its 16).
+// GCC/Clang vector extensions; loads and stores through memcpy (unaligned, no aliasing questions).
+template <int64_t kSlots, int64_t kVectorBytes, typename T, typename Size>
+__attribute__((always_inline)) inline void gather_window_groups(T* __restrict window, int64_t n,
+                                                                const T* __restrict lines, int64_t bin_stride,
+                                                                Size size, int64_t bins,
+                                                                const int64_t* __restrict origin,
+                                                                const int64_t* __restrict low,
+                                                                const int64_t* __restrict high,
+                                                                const typename Lanes<T>::Index* __restrict rel,
+                                                                int64_t groups, int64_t max_spread) {
+  using Index = typename Lanes<T>::Index;
+  typedef T Vec __attribute__((vector_size(kVectorBytes)));
+  typedef Index Mask __attribute__((vector_size(kVectorBytes)));
+  constexpr int64_t kVectorLanes = kVectorBytes / sizeof(T);
+  for (int64_t g = 0; g < groups; ++g) {
+    if (high[g] - low[g] > max_spread) continue;
+    const bool inside = low[g] >= 0 && high[g] + kSlots <= bins;  // every row of every window in the level
+    for (int64_t lane = 0; lane < Lanes<T>::count; lane += kVectorLanes) {
+      T* vector_window = window + origin[g] + lane;
+      const T* vector_lines = lines + origin[g] + lane;
+      const Index* vector_rel = rel + g * Lanes<T>::count + lane;
+      if (inside)
+        gather_window_vector<false, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
+                                                       low[g], high[g], vector_rel);
+      else
+        gather_window_vector<true, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
+                                                      low[g], high[g], vector_rel);
+    }
+  }
+}
+
 template <int64_t kSlots, typename T, typename Size>
 __attribute__((target("avx512f"))) void gather_window_lanes(T* __restrict window, int64_t n, const T* __restrict lines,
                                                             int64_t bin_stride, Size size, int64_t bins,
@@ -136,18 +171,20 @@ __attribute__((target("avx512f"))) void gather_window_lanes(T* __restrict window
                                                             const int64_t* __restrict high,
                                                             const typename Lanes<T>::Index* __restrict rel,
                                                             int64_t groups, int64_t max_spread) {
-  for (int64_t g = 0; g < groups; ++g) {
-    if (high[g] - low[g] > max_spread) continue;
-    T* group_window = window + origin[g];
-    const T* group_lines = lines + origin[g];
-    const auto* group_rel = rel + g * Lanes<T>::count;
-    if (low[g] >= 0 && high[g] + kSlots <= bins)  // every row of every window inside the level
-      gather_window_group<false, kSlots>(group_window, n, group_lines, bin_stride, size, bins, low[g], high[g],
-                                         group_rel);
-    else
-      gather_window_group<true, kSlots>(group_window, n, group_lines, bin_stride, size, bins, low[g], high[g],
-                                        group_rel);
-  }
+  gather_window_groups<kSlots, 64>(window, n, lines, bin_stride, size, bins, origin, low, high, rel, groups,
+                                   max_spread);
+}
+
+template <int64_t kSlots, typename T, typename Size>
+__attribute__((target("avx2"))) void gather_window_lanes_avx2(T* __restrict window, int64_t n,
+                                                              const T* __restrict lines, int64_t bin_stride, Size size,
+                                                              int64_t bins, const int64_t* __restrict origin,
+                                                              const int64_t* __restrict low,
+                                                              const int64_t* __restrict high,
+                                                              const typename Lanes<T>::Index* __restrict rel,
+                                                              int64_t groups, int64_t max_spread) {
+  gather_window_groups<kSlots, 32>(window, n, lines, bin_stride, size, bins, origin, low, high, rel, groups,
+                                   max_spread);
 }
 
 // interpolate_taps and stream_rows (row_buffers.h) in one pass: tap = fma(a, window[t + 1], (1 - a) *
