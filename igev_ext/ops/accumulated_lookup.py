@@ -16,6 +16,11 @@ from typing import List, Optional
 import torch
 
 
+def source_tensors(volumes, corr) -> List[torch.Tensor]:
+    """The tensors an encoding's lookups differentiate in place: the volumes, then the stored correlation."""
+    return [*volumes, *([corr] if corr is not None else [])]
+
+
 class SourceGradients:
     """The accumulation buffers of one encoding's sources (volumes, then the stored correlation)."""
 
@@ -25,7 +30,7 @@ class SourceGradients:
         self.buffers: Optional[List[torch.Tensor]] = None
 
     def sources(self) -> List[torch.Tensor]:
-        return [*self.volumes, *([self.corr] if self.corr is not None else [])]
+        return source_tensors(self.volumes, self.corr)
 
     def add(self, grads, disp: torch.Tensor) -> None:
         """Adds one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;

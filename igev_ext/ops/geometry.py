@@ -3,7 +3,7 @@ from typing import List, Optional, Sequence
 import torch
 
 from .. import _backend, reference
-from .accumulated_lookup import AccumulatedLookup
+from .accumulated_lookup import AccumulatedLookup, source_tensors
 from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
 
 
@@ -168,7 +168,7 @@ class _SourceLookup:
         """Eager autograd through the native kernels, with a volume or the stored correlation to differentiate."""
         if torch.compiler.is_compiling() or not torch.is_grad_enabled() or self._impl is not torch.ops.igev_ext:
             return False
-        return any(s.requires_grad for s in (*self.volumes, *([self.corr] if self.corr is not None else [])))
+        return any(s.requires_grad for s in source_tensors(self.volumes, self.corr))
 
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:

@@ -113,7 +113,8 @@ class IGEVPlusPlus(StereoNetwork):
         cnet_list = self.cnet(image1, num_layers=self.n_gru_layers, lean=lean)
         net_list = [torch.tanh(x[0]) for x in cnet_list]
         inp_list = [torch.relu(x[1]) for x in cnet_list]
-        inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1)) for i, conv in zip(inp_list, self.context_zqr_convs)]
+        inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1))
+                    for i, conv in zip(inp_list, self.context_zqr_convs)]
         return net_list, inp_list
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12, test_mode: bool = False):

@@ -45,12 +45,13 @@ class ConvGRU(nn.Module):
 
     def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor,
                 lean: bool = False) -> torch.Tensor:
-        """``lean``: the same values with less alive at once: ``[h, x]`` built from the inputs directly,
-        and without autograd the steps in place (``[h, x]`` overwritten by ``[r*h, x]``). Eager only:
-        under torch.compile the official sequence runs (inductor plans the buffers itself, and it
-        reorders the write into a slice of ``[h, x]`` against the convolutions that read it)."""
+        """``lean``: the same values with less alive at once, for eager inference: the steps in place,
+        each on a temporary of its own, ``[h, x]`` overwritten by ``[r*h, x]``. With autograd (which
+        saves the activations anyway) and under torch.compile (inductor plans the buffers itself, and
+        it reorders the write into a slice of ``[h, x]`` against the convolutions that read it) the
+        official sequence runs."""
         cz, cr, cq = context
-        if not lean or torch.compiler.is_compiling():  # the official sequence
+        if not lean or torch.is_grad_enabled() or torch.compiler.is_compiling():  # the official sequence
             x = torch.cat(inputs, dim=1)
             hx = torch.cat([h, x], dim=1)
             z = torch.sigmoid(self.convz(hx) + cz)
@@ -58,12 +59,6 @@ class ConvGRU(nn.Module):
             q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
             return (1 - z) * h + z * q
         hx = torch.cat([h, *inputs], dim=1)
-        if torch.is_grad_enabled():  # autograd saved hx and the activations: only the first cat is saved
-            z = torch.sigmoid(self.convz(hx) + cz)
-            r = torch.sigmoid(self.convr(hx) + cr)
-            q = torch.tanh(self.convq(torch.cat([r * h, *inputs], dim=1)) + cq)
-            return (1 - z) * h + z * q
-        # The same operations in place, each on a temporary of its own.
         z = self.convz(hx).add_(cz).sigmoid_()
         r = self.convr(hx).add_(cr).sigmoid_()
         torch.mul(r, h, out=hx[:, :h.shape[1]])  # hx becomes [r*h, x]
