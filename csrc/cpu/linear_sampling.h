@@ -204,13 +204,14 @@ void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int6
 }
 
 // The 2r + 1 tap rows of a row of lookups from its windows, streamed to the output rows y + t * y_stride
-// (the thread ends with stream_fence): in one pass on AVX-512 CPUs (stream_taps), else interpolate_taps into
+// (the thread ends with stream_fence): in one pass on AVX-512 and AVX2 CPUs (stream_taps), else interpolate_taps into
 // `taps` ([2r + 1][W], in cache) and stream_rows.
 template <typename T>
 void write_taps(T* y, int64_t y_stride, const T* window, const TapWindows<T>& windows, T* taps) {
   const int64_t W = windows.width(), count = windows.slots - 1;
 #if IGEV_EXT_AVX512_KERNELS
   if (cpu_has_avx512()) return stream_taps(y, y_stride, window, windows.weight.data(), count, W);
+  if (cpu_has_avx2() && cpu_has_fma()) return stream_taps_avx2(y, y_stride, window, windows.weight.data(), count, W);
 #endif
   interpolate_taps(taps, W, window, windows.weight.data(), count, W);
   stream_rows(y, taps, count, y_stride, W);

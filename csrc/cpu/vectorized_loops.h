@@ -3,7 +3,7 @@
 // lookups (linear_sampling.h). Each is built once per instruction set (AVX-512,
 // AVX2, baseline) and chosen at load time, so the library stays portable while
 // the hot loops are vectorised; the lookups' window gather is built for AVX-512
-// and AVX2, their tap stores for AVX-512, each taken where the CPU has it.
+// and AVX2, their tap stores likewise, each taken where the CPU has it.
 #pragma once
 
 #include <algorithm>
@@ -77,7 +77,8 @@ struct Lanes {
 
 // The kernels below are built for one instruction set each and called where the CPU has it: the window
 // gather keeps its 10 slot vectors in registers (a 64-byte group in AVX-512's 32 registers, as two 32-byte
-// halves in AVX2's 16); the tap stores write each cache line with one 64-byte streaming store (AVX-512).
+// halves in AVX2's 16); the tap stores stream each cache line whole (one 64-byte store on AVX-512, two
+// 32-byte ones on AVX2).
 inline bool cpu_has_avx512() {
   static const bool available = __builtin_cpu_supports("avx512f");
   return available;
@@ -85,6 +86,11 @@ inline bool cpu_has_avx512() {
 
 inline bool cpu_has_avx2() {
   static const bool available = __builtin_cpu_supports("avx2");
+  return available;
+}
+
+inline bool cpu_has_fma() {
+  static const bool available = __builtin_cpu_supports("fma");
   return available;
 }
 
@@ -187,34 +193,73 @@ __attribute__((target("avx2"))) void gather_window_lanes_avx2(T* __restrict wind
                                    max_spread);
 }
 
+// One vector of the tap stores: out[i] = fma(a[i], hi[i], (1 - a[i]) * lo[i]) over one register, stored
+// streaming. Each instruction set's version is its own target function (inlined once the shared loop below
+// is inlined into a function of the same target; intrinsics cannot be called from the untargeted loop).
+struct StreamAvx512 {
+  static constexpr int64_t kBytes = 64;  // one store per cache line
+  __attribute__((target("avx512f"))) static inline void fma_stream(float* out, const float* a, const float* lo,
+                                                                   const float* hi) {
+    const __m512 va = _mm512_loadu_ps(a);
+    const __m512 low_term = _mm512_mul_ps(_mm512_sub_ps(_mm512_set1_ps(1.f), va), _mm512_loadu_ps(lo));
+    _mm512_stream_ps(out, _mm512_fmadd_ps(va, _mm512_loadu_ps(hi), low_term));
+  }
+  __attribute__((target("avx512f"))) static inline void fma_stream(double* out, const double* a, const double* lo,
+                                                                   const double* hi) {
+    const __m512d va = _mm512_loadu_pd(a);
+    const __m512d low_term = _mm512_mul_pd(_mm512_sub_pd(_mm512_set1_pd(1.), va), _mm512_loadu_pd(lo));
+    _mm512_stream_pd(out, _mm512_fmadd_pd(va, _mm512_loadu_pd(hi), low_term));
+  }
+};
+
+struct StreamAvx2 {
+  static constexpr int64_t kBytes = 32;  // two stores per cache line
+  __attribute__((target("avx2,fma"))) static inline void fma_stream(float* out, const float* a, const float* lo,
+                                                                    const float* hi) {
+    const __m256 va = _mm256_loadu_ps(a);
+    const __m256 low_term = _mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(1.f), va), _mm256_loadu_ps(lo));
+    _mm256_stream_ps(out, _mm256_fmadd_ps(va, _mm256_loadu_ps(hi), low_term));
+  }
+  __attribute__((target("avx2,fma"))) static inline void fma_stream(double* out, const double* a, const double* lo,
+                                                                    const double* hi) {
+    const __m256d va = _mm256_loadu_pd(a);
+    const __m256d low_term = _mm256_mul_pd(_mm256_sub_pd(_mm256_set1_pd(1.), va), _mm256_loadu_pd(lo));
+    _mm256_stream_pd(out, _mm256_fmadd_pd(va, _mm256_loadu_pd(hi), low_term));
+  }
+};
+
 // interpolate_taps and stream_rows (row_buffers.h) in one pass: tap = fma(a, window[t + 1], (1 - a) *
-// window[t]), each whole 64-byte line of an output row computed in a vector and streamed with one
-// store, the row's partial lines at either end computed alike in scalars (std::fma: the same roundings,
-// whatever the row's alignment) and stored plainly.
-template <typename T>
-__attribute__((target("avx512f"))) void stream_taps(T* __restrict y, int64_t y_stride, const T* __restrict window,
-                                                    const T* __restrict a, int64_t taps, int64_t n) {
-  typedef T Vec __attribute__((vector_size(64)));
-  constexpr int64_t kCount = Lanes<T>::count;
+// window[t]), each whole 64-byte line of an output row computed in vectors and streamed (Stream: one
+// store per line on AVX-512, two on AVX2), the row's partial lines at either end computed alike in
+// scalars (std::fma: the same roundings, whatever the row's alignment) and stored plainly.
+template <typename Stream, typename T>
+__attribute__((always_inline)) inline void stream_tap_rows(T* __restrict y, int64_t y_stride,
+                                                           const T* __restrict window, const T* __restrict a,
+                                                           int64_t taps, int64_t n) {
+  constexpr int64_t kLine = 64 / sizeof(T), kVectorLanes = Stream::kBytes / sizeof(T);
   for (int64_t t = 0; t < taps; ++t) {
     T* out = y + t * y_stride;
     const T *lo = window + t * n, *hi = lo + n;
     int64_t w = 0;
     for (; w < n && reinterpret_cast<std::uintptr_t>(out + w) % 64 != 0; ++w)
       out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
-    for (; w + kCount <= n; w += kCount) {
-      Vec va, vlo, vhi;
-      std::memcpy(&va, a + w, sizeof va);
-      std::memcpy(&vlo, lo + w, sizeof vlo);
-      std::memcpy(&vhi, hi + w, sizeof vhi);
-      const Vec low_term = (T(1) - va) * vlo;
-      if constexpr (std::is_same_v<T, float>)
-        _mm512_stream_ps(out + w, _mm512_fmadd_ps((__m512)va, (__m512)vhi, (__m512)low_term));
-      else
-        _mm512_stream_pd(out + w, _mm512_fmadd_pd((__m512d)va, (__m512d)vhi, (__m512d)low_term));
-    }
+    for (; w + kLine <= n; w += kLine)
+      for (int64_t v = w; v < w + kLine; v += kVectorLanes) Stream::fma_stream(out + v, a + v, lo + v, hi + v);
     for (; w < n; ++w) out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
   }
+}
+
+template <typename T>
+__attribute__((target("avx512f"))) void stream_taps(T* __restrict y, int64_t y_stride, const T* __restrict window,
+                                                    const T* __restrict a, int64_t taps, int64_t n) {
+  stream_tap_rows<StreamAvx512>(y, y_stride, window, a, taps, n);
+}
+
+template <typename T>
+__attribute__((target("avx2,fma"))) void stream_taps_avx2(T* __restrict y, int64_t y_stride,
+                                                          const T* __restrict window, const T* __restrict a,
+                                                          int64_t taps, int64_t n) {
+  stream_tap_rows<StreamAvx2>(y, y_stride, window, a, taps, n);
 }
 
 #endif
