@@ -80,46 +80,60 @@ std::pair<int64_t, int64_t> touched_elements(const cpu::TapWindows<acc_t>& windo
   return {(windows.first[w] + windows.begin[w]) << level, (windows.first[w] + windows.end[w]) << level};
 }
 
+// Pixels per run of the volume gradient's rows that the backward writes as one: a 64-byte line of fp32.
+constexpr int64_t kGradientRun = 16;
+
 // dV[b, c, :, h, :] of one row (b, h) and channel c is summed in a [D, W] buffer in a fixed order, then written
-// whole (zeros included, plain stores: see stream_rows): the window gradient of each level from the taps' rows,
-// scattered into the buffer. kAccumulate: added to the fp32 (fp64) gradient buffer grad_volume instead, only
-// the bins the row's windows touch (the others add exact zeros), so a training step's iterations sum in
-// place in the order autograd would sum their gradients.
+// whole (zeros included, plain stores: see stream_rows): the window gradient of each level from the taps'
+// rows, scattered into the buffer. kAccumulate: added to the fp32 (fp64) gradient buffer grad_volume instead,
+// by runs of kGradientRun pixels, each only in the bins [lo, hi) its windows touch (the others would add
+// exact zeros), so a training step's iterations sum in place in the order autograd would sum their gradients.
+// Only those bins of the buffer are nonzero: they are zeroed again after the write.
 template <typename out_t, typename acc_t, bool kAccumulate>
 void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, double scale,
                                            int64_t levels, int64_t radius, at::Tensor& grad_volume) {
   const int64_t B = grad_volume.size(0), C = grad_volume.size(1), D = grad_volume.size(2);
   const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = 2 * radius + 1, OC = grad.size(1);
-  const int64_t HW = H * W;
+  const int64_t HW = H * W, runs = (W + kGradientRun - 1) / kGradientRun;
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   out_t* GV = grad_volume.mutable_data_ptr<out_t>();  // contiguous [B, C, D, H, W]
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     std::vector<cpu::TapWindows<acc_t>> windows(levels, cpu::TapWindows<acc_t>(W, radius));
     std::vector<acc_t> plane(D * W), window((T + 1) * W);  // plane[d * W + w]; window as in the forward
+    std::vector<int64_t> lo(runs), hi(runs);                 // the bins [lo, hi) run q's windows touch
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      int64_t lo = D, hi = 0;  // the bins any window of the row touches
+      std::fill(lo.begin(), lo.end(), D);
+      std::fill(hi.begin(), hi.end(), int64_t(0));
       for (int64_t l = 0; l < levels; ++l) {
         set_geo_windows(windows[l], X + bh * W, scale, l, radius, D >> l);
-        if constexpr (kAccumulate)
-          for (int64_t w = 0; w < W; ++w) {
-            const auto [first, last] = touched_elements(windows[l], l, w);
-            if (first < last) lo = std::min(lo, first), hi = std::max(hi, last);
-          }
+        for (int64_t w = 0; w < W; ++w) {
+          const auto [first, last] = touched_elements(windows[l], l, w);
+          const int64_t q = w / kGradientRun;
+          if (first < last) lo[q] = std::min(lo[q], first), hi[q] = std::max(hi[q], last);
+        }
       }
       for (int64_t c = 0; c < C; ++c) {
-        std::fill(plane.begin(), plane.end(), acc_t(0));
         for (int64_t l = 0; l < levels; ++l) {
           cpu::tap_window_gradient(window.data(), G + ((b * OC + (l * C + c) * T) * H + h) * W, HW,
                                    windows[l].weight.data(), T, W);  // grad[b, (l*C + c)*T + t, h, :]
           cpu::scatter_windows(plane.data(), 1, W, l, windows[l], window.data());
         }
         out_t* rows = GV + ((b * C + c) * D * H + h) * W;  // dV[b, c, :, h, :]
-        if constexpr (kAccumulate) {
-          if (lo < hi) cpu::add_rows(rows + lo * HW, plane.data() + lo * W, hi - lo, HW, W);
-        } else {
-          cpu::store_rows(rows, plane.data(), D, HW, W);
+        if constexpr (!kAccumulate) cpu::store_rows(rows, plane.data(), D, HW, W);
+        for (int64_t q = 0; q < runs; ++q) {
+          if (lo[q] >= hi[q]) continue;
+          const int64_t w0 = q * kGradientRun, width = std::min(kGradientRun, W - w0);
+          acc_t* run = plane.data() + lo[q] * W + w0;
+          if constexpr (kAccumulate) {
+            // The lines of the run after next are requested now: H*W elements apart from bin to bin, where no
+            // hardware prefetcher follows.
+            if (q + 2 < runs)
+              for (int64_t d = lo[q + 2]; d < hi[q + 2]; ++d) cpu::prefetch(rows + d * HW + w0 + 2 * kGradientRun);
+            cpu::add_rows(rows + lo[q] * HW + w0, run, hi[q] - lo[q], HW, width, W);
+          }
+          cpu::zero_rows(run, hi[q] - lo[q], W, width);
         }
       }
     }

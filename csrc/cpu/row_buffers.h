@@ -3,6 +3,7 @@
 // write their fp32 results back in the tensor's type.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <type_traits>
 
@@ -27,11 +28,19 @@ void store_rows(scalar_t* dst, const acc_t* src, int64_t rows, int64_t stride, i
     for (int64_t w = 0; w < width; ++w) dst[r * stride + w] = static_cast<scalar_t>(src[r * width + w]);
 }
 
-// dst[r * stride + w] += src[r * width + w] for r < rows, w < width (a gradient accumulated in place).
+// dst[r * stride + w] += src[r * src_stride + w] for r < rows, w < width (a gradient accumulated in place;
+// src_stride 0: width).
 template <typename acc_t>
-void add_rows(acc_t* dst, const acc_t* src, int64_t rows, int64_t stride, int64_t width) {
+void add_rows(acc_t* dst, const acc_t* src, int64_t rows, int64_t stride, int64_t width, int64_t src_stride = 0) {
+  if (src_stride == 0) src_stride = width;
   for (int64_t r = 0; r < rows; ++r)
-    for (int64_t w = 0; w < width; ++w) dst[r * stride + w] += src[r * width + w];
+    for (int64_t w = 0; w < width; ++w) dst[r * stride + w] += src[r * src_stride + w];
+}
+
+// dst[r * stride + w] = 0 for r < rows, w < width.
+template <typename acc_t>
+void zero_rows(acc_t* dst, int64_t rows, int64_t stride, int64_t width) {
+  for (int64_t r = 0; r < rows; ++r) std::fill(dst + r * stride, dst + r * stride + width, acc_t(0));
 }
 
 // store_rows with non-temporal (streaming) stores where the target has them (x86-64: SSE2) for fp32
