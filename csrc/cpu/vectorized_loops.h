@@ -10,6 +10,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <type_traits>
 
 #if defined(__x86_64__) && defined(__GNUC__)
@@ -95,13 +96,15 @@ inline bool cpu_has_fma() {
 }
 
 // One vector of a group of the window gather below: acc[k] lane i = bin low + rel[i] + k. For each start j
-// of the group's windows, one comparison finds its lanes and each slot k merges the vector of bin row
-// j + k into them (one masked load per start and slot). kChecked: some of those rows lie outside [0, bins);
-// they are skipped (their slots read 0). Vec / Mask: the vector width of the caller's instruction set.
+// in [first, last] (the vector's lanes' window starts), one comparison finds its lanes and each slot k
+// merges the vector of bin row j + k into them (one masked load per start and slot). kChecked: some of
+// those rows lie outside [0, bins); they are skipped (their slots read 0). Vec / Mask: the vector width of
+// the caller's instruction set.
 template <bool kChecked, int64_t kSlots, typename Vec, typename Mask, typename T, typename Size>
 __attribute__((always_inline)) inline void gather_window_vector(T* __restrict window, int64_t n,
                                                                 const T* __restrict group_lines, int64_t bin_stride,
-                                                                Size size, int64_t bins, int64_t low, int64_t high,
+                                                                Size size, int64_t bins, int64_t low, int64_t first,
+                                                                int64_t last,
                                                                 const typename Lanes<T>::Index* __restrict rel) {
   using Index = typename Lanes<T>::Index;
   const T mean = T(1) / static_cast<T>(size);  // exact: a power of two
@@ -110,7 +113,7 @@ __attribute__((always_inline)) inline void gather_window_vector(T* __restrict wi
   std::memcpy(&start, rel, sizeof start);
   Vec acc[kSlots];
   for (int64_t k = 0; k < kSlots; ++k) acc[k] = Vec{};
-  for (int64_t j = low; j <= high; ++j) {
+  for (int64_t j = first; j <= last; ++j) {
     const Mask hit = start == static_cast<Index>(j - low);  // the lanes whose window starts at bin j
     const T* base = group_lines + j * row_stride;
     for (int64_t k = 0; k < kSlots; ++k) {
@@ -152,19 +155,33 @@ __attribute__((always_inline)) inline void gather_window_groups(T* __restrict wi
   typedef T Vec __attribute__((vector_size(kVectorBytes)));
   typedef Index Mask __attribute__((vector_size(kVectorBytes)));
   constexpr int64_t kVectorLanes = kVectorBytes / sizeof(T);
+  constexpr int64_t kAhead = 2;  // groups
   for (int64_t g = 0; g < groups; ++g) {
+    // The bin rows of the group kAhead on are requested now: H*W elements apart from bin to bin, where no
+    // hardware prefetcher follows.
+    if (const int64_t ahead = g + kAhead; ahead < groups && high[ahead] - low[ahead] <= max_spread)
+      for (int64_t j = std::max<int64_t>(low[ahead], 0); j < std::min(high[ahead] + kSlots, bins); ++j)
+        for (int64_t m = 0; m < size; ++m) __builtin_prefetch(lines + origin[ahead] + (j * size + m) * bin_stride);
     if (high[g] - low[g] > max_spread) continue;
-    const bool inside = low[g] >= 0 && high[g] + kSlots <= bins;  // every row of every window in the level
     for (int64_t lane = 0; lane < Lanes<T>::count; lane += kVectorLanes) {
       T* vector_window = window + origin[g] + lane;
       const T* vector_lines = lines + origin[g] + lane;
       const Index* vector_rel = rel + g * Lanes<T>::count + lane;
-      if (inside)
+      // The starts of this vector's windows (a half group on AVX2 spans about half the group's starts).
+      int64_t first = std::numeric_limits<int64_t>::max(), last = std::numeric_limits<int64_t>::min();
+      for (int64_t i = 0; i < kVectorLanes; ++i)
+        if (vector_rel[i] >= 0)  // a window that is not empty
+          first = std::min(first, low[g] + vector_rel[i]), last = std::max(last, low[g] + vector_rel[i]);
+      if (first > last) {  // every window empty: every slot 0
+        for (int64_t k = 0; k < kSlots; ++k) std::fill_n(vector_window + k * n, kVectorLanes, T(0));
+        continue;
+      }
+      if (first >= 0 && last + kSlots <= bins)  // every row of every window in the level
         gather_window_vector<false, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
-                                                       low[g], high[g], vector_rel);
+                                                       low[g], first, last, vector_rel);
       else
         gather_window_vector<true, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
-                                                      low[g], high[g], vector_rel);
+                                                      low[g], first, last, vector_rel);
     }
   }
 }
