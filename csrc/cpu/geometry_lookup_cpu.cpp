@@ -169,6 +169,7 @@ void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& di
 
 // dcorr[b, h, :, :] of one row is summed in a [W, W2] buffer (each pixel's line its own), then written whole
 // (plain stores, as dV); kAccumulate: added to the fp32 (fp64) buffer grad_corr, each pixel's touched bins only.
+// Only those bins of the buffer are nonzero: they are zeroed again after the write.
 template <typename out_t, typename acc_t, bool kAccumulate>
 void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, int64_t levels, int64_t radius,
                                      at::Tensor& grad_corr) {
@@ -183,7 +184,6 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
     std::vector<int64_t> lo(W), hi(W);                       // pixel w's touched bins [lo, hi)
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
-      std::fill(lines.begin(), lines.end(), acc_t(0));
       std::fill(lo.begin(), lo.end(), W2);
       std::fill(hi.begin(), hi.end(), int64_t(0));
       for (int64_t l = 0; l < levels; ++l) {
@@ -191,18 +191,18 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
         cpu::tap_window_gradient(window.data(), G + ((b * levels + l) * T * H + h) * W, H * W,
                                  windows.weight.data(), T, W);
         cpu::scatter_windows(lines.data(), W2, 1, l, windows, window.data());
-        if constexpr (kAccumulate)
-          for (int64_t w = 0; w < W; ++w) {
-            const auto [first, last] = touched_elements(windows, l, w);
-            if (first < last) lo[w] = std::min(lo[w], first), hi[w] = std::max(hi[w], last);
-          }
+        for (int64_t w = 0; w < W; ++w) {
+          const auto [first, last] = touched_elements(windows, l, w);
+          if (first < last) lo[w] = std::min(lo[w], first), hi[w] = std::max(hi[w], last);
+        }
       }
       out_t* rows = GK + bh * W * W2;  // dcorr[b, h, :, :]
-      if constexpr (kAccumulate) {
-        for (int64_t w = 0; w < W; ++w)
-          if (lo[w] < hi[w]) cpu::add_rows(rows + w * W2 + lo[w], lines.data() + w * W2 + lo[w], 1, 0, hi[w] - lo[w]);
-      } else {
-        cpu::store_rows(rows, lines.data(), W, W2, W2);
+      if constexpr (!kAccumulate) cpu::store_rows(rows, lines.data(), W, W2, W2);
+      for (int64_t w = 0; w < W; ++w) {
+        if (lo[w] >= hi[w]) continue;
+        acc_t* line = lines.data() + w * W2 + lo[w];
+        if constexpr (kAccumulate) cpu::add_rows(rows + w * W2 + lo[w], line, 1, 0, hi[w] - lo[w]);
+        std::fill(line, line + hi[w] - lo[w], acc_t(0));
       }
     }
   });
