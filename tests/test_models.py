@@ -324,3 +324,16 @@ def test_lean_sequences_give_the_official_values_bitwise():
     with torch.no_grad():
         for lean, official in zip(encoder(image, lean=True), encoder(image)):
             assert all(torch.equal(x, y) for x, y in zip(lean, official))
+
+
+def test_lean_inference_gives_the_official_sequence_bitwise():
+    """Native IGEV++ inference without autograd (the lean path: stem recomputed, inputs freed early, GRU
+    steps in place) returns exactly what the same network returns with autograd on (official sequences)."""
+    torch.manual_seed(0)
+    model = IGEVPlusPlus(backend="native").eval()
+    left, right = (torch.rand(1, 3, 64, 96) * 255 for _ in range(2))
+    with torch.no_grad():
+        lean = model(left, right, iters=3, test_mode=True)
+    with torch.enable_grad():
+        official = model(left, right, iters=3, test_mode=True)
+    assert torch.equal(lean, official.detach())

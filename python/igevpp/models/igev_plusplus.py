@@ -133,10 +133,15 @@ class IGEVPlusPlus(StereoNetwork):
         # Native: the context network first, at the lean layering, while no volume is alive (at
         # full resolution its 64-channel trunk is the peak); the reference keeps the official order.
         native = self.backend == "native"
+        # Native inference keeps only what comes next: the 1/2 stem is recomputed for the final upsampling,
+        # the geometry holds what the iterations use of the matching features.
+        lean = native and test_mode and not torch.is_grad_enabled()
         with autocast(self, image1.device):
             if native:
                 net_list, inp_list = self._context(image1, lean=True)
             features_left, stem_2x, match_left, match_right = matching_features(self, image1, image2)
+            if lean:
+                image2 = stem_2x = None
             volumes = list(multi_range_volumes(match_left, match_right, self.patch0, self.patch1, self.s_disp_range,
                                                self.m_disp_range, self.max_disp // 4, self.backend))
             geo_volumes = []
@@ -154,8 +159,8 @@ class IGEVPlusPlus(StereoNetwork):
 
         geometry = CombinedGeometry(geo_volumes, match_left, match_right, self.corr_radius, self.backend,
                                     self.corr_mode)
-        if native:
-            match_left = match_right = None  # the geometry holds what the iterations need of them
+        if lean:
+            match_left = match_right = features_left = None
         disp = agg_disps[0]
         iter_preds = []
         for itr in range(iters):
@@ -168,6 +173,10 @@ class IGEVPlusPlus(StereoNetwork):
             disp = disp + delta_disp
             if test_mode and itr < iters - 1:
                 continue
+            if lean:  # the last iteration: only its upsampling remains
+                geometry = geo_volumes = net_list = inp_list = geo_feat0 = geo_feat1 = geo_feat2 = init_corr = None
+                with autocast(self, image1.device):
+                    stem_2x = self.stem_2(image1)
             iter_preds.append(self.upsample_disp(disp, mask_feat_4, stem_2x))
 
         if test_mode:

@@ -45,20 +45,27 @@ class ConvGRU(nn.Module):
 
     def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor,
                 lean: bool = False) -> torch.Tensor:
-        """``lean``: the same values with less alive at once, for eager inference: the steps in place,
-        each on a temporary of its own, ``[h, x]`` overwritten by ``[r*h, x]``. With autograd (which
-        saves the activations anyway) and under torch.compile (inductor plans the buffers itself, and
-        it reorders the write into a slice of ``[h, x]`` against the convolutions that read it) the
-        official sequence runs."""
+        """``lean``: the same values with less alive at once (:meth:`lean_step`) where that is sound:
+        in eager inference. With autograd (which saves the activations anyway) and under torch.compile
+        (inductor plans the buffers itself, and it reorders the write into a slice of ``[h, x]``
+        against the convolutions that read it) the official sequence runs."""
+        if lean_inference(lean):
+            return self.lean_step(h, context, list(inputs))
         cz, cr, cq = context
-        if not lean or torch.is_grad_enabled() or torch.compiler.is_compiling():  # the official sequence
-            x = torch.cat(inputs, dim=1)
-            hx = torch.cat([h, x], dim=1)
-            z = torch.sigmoid(self.convz(hx) + cz)
-            r = torch.sigmoid(self.convr(hx) + cr)
-            q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
-            return (1 - z) * h + z * q
+        x = torch.cat(inputs, dim=1)
+        hx = torch.cat([h, x], dim=1)
+        z = torch.sigmoid(self.convz(hx) + cz)
+        r = torch.sigmoid(self.convr(hx) + cr)
+        q = torch.tanh(self.convq(torch.cat([r * h, x], dim=1)) + cq)
+        return (1 - z) * h + z * q
+
+    def lean_step(self, h: torch.Tensor, context: Sequence[torch.Tensor], inputs: List[torch.Tensor]) -> torch.Tensor:
+        """The official step's values, eager inference only: each step in place on a temporary of its own,
+        ``[h, x]`` overwritten by ``[r*h, x]``, and ``inputs`` emptied once ``[h, x]`` holds them (a caller
+        that hands over its only references frees them before the convolutions)."""
+        cz, cr, cq = context
         hx = torch.cat([h, *inputs], dim=1)
+        inputs.clear()
         z = self.convz(hx).add_(cz).sigmoid_()
         r = self.convr(hx).add_(cr).sigmoid_()
         torch.mul(r, h, out=hx[:, :h.shape[1]])  # hx becomes [r*h, x]
@@ -67,6 +74,11 @@ class ConvGRU(nn.Module):
         del hx
         out = torch.rsub(z, 1).mul_(h)
         return out.add_(z.mul_(q))
+
+
+def lean_inference(lean: bool) -> bool:
+    """Whether the lean sequences run: asked for, without autograd, outside torch.compile."""
+    return lean and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
 
 
 class GeoEncoder(nn.Module):
@@ -158,11 +170,13 @@ class MultiUpdateBlock(nn.Module):
             geo_feat = (selective_weights[:, 0:1] * self.geo_encoder0(geo_feat0)
                         + selective_weights[:, 1:2] * self.geo_encoder1(geo_feat1)
                         + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
-            disp_features = self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
+            inputs = [self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))]
+            del geo_feat
             if self.n_gru_layers > 1:
-                net[0] = self.gru04(net[0], inp[0], disp_features, interp(net[1], net[0]), lean=lean)
-            else:
-                net[0] = self.gru04(net[0], inp[0], disp_features, lean=lean)
+                inputs.append(interp(net[1], net[0]))
+            # Lean: the GRU takes the only references to its inputs, freed once concatenated.
+            net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
+                net[0], inp[0], *inputs)
         if not update:
             return net
         return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
