@@ -17,7 +17,6 @@
 #include <torch/library.h>
 
 #include <algorithm>
-#include <utility>
 #include <vector>
 
 #include "../geometry_checks.h"
@@ -73,11 +72,16 @@ void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Te
   });
 }
 
-// Line elements [first, end) of pixel w that its windows of `level` touch (2^l elements per pooled bin);
-// first >= end where none.
-template <typename acc_t>
-std::pair<int64_t, int64_t> touched_elements(const cpu::TapWindows<acc_t>& windows, int64_t level, int64_t w) {
-  return {(windows.first[w] + windows.begin[w]) << level, (windows.first[w] + windows.end[w]) << level};
+// Widens [lo[w / kPixels], hi[w / kPixels]) to the line elements each pixel w's windows of `level` touch (2^l
+// elements per pooled bin): the touched elements of runs of kPixels pixels.
+template <int64_t kPixels, typename acc_t>
+void widen_touched(int64_t* lo, int64_t* hi, const cpu::TapWindows<acc_t>& windows, int64_t level) {
+  for (int64_t w = 0; w < windows.width(); ++w) {
+    const int64_t first = (windows.first[w] + windows.begin[w]) << level;
+    const int64_t last = (windows.first[w] + windows.end[w]) << level;
+    const int64_t run = w / kPixels;
+    if (first < last) lo[run] = std::min(lo[run], first), hi[run] = std::max(hi[run], last);
+  }
 }
 
 // Pixels per run of the volume gradient's rows that the backward writes as one: a 64-byte line of fp32.
@@ -108,11 +112,7 @@ void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Ten
       std::fill(hi.begin(), hi.end(), int64_t(0));
       for (int64_t l = 0; l < levels; ++l) {
         set_geo_windows(windows[l], X + bh * W, scale, l, radius, D >> l);
-        for (int64_t w = 0; w < W; ++w) {
-          const auto [first, last] = touched_elements(windows[l], l, w);
-          const int64_t q = w / kGradientRun;
-          if (first < last) lo[q] = std::min(lo[q], first), hi[q] = std::max(hi[q], last);
-        }
+        widen_touched<kGradientRun>(lo.data(), hi.data(), windows[l], l);
       }
       for (int64_t c = 0; c < C; ++c) {
         for (int64_t l = 0; l < levels; ++l) {
@@ -191,10 +191,7 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
         cpu::tap_window_gradient(window.data(), G + ((b * levels + l) * T * H + h) * W, H * W,
                                  windows.weight.data(), T, W);
         cpu::scatter_windows(lines.data(), W2, 1, l, windows, window.data());
-        for (int64_t w = 0; w < W; ++w) {
-          const auto [first, last] = touched_elements(windows, l, w);
-          if (first < last) lo[w] = std::min(lo[w], first), hi[w] = std::max(hi[w], last);
-        }
+        widen_touched<1>(lo.data(), hi.data(), windows, l);
       }
       out_t* rows = GK + bh * W * W2;  // dcorr[b, h, :, :]
       if constexpr (!kAccumulate) cpu::store_rows(rows, lines.data(), W, W2, W2);
@@ -202,7 +199,7 @@ void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& d
         if (lo[w] >= hi[w]) continue;
         acc_t* line = lines.data() + w * W2 + lo[w];
         if constexpr (kAccumulate) cpu::add_rows(rows + w * W2 + lo[w], line, 1, 0, hi[w] - lo[w]);
-        std::fill(line, line + hi[w] - lo[w], acc_t(0));
+        cpu::zero_rows(line, 1, 0, hi[w] - lo[w]);
       }
     }
   });

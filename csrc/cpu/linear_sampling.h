@@ -204,8 +204,8 @@ void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int6
 }
 
 // The 2r + 1 tap rows of a row of lookups from its windows, streamed to the output rows y + t * y_stride
-// (the thread ends with stream_fence): in one pass on AVX-512 and AVX2 CPUs (stream_taps), else interpolate_taps into
-// `taps` ([2r + 1][W], in cache) and stream_rows.
+// (the thread ends with stream_fence): in one pass on AVX-512 and AVX2 CPUs (stream_taps), else
+// interpolate_taps into `taps` ([2r + 1][W], in cache) and stream_rows.
 template <typename T>
 void write_taps(T* y, int64_t y_stride, const T* window, const TapWindows<T>& windows, T* taps) {
   const int64_t W = windows.width(), count = windows.slots - 1;

@@ -210,38 +210,28 @@ __attribute__((target("avx2"))) void gather_window_lanes_avx2(T* __restrict wind
                                    max_spread);
 }
 
-// One vector of the tap stores: out[i] = fma(a[i], hi[i], (1 - a[i]) * lo[i]) over one register, stored
-// streaming. Each instruction set's version is its own target function (inlined once the shared loop below
-// is inlined into a function of the same target; intrinsics cannot be called from the untargeted loop).
+// The streaming store of one vector of taps, fma(a, hi, low_term), for each instruction set: its own target
+// function (inlined once the shared loop below is inlined into a function of the same target; intrinsics
+// cannot be called from the untargeted loop).
 struct StreamAvx512 {
   static constexpr int64_t kBytes = 64;  // one store per cache line
-  __attribute__((target("avx512f"))) static inline void fma_stream(float* out, const float* a, const float* lo,
-                                                                   const float* hi) {
-    const __m512 va = _mm512_loadu_ps(a);
-    const __m512 low_term = _mm512_mul_ps(_mm512_sub_ps(_mm512_set1_ps(1.f), va), _mm512_loadu_ps(lo));
-    _mm512_stream_ps(out, _mm512_fmadd_ps(va, _mm512_loadu_ps(hi), low_term));
-  }
-  __attribute__((target("avx512f"))) static inline void fma_stream(double* out, const double* a, const double* lo,
-                                                                   const double* hi) {
-    const __m512d va = _mm512_loadu_pd(a);
-    const __m512d low_term = _mm512_mul_pd(_mm512_sub_pd(_mm512_set1_pd(1.), va), _mm512_loadu_pd(lo));
-    _mm512_stream_pd(out, _mm512_fmadd_pd(va, _mm512_loadu_pd(hi), low_term));
+  template <typename T, typename Vec>
+  __attribute__((target("avx512f"))) static inline void fma_stream(T* out, Vec a, Vec hi, Vec low_term) {
+    if constexpr (std::is_same_v<T, float>)
+      _mm512_stream_ps(out, _mm512_fmadd_ps((__m512)a, (__m512)hi, (__m512)low_term));
+    else
+      _mm512_stream_pd(out, _mm512_fmadd_pd((__m512d)a, (__m512d)hi, (__m512d)low_term));
   }
 };
 
 struct StreamAvx2 {
   static constexpr int64_t kBytes = 32;  // two stores per cache line
-  __attribute__((target("avx2,fma"))) static inline void fma_stream(float* out, const float* a, const float* lo,
-                                                                    const float* hi) {
-    const __m256 va = _mm256_loadu_ps(a);
-    const __m256 low_term = _mm256_mul_ps(_mm256_sub_ps(_mm256_set1_ps(1.f), va), _mm256_loadu_ps(lo));
-    _mm256_stream_ps(out, _mm256_fmadd_ps(va, _mm256_loadu_ps(hi), low_term));
-  }
-  __attribute__((target("avx2,fma"))) static inline void fma_stream(double* out, const double* a, const double* lo,
-                                                                    const double* hi) {
-    const __m256d va = _mm256_loadu_pd(a);
-    const __m256d low_term = _mm256_mul_pd(_mm256_sub_pd(_mm256_set1_pd(1.), va), _mm256_loadu_pd(lo));
-    _mm256_stream_pd(out, _mm256_fmadd_pd(va, _mm256_loadu_pd(hi), low_term));
+  template <typename T, typename Vec>
+  __attribute__((target("avx2,fma"))) static inline void fma_stream(T* out, Vec a, Vec hi, Vec low_term) {
+    if constexpr (std::is_same_v<T, float>)
+      _mm256_stream_ps(out, _mm256_fmadd_ps((__m256)a, (__m256)hi, (__m256)low_term));
+    else
+      _mm256_stream_pd(out, _mm256_fmadd_pd((__m256d)a, (__m256d)hi, (__m256d)low_term));
   }
 };
 
@@ -253,6 +243,7 @@ template <typename Stream, typename T>
 __attribute__((always_inline)) inline void stream_tap_rows(T* __restrict y, int64_t y_stride,
                                                            const T* __restrict window, const T* __restrict a,
                                                            int64_t taps, int64_t n) {
+  typedef T Vec __attribute__((vector_size(Stream::kBytes)));
   constexpr int64_t kLine = 64 / sizeof(T), kVectorLanes = Stream::kBytes / sizeof(T);
   for (int64_t t = 0; t < taps; ++t) {
     T* out = y + t * y_stride;
@@ -261,7 +252,13 @@ __attribute__((always_inline)) inline void stream_tap_rows(T* __restrict y, int6
     for (; w < n && reinterpret_cast<std::uintptr_t>(out + w) % 64 != 0; ++w)
       out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
     for (; w + kLine <= n; w += kLine)
-      for (int64_t v = w; v < w + kLine; v += kVectorLanes) Stream::fma_stream(out + v, a + v, lo + v, hi + v);
+      for (int64_t v = w; v < w + kLine; v += kVectorLanes) {
+        Vec va, vlo, vhi;
+        std::memcpy(&va, a + v, sizeof va);
+        std::memcpy(&vlo, lo + v, sizeof vlo);
+        std::memcpy(&vhi, hi + v, sizeof vhi);
+        Stream::template fma_stream<T>(out + v, va, vhi, (T(1) - va) * vlo);
+      }
     for (; w < n; ++w) out[w] = std::fma(a[w], hi[w], (T(1) - a[w]) * lo[w]);
   }
 }

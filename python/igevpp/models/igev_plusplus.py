@@ -10,7 +10,7 @@ from .common import StereoNetwork, autocast, check_images, matching_features, no
 from .extractor import Feature, MultiBasicEncoder
 from .hourglass import Hourglass
 from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
-from .update import MultiUpdateBlock
+from .update import MultiUpdateBlock, lean_inference
 from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
 
 
@@ -135,7 +135,7 @@ class IGEVPlusPlus(StereoNetwork):
         native = self.backend == "native"
         # Native inference keeps only what comes next: the 1/2 stem is recomputed for the final upsampling,
         # the geometry holds what the iterations use of the matching features.
-        lean = native and test_mode and not torch.is_grad_enabled()
+        lean = lean_inference(native and test_mode)
         with autocast(self, image1.device):
             if native:
                 net_list, inp_list = self._context(image1, lean=True)
