@@ -3,6 +3,9 @@
 # a FORCE_CUDA=1 build against a CUDA build of torch in its own venv
 # (created once under ~/.cache; torch 2.14.1 with CUDA comes from local disk
 # on this project's machines), then checks the library holds sm_90 code.
+# IGEV_EXT_CUDA_LIBRARY_OUT=DIR keeps the built library there: built against the
+# GPU machine's torch (IGEV_EXT_CUDA_VENV with its torch and Python), it spares
+# that machine the build (scripts/gpu_check.sh, PREBUILT_LIBRARY).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=${IGEV_EXT_CUDA_VENV:-$HOME/.cache/igev-ext/cuda-venv}
@@ -32,4 +35,7 @@ library=$(ls "$work"/out/igev_ext/_C*.so)
 cuobjdump=$(command -v cuobjdump || echo "$site/triton/backends/nvidia/bin/cuobjdump")
 "$cuobjdump" --list-elf "$library" | tee "$work/elf.txt"
 grep -q "sm_90" "$work/elf.txt" || { echo "check_cuda_build: no sm_90 code in $library" >&2; exit 1; }
+if [ -n "${IGEV_EXT_CUDA_LIBRARY_OUT:-}" ]; then
+  mkdir -p "$IGEV_EXT_CUDA_LIBRARY_OUT" && cp "$library" "$IGEV_EXT_CUDA_LIBRARY_OUT/"
+fi
 echo "check_cuda_build: CUDA kernels compiled for sm_90 against $("$venv/bin/python" -c 'import torch; print(torch.__version__)')"

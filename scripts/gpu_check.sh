@@ -7,7 +7,10 @@
 # TEST_MARKERS (pytest -m, default "not slow": the CPU-only whole-network compile tests are CI's),
 # TEST_SELECT (pytest -k, e.g. "cuda"), BENCH_ARGS (e.g. "--ops geometry_lookup"),
 # VERIFY_ARGS (default "--quick --device cuda"), SANITIZER_TOOLS (default "memcheck racecheck initcheck"),
-# RACECHECK_DTYPES (default "float32 bfloat16").
+# RACECHECK_DTYPES (default "float32 bfloat16"),
+# PREBUILT_LIBRARY (an igev_ext/_C*.so built elsewhere against this machine's torch and Python,
+# e.g. by scripts/check_cuda_build.sh with IGEV_EXT_CUDA_LIBRARY_OUT: used, without installing,
+# when it loads with CUDA kernels; else the usual build).
 # Meant for the device machine (device tool: `run`), where $OUT collects the
 # report; runs anywhere with a CUDA GPU.
 set -uo pipefail
@@ -27,7 +30,17 @@ status=0
 } | tee "$report/environment.txt"
 
 echo "== build" | tee "$report/build.log"
-bash scripts/setup.sh >>"$report/build.log" 2>&1 || { status=1; tail -40 "$report/build.log"; exit 1; }
+prebuilt_loads() {
+  cp "$PREBUILT_LIBRARY" igev_ext/ &&
+    PYTHONPATH=$PWD:$PWD/python python3 -c "import igev_ext, sys; print(igev_ext.backend()); sys.exit(not igev_ext.backend().cuda_kernels)"
+}
+if [ -n "${PREBUILT_LIBRARY:-}" ] && prebuilt_loads >>"$report/build.log" 2>&1; then
+  export PYTHONPATH=$PWD:$PWD/python${PYTHONPATH:+:$PYTHONPATH}
+  echo "prebuilt library $(basename "$PREBUILT_LIBRARY") loads with CUDA kernels (not installed: PYTHONPATH)" >>"$report/build.log"
+else
+  rm -f igev_ext/_C*.so
+  bash scripts/setup.sh >>"$report/build.log" 2>&1 || { status=1; tail -40 "$report/build.log"; exit 1; }
+fi
 tail -1 "$report/build.log"
 
 if [ "${SKIP_CMAKE:-0}" != 1 ]; then
