@@ -3,7 +3,8 @@
     compute-sanitizer --tool memcheck python3 scripts/sanitize_kernels.py --device cuda
 
 Shapes include W < D, W = 1, odd widths, several channel chunks and B > 1; every dtype; the lookups
-with disparities in range, negative and far out, and their disparity gradients. Exits
+with disparities in range, negative and far out, and their disparity gradients; the one-op
+geometry_lookup (stored and on-the-fly correlation) and the in-place gradient sums of training. Exits
 non-zero if an output differs from the reference, so a run also checks the values it touched.
 """
 
@@ -42,12 +43,13 @@ def main() -> int:
             disp.view(-1)[0] = 1e4
             disp_grad = disp.double().requires_grad_()
             corr_levels = 2 if width >= 2 else 1
+            corr = igev_ext.all_pairs_correlation(left, right)
             disp_low = make(batch, 1, height, width)
             up_weights = torch.softmax(make(batch, 9, 4 * height, 4 * width), dim=1)
             outputs = (igev_ext.gwc_volume(left, right, max_disp, groups),
                        igev_ext.patch_volume(left, right, weight, 2 * max_disp, groups),
                        igev_ext.geo_volume_lookup([volume], disp, (0.5,), (2,), 3)[0],
-                       igev_ext.corr_lookup(igev_ext.all_pairs_correlation(left, right), disp, corr_levels, 4),
+                       igev_ext.corr_lookup(corr, disp, corr_levels, 4),
                        igev_ext.feature_corr_lookup(left, right, disp, corr_levels, 4),
                        igev_ext.context_upsample(disp_low, up_weights),
                        igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
@@ -57,9 +59,23 @@ def main() -> int:
                        # the fused op's gathers: rows of four (k = 2, 4) and single rows (k = 3)
                        *igev_ext.multi_range_volumes(left, right, (weight, weight4),
                                                      (max_disp, 2 * max_disp, 4 * max_disp), groups),
-                       *igev_ext.multi_range_volumes(left, right, (weight3,), (max_disp, 3 * max_disp), groups))
+                       *igev_ext.multi_range_volumes(left, right, (weight3,), (max_disp, 3 * max_disp), groups),
+                       *igev_ext.geometry_lookup([volume, volume], disp, (0.5, 1.0), (2, 1), 3, corr=corr,
+                                                 corr_levels=corr_levels),
+                       *igev_ext.geometry_lookup([volume], disp, (0.5,), (2,), 3, left=left, right=right,
+                                                 corr_levels=corr_levels))
             inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
+            # A training step's in-place gradient sums, twice into the same buffers (two iterations).
+            sum_dtype = torch.float64 if dtype == torch.float64 else torch.float32
+            volume_sum = torch.zeros(volume.shape, dtype=sum_dtype, device=args.device)
+            corr_sum = torch.zeros(corr.shape, dtype=sum_dtype, device=args.device)
+            volume_taps = torch.ones(batch, 2 * groups * 7, height, width, dtype=sum_dtype, device=args.device)
+            corr_taps = torch.ones(batch, corr_levels * 9, height, width, dtype=sum_dtype, device=args.device)
+            for _ in range(2):
+                torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([volume_sum], [volume_taps], disp, [0.5],
+                                                                         [2], 3)
+                torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_sum, corr_taps, disp, corr_levels, 4)
             with torch.no_grad():
                 # float64 references on the CPU: the sanitizer then sees our kernels, not the reference's
                 # torch ops (im2col's resize copies uninitialised bytes, which initcheck reports).
@@ -78,9 +94,20 @@ def main() -> int:
                             *reference.multi_range_volumes(l64, r64, (weight.double(), weight4.double()),
                                                            (max_disp, 2 * max_disp, 4 * max_disp), groups),
                             *reference.multi_range_volumes(l64, r64, (weight3.double(),), (max_disp, 3 * max_disp),
-                                                           groups))
+                                                           groups),
+                            *reference.geometry_lookup([v64, v64], disp.double(), (0.5, 1.0), (2, 1), 3,
+                                                       corr=reference.all_pairs_correlation(l64, r64),
+                                                       corr_levels=corr_levels),
+                            *reference.geometry_lookup([v64], disp.double(), (0.5,), (2,), 3, left=l64, right=r64,
+                                                       corr_levels=corr_levels))
+            with torch.enable_grad():
+                v64g, c64g = v64.requires_grad_(), reference.all_pairs_correlation(l64, r64).requires_grad_()
+                summed = torch.autograd.grad(
+                    (reference.geo_volume_lookup([v64g], disp.double(), (0.5,), (2,), 3)[0].sum() +
+                     reference.corr_lookup(c64g, disp.double(), corr_levels, 4).sum()) * 2, (v64g, c64g))
             # grid_sample normalises by W - 1: at W = 1 the reference correlation lookups have no value
-            skipped = {3, 4} if width == 1 else set()
+            correlation_outputs = {3, 4, len(outputs) - 3, len(outputs) - 1}
+            skipped = correlation_outputs if width == 1 else set()
             tolerance = {torch.float64: 1e-9, torch.float32: 1e-4}.get(dtype, 5e-2)
             for index, (out, exp) in enumerate(zip(outputs, expected)):
                 if exp is None or index in skipped:
@@ -89,6 +116,14 @@ def main() -> int:
                 if not error <= tolerance:
                     failures += 1
                     print(f"FAIL shape {(batch, channels, height, width, max_disp, groups)} {dtype}: error {error}")
+            for name, out, exp in (("volume", volume_sum, summed[0]), ("correlation", corr_sum, summed[1])):
+                if width == 1 and name == "correlation":
+                    continue
+                error = (out.double().cpu() - exp).abs().max().item() / max(exp.abs().max().item(), 1.0)
+                if not error <= tolerance:
+                    failures += 1
+                    print(f"FAIL shape {(batch, channels, height, width, max_disp, groups)} {dtype}: "
+                          f"{name} gradient sum error {error}")
             assert all(torch.isfinite(g).all() for g in grads)
     if args.device == "cuda":
         torch.cuda.synchronize()
