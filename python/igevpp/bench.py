@@ -29,12 +29,12 @@ def _randn(shape, generator, device, dtype, requires_grad=False):
 
 
 def _forward_backward(op, inputs, grads_of):
-    """A closure running ``op`` forward and backward; returns every input gradient, flattened."""
+    """A closure running ``op`` forward and backward; returns every input gradient (a tuple: flattening them
+    into one tensor for the comparison happens outside the timed call, in :func:`run_case`)."""
     def run():
         outputs = op()
         outputs = outputs if isinstance(outputs, tuple) else (outputs,)
-        grads = torch.autograd.grad(outputs, inputs, grads_of(outputs))
-        return torch.cat([g.flatten() for g in grads])
+        return tuple(torch.autograd.grad(outputs, inputs, grads_of(outputs)))
     return run
 
 
