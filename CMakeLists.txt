@@ -28,7 +28,7 @@ endif()
 find_package(Torch REQUIRED)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
-file(GLOB IGEV_EXT_SOURCES CONFIGURE_DEPENDS csrc/ops.cpp csrc/geometry_lookup.cpp csrc/cpu/*.cpp)
+file(GLOB IGEV_EXT_SOURCES CONFIGURE_DEPENDS csrc/ops.cpp csrc/geometry_lookup.cpp csrc/gradient_sum_buffers.cpp csrc/cpu/*.cpp)
 if(IGEV_EXT_WITH_CUDA)
   file(GLOB IGEV_EXT_CUDA_SOURCES CONFIGURE_DEPENDS csrc/cuda/*.cu)
   list(APPEND IGEV_EXT_SOURCES ${IGEV_EXT_CUDA_SOURCES})

@@ -41,6 +41,8 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) "
       "-> ()");
+  // Zeroed buffers for those sums: fp32 (fp64 for fp64 sources), contiguous, one per source's shape.
+  m.def("gradient_sum_buffers(Tensor[] sources) -> Tensor[]");
   // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
   m.def(
       "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "

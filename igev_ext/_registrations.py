@@ -162,6 +162,12 @@ def _corr_lookup_backward_accumulate_fake(grad_corr, grad, disp, levels, radius)
     return None
 
 
+@torch.library.register_fake("igev_ext::gradient_sum_buffers")
+def _gradient_sum_buffers_fake(sources):
+    return [s.new_empty(s.shape, dtype=torch.float64 if s.dtype == torch.float64 else torch.float32)
+            for s in sources]
+
+
 @torch.library.register_fake("igev_ext::corr_lookup")
 def _corr_lookup_fake(corr, disp, levels, radius):
     batch, height, width, _ = corr.shape

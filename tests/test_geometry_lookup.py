@@ -509,3 +509,16 @@ def test_accumulate_ops_opcheck(device, generator):
     with pytest.raises(RuntimeError, match="accumulation buffer 0 must be a contiguous float32 or float64"):
         torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer.half(), torch.zeros(1, 18, 2, 5, device=device),
                                                            disp, 2, 4)
+
+
+def test_gradient_sum_buffers(device):
+    """Zeroed contiguous buffers of the sources' shapes: fp64 for fp64 sources, fp32 for every other dtype,
+    on the sources' device; large CPU ones too (they are allocated on huge pages)."""
+    sources = [torch.randn(2, 3, 4, 5, 6, device=device).transpose(1, 2), torch.randn(1, 2, 3, device=device).half(),
+               torch.randn(2, 3, device=device, dtype=torch.float64), torch.randn(0, 3, device=device).bfloat16(),
+               torch.full((1, 8, 48, 40, 100), float("nan"), device=device)]  # 6 MiB: the huge-page path on CPU
+    buffers = torch.ops.igev_ext.gradient_sum_buffers(sources)
+    assert [b.shape for b in buffers] == [s.shape for s in sources]
+    assert [b.dtype for b in buffers] == [torch.float32, torch.float32, torch.float64, torch.float32, torch.float32]
+    assert all(b.is_contiguous() and b.device == s.device and (b == 0).all() for b, s in zip(buffers, sources))
+    torch.library.opcheck(torch.ops.igev_ext.gradient_sum_buffers.default, (sources[:4],))

@@ -36,8 +36,7 @@ class SourceGradients:
         """Adds one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;
         None where unused)."""
         if self.buffers is None:
-            self.buffers = [torch.zeros(s.shape, dtype=torch.float64 if s.dtype == torch.float64 else torch.float32,
-                                        device=s.device) for s in self.sources()]
+            self.buffers = torch.ops.igev_ext.gradient_sum_buffers(self.sources())
         used = [i for i in range(len(self.volumes)) if grads[i] is not None]
         if used:
             torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(

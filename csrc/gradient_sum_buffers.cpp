@@ -1,0 +1,28 @@
+// gradient_sum_buffers: the zeroed buffers into which a training step's lookups add their sources'
+// gradients (the *_backward_accumulate ops): fp32, fp64 for fp64 sources, contiguous, of each source's
+// shape. Allocated here rather than with torch.zeros so that CPU buffers get huge pages
+// (empty_output): at kitti size each is ~46 MB of first-touch faults, as costly as a lookup iteration.
+#include <torch/library.h>
+
+#include <vector>
+
+#include "output_tensor.h"
+
+namespace igev_ext {
+namespace {
+
+std::vector<at::Tensor> gradient_sum_buffers(at::TensorList sources) {
+  std::vector<at::Tensor> buffers;
+  buffers.reserve(sources.size());
+  for (const auto& source : sources) {
+    const auto dtype = source.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
+    buffers.push_back(empty_output(source.sizes(), source.options().dtype(dtype)).zero_());
+  }
+  return buffers;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(igev_ext, CompositeExplicitAutograd, m) { m.impl("gradient_sum_buffers", &gradient_sum_buffers); }
+
+}  // namespace igev_ext
