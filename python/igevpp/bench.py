@@ -4,7 +4,9 @@ Every row times one op, case and pass (forward, forward+backward) for both
 implementations on the same inputs in the same run, and reports the speed-up,
 peak memory (CUDA) and the largest difference between the two results. On CUDA,
 forward rows also give the byte floor: inputs read once plus output written once
-at the device-to-device copy bandwidth measured in this run.
+at the device-to-device copy bandwidth measured in this run, and each side is
+event-timed on its own (one side's memory alive at a time); on the CPU the two
+sides are called in turn, at least three rounds, so a drifting machine slows both.
 """
 
 from __future__ import annotations
@@ -367,6 +369,23 @@ def time_ms(fn: Callable[[], object], device: str, budget_s: float = 1.0, max_re
     return statistics.median(samples)
 
 
+def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, min_reps: int = 3) -> dict:
+    """CPU: the median wall time in ms of each callable in ``fns``, called in turn (one call of each per round,
+    after a warm-up round), so that a machine whose speed drifts, as a shared 2-core VM does by up to 2x
+    within minutes, slows every side alike and their ratio holds."""
+    start = time.perf_counter()
+    for fn in fns.values():
+        fn()
+    rounds = max(min_reps, min(max_reps, int(budget_s / max(time.perf_counter() - start, 1e-6))))
+    samples = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            samples[name].append((time.perf_counter() - start) * 1e3)
+    return {name: statistics.median(times) for name, times in samples.items()}
+
+
 def peak_mib(fn: Callable[[], object], device: str) -> Optional[float]:
     """Peak CUDA memory one call of ``fn`` allocates beyond what was allocated before it, in MiB."""
     if device != "cuda":
@@ -396,6 +415,34 @@ def _flat(result) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in parts])
 
 
+def _measure_interleaved(case, backward: bool, row: dict) -> dict:
+    """CPU: both sides timed in turn (:func:`time_interleaved_ms`); no peak memory. Returns their results."""
+    fns = {implementation: case.runner(implementation, backward, "cpu") for implementation in ("reference", "native")}
+    for implementation, ms in time_interleaved_ms(fns).items():
+        row[f"{implementation}_peak_mib"], row[f"{implementation}_ms"] = None, ms
+    return {implementation: _flat(fn()) for implementation, fn in fns.items()}
+
+
+def _measure_each(case, backward: bool, device: str, row: dict) -> dict:
+    """One side after the other (only one side's memory alive at a time): peak memory, time and result of each;
+    a side that runs out of memory is noted in the row and left out of the results."""
+    results = {}
+    for implementation in ("reference", "native"):
+        try:
+            fn = case.runner(implementation, backward, device)
+            # a captured graph holds its memory from capture on: a replay's peak would read as ~0
+            measured = not (getattr(case, "captured", False) and implementation == "native")
+            row[f"{implementation}_peak_mib"] = peak_mib(fn, device) if measured else None
+            row[f"{implementation}_ms"] = time_ms(fn, device)
+            results[implementation] = _flat(fn())
+        except torch.cuda.OutOfMemoryError:  # a row, not the end of the run: the other side may fit
+            row["note"] = f"{implementation}: out of memory"
+        fn = None
+        if device == "cuda":
+            torch.cuda.empty_cache()
+    return results
+
+
 def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
     rows = []
     for backward in getattr(case, "backward", (False, True)):
@@ -403,20 +450,8 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
                "dtype": str(case.dtype).replace("torch.", ""), "pass": "fwd+bwd" if backward else "fwd"}
         if case.op == "network":
             row["pass"] = "step" if backward else "infer"
-        results = {}
-        for implementation in ("reference", "native"):
-            try:
-                fn = case.runner(implementation, backward, device)
-                # a captured graph holds its memory from capture on: a replay's peak would read as ~0
-                measured = not (getattr(case, "captured", False) and implementation == "native")
-                row[f"{implementation}_peak_mib"] = peak_mib(fn, device) if measured else None
-                row[f"{implementation}_ms"] = time_ms(fn, device)
-                results[implementation] = _flat(fn())
-            except torch.cuda.OutOfMemoryError:  # a row, not the end of the run: the other side may fit
-                row["note"] = f"{implementation}: out of memory"
-            fn = None
-            if device == "cuda":
-                torch.cuda.empty_cache()
+        results = _measure_interleaved(case, backward, row) if device == "cpu" else _measure_each(
+            case, backward, device, row)
         if len(results) < 2:
             rows.append(row)
             continue
