@@ -12,6 +12,8 @@
 #include <tuple>
 #include <vector>
 
+#include "geometry_checks.h"
+
 namespace igev_ext {
 namespace {
 
@@ -82,7 +84,7 @@ std::tuple<std::vector<at::Tensor>, std::vector<at::Tensor>> geometry_lookup_bac
     const c10::optional<at::Tensor> grad = grads.get(i);
     if (grad.has_value() && grad->defined()) return *grad;
     return at::zeros({disp.size(0), channels, disp.size(2), disp.size(3)},
-                     like.options().dtype(like.scalar_type() == at::kDouble ? at::kDouble : at::kFloat));
+                     like.options().dtype(lookup_dtype(like)));
   };
   const at::AutoDispatchBelowADInplaceOrView below_autograd;
   std::vector<at::Tensor> grad_volumes, grad_sources;

@@ -6,6 +6,7 @@
 
 #include <vector>
 
+#include "geometry_checks.h"
 #include "output_tensor.h"
 
 namespace igev_ext {
@@ -14,10 +15,8 @@ namespace {
 std::vector<at::Tensor> gradient_sum_buffers(at::TensorList sources) {
   std::vector<at::Tensor> buffers;
   buffers.reserve(sources.size());
-  for (const auto& source : sources) {
-    const auto dtype = source.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
-    buffers.push_back(empty_output(source.sizes(), source.options().dtype(dtype)).zero_());
-  }
+  for (const auto& source : sources)
+    buffers.push_back(empty_output(source.sizes(), source.options().dtype(lookup_dtype(source))).zero_());
   return buffers;
 }
 

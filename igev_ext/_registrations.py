@@ -164,8 +164,7 @@ def _corr_lookup_backward_accumulate_fake(grad_corr, grad, disp, levels, radius)
 
 @torch.library.register_fake("igev_ext::gradient_sum_buffers")
 def _gradient_sum_buffers_fake(sources):
-    return [s.new_empty(s.shape, dtype=torch.float64 if s.dtype == torch.float64 else torch.float32)
-            for s in sources]
+    return [s.new_empty(s.shape, dtype=_lookup_dtype(s)) for s in sources]
 
 
 @torch.library.register_fake("igev_ext::corr_lookup")

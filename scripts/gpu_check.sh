@@ -32,7 +32,7 @@ status=0
 echo "== build" | tee "$report/build.log"
 prebuilt_loads() {
   cp "$PREBUILT_LIBRARY" igev_ext/ &&
-    PYTHONPATH=$PWD:$PWD/python python3 -c "import igev_ext, sys; print(igev_ext.backend()); sys.exit(not igev_ext.backend().cuda_kernels)"
+    PYTHONPATH=$PWD:$PWD/python python3 -c "import igev_ext, sys; b = igev_ext.backend(); print(b); sys.exit(not b.cuda_kernels)"
 }
 if [ -n "${PREBUILT_LIBRARY:-}" ] && prebuilt_loads >>"$report/build.log" 2>&1; then
   export PYTHONPATH=$PWD:$PWD/python${PYTHONPATH:+:$PYTHONPATH}

@@ -67,11 +67,9 @@ def main() -> int:
             inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             # A training step's in-place gradient sums, twice into the same buffers (two iterations).
-            sum_dtype = torch.float64 if dtype == torch.float64 else torch.float32
-            volume_sum = torch.zeros(volume.shape, dtype=sum_dtype, device=args.device)
-            corr_sum = torch.zeros(corr.shape, dtype=sum_dtype, device=args.device)
-            volume_taps = torch.ones(batch, 2 * groups * 7, height, width, dtype=sum_dtype, device=args.device)
-            corr_taps = torch.ones(batch, corr_levels * 9, height, width, dtype=sum_dtype, device=args.device)
+            volume_sum, corr_sum = torch.ops.igev_ext.gradient_sum_buffers([volume, corr])
+            volume_taps = volume_sum.new_ones(batch, 2 * groups * 7, height, width)
+            corr_taps = corr_sum.new_ones(batch, corr_levels * 9, height, width)
             for _ in range(2):
                 torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([volume_sum], [volume_taps], disp, [0.5],
                                                                          [2], 3)
@@ -80,12 +78,13 @@ def main() -> int:
                 # float64 references on the CPU: the sanitizer then sees our kernels, not the reference's
                 # torch ops (im2col's resize copies uninitialised bytes, which initcheck reports).
                 l64, r64, v64 = (t.double().cpu() for t in (left, right, volume))
+                c64 = reference.all_pairs_correlation(l64, r64)
                 weight, weight4, weight3, disp, disp_low, up_weights = (
                     t.cpu() for t in (weight, weight4, weight3, disp, disp_low, up_weights))
                 expected = (reference.gwc_volume(l64, r64, max_disp, groups),
                             reference.patch_volume(l64, r64, weight.double(), 2 * max_disp, groups),
                             reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
-                            reference.corr_lookup(reference.all_pairs_correlation(l64, r64), disp.double(), corr_levels, 4),
+                            reference.corr_lookup(c64, disp.double(), corr_levels, 4),
                             reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4),
                             reference.context_upsample(disp_low.double(), up_weights.double()),
                             None, None,  # the disparity-gradient passes: checked by their gradients' finiteness
@@ -96,12 +95,12 @@ def main() -> int:
                             *reference.multi_range_volumes(l64, r64, (weight3.double(),), (max_disp, 3 * max_disp),
                                                            groups),
                             *reference.geometry_lookup([v64, v64], disp.double(), (0.5, 1.0), (2, 1), 3,
-                                                       corr=reference.all_pairs_correlation(l64, r64),
+                                                       corr=c64,
                                                        corr_levels=corr_levels),
                             *reference.geometry_lookup([v64], disp.double(), (0.5,), (2,), 3, left=l64, right=r64,
                                                        corr_levels=corr_levels))
             with torch.enable_grad():
-                v64g, c64g = v64.requires_grad_(), reference.all_pairs_correlation(l64, r64).requires_grad_()
+                v64g, c64g = v64.requires_grad_(), c64.requires_grad_()
                 summed = torch.autograd.grad(
                     (reference.geo_volume_lookup([v64g], disp.double(), (0.5,), (2,), 3)[0].sum() +
                      reference.corr_lookup(c64g, disp.double(), corr_levels, 4).sum()) * 2, (v64g, c64g))
