@@ -1,6 +1,6 @@
 """Where a whole network's time goes, by op family, on the device (native backend).
 
-    python benchmarks/profile_network.py [--device cuda] [--calls 3]
+    python benchmarks/profile_network.py [--device cuda] [--calls 3] [--backends native reference]
 
 Cases: the IGEV++ training step and IGEV++ / RT-IGEV kitti inference at the working points of
 ``igev bench``'s network section. Each family's figure is the device time of the kernels launched
@@ -107,9 +107,9 @@ def format_families(totals: dict, wall_ms: float) -> str:
     return "\n".join(lines)
 
 
-def profile_families(case: ModelCase, device: str, calls: int):
-    """``(family -> ms per call, wall ms per call)`` of the native network at ``case``."""
-    network, fn = case.build("native", device)
+def profile_families(case: ModelCase, device: str, calls: int, backend: str = "native"):
+    """``(family -> ms per call, wall ms per call)`` of the network at ``case`` on ``backend``."""
+    network, fn = case.build(backend, device)
     handles = annotate(network)
     for _ in range(2):
         fn()
@@ -127,24 +127,30 @@ def profile_families(case: ModelCase, device: str, calls: int):
     return family_times(prof, calls, wall_ms, device), wall_ms
 
 
-def profile_case(case: ModelCase, device: str, calls: int) -> str:
-    totals, wall_ms = profile_families(case, device, calls)
+def profile_case(case: ModelCase, device: str, calls: int, backend: str = "native") -> str:
+    totals, wall_ms = profile_families(case, device, calls, backend)
     dtype = str(case.dtype).replace("torch.", "")
-    return f"== {case.describe()} ({dtype}, native)\n" + format_families(totals, wall_ms)
+    return f"== {case.describe()} ({dtype}, {backend})\n" + format_families(totals, wall_ms)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--calls", type=int, default=3)
+    parser.add_argument("--backends", nargs="+", default=["native"], choices=["native", "reference"],
+                        help="each case is profiled on each backend in turn (the reference: where the "
+                             "official network's time goes)")
+    parser.add_argument("--cases", nargs="+", type=int, default=list(range(len(CASES))),
+                        help="indices into " + ", ".join(f"{i}: {c.describe()}" for i, c in enumerate(CASES)))
     args = parser.parse_args()
-    for case in CASES:
-        try:
-            print(profile_case(case, args.device, args.calls), flush=True)
-        except torch.cuda.OutOfMemoryError:
-            print(f"== {case.describe()}: out of memory", flush=True)
-        if args.device == "cuda":
-            torch.cuda.empty_cache()
+    for case in [CASES[i] for i in args.cases]:
+        for backend in args.backends:
+            try:
+                print(profile_case(case, args.device, args.calls, backend), flush=True)
+            except torch.cuda.OutOfMemoryError:
+                print(f"== {case.describe()} ({backend}): out of memory", flush=True)
+            if args.device == "cuda":
+                torch.cuda.empty_cache()
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ fi
 
 if [ "${SKIP_PROFILE:-0}" != 1 ]; then
   echo "== profiles: networks by op family, then kernels per op (benchmarks/profile_network.py, profile_ops.py: $report/profile.txt)"
-  python3 benchmarks/profile_network.py --device cuda 2>&1 | grep -v "^USDT" | tee "$report/profile.txt"
+  python3 benchmarks/profile_network.py --device cuda --backends native reference 2>&1 | grep -v "^USDT" | tee "$report/profile.txt"
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
   python3 benchmarks/profile_ops.py --device cuda >> "$report/profile.txt" 2>&1 || status=1
   grep -E "^==|igev_ext|gwc|patch|correlation" "$report/profile.txt" | cut -c1-160 | head -30
