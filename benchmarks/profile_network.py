@@ -1,4 +1,4 @@
-"""Where a whole network's time goes, by op family, on the device (native backend).
+"""Where a whole network's time goes, by op family, on the device (native or reference backend).
 
     python benchmarks/profile_network.py [--device cuda] [--calls 3] [--backends native reference]
 

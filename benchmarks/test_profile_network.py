@@ -19,3 +19,13 @@ def test_family_times_cover_the_network():
     assert totals["other kernels (outside the families)"] >= 0  # nested ops and ranges are not counted twice
     assert math.isclose(sum(totals.values()), wall_ms, rel_tol=1e-9)  # every ms in exactly one row
     assert "wall time per call" in profile_network.format_families(totals, wall_ms)
+
+
+def test_reference_network_time_has_no_igev_ext_families():
+    torch.manual_seed(0)
+    case = ModelCase("small", "igev++", 1, 64, 128, 2)
+    totals, wall_ms = profile_network.profile_families(case, "cpu", 1, backend="reference")
+    for family in profile_network.MODULE_FAMILIES:
+        assert totals[family] > 0, family
+    assert not [family for family in totals if "igev_ext" in family]  # the reference calls none of our ops
+    assert math.isclose(sum(totals.values()), wall_ms, rel_tol=1e-9)
