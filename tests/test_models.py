@@ -308,7 +308,8 @@ def test_load_checkpoint_reports_mismatches():
 
 def test_lean_sequences_give_the_official_values_bitwise():
     """The native network's memory-lean GRU and context-trunk sequences compute the same values as the
-    official sequences, with and without autograd (only what stays alive differs)."""
+    official sequences, with and without autograd (only what stays alive or is saved differs; the lean
+    GRU's gradients: tests/test_lean_training.py)."""
     torch.manual_seed(0)
     gru = ConvGRU(8, 12)
     h, a, b = torch.randn(2, 8, 5, 7), torch.randn(2, 7, 5, 7), torch.randn(2, 5, 5, 7)
@@ -318,7 +319,6 @@ def test_lean_sequences_give_the_official_values_bitwise():
     h.requires_grad_()
     official, lean = gru(h, context, a, b), gru(h, context, a, b, lean=True)
     assert torch.equal(lean, official)
-    assert torch.equal(torch.autograd.grad(lean.sum(), h)[0], torch.autograd.grad(official.sum(), h)[0])
     encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], downsample=2).eval()
     image = torch.randn(1, 3, 32, 48)
     with torch.no_grad():

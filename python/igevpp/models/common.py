@@ -9,8 +9,9 @@ from typing import Union
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
-from .layers import upcast
+from .layers import lean_training, upcast
 from .volumes import context_upsample
 
 PRECISIONS = ("float16", "bfloat16", "float32")
@@ -106,7 +107,25 @@ class StereoNetwork(nn.Module):
                 m.eval()
 
     def upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
-        """1/4-resolution disparity to full resolution by the learned convex upsampling."""
+        """1/4-resolution disparity to full resolution by the learned convex upsampling.
+
+        Native training recomputes it in the backward instead of keeping its half- and full-resolution
+        activations for every iteration (after the GRUs' the largest part of a training step's saved
+        memory), where recomputing gives the same values: when none of its BatchNorms updates running
+        statistics (which a second forward would update twice).
+        """
+        if self.backend == "native" and lean_training(True) and not updates_statistics(self.spx_2_gru, self.spx_gru):
+            return checkpoint(self._upsample_disp, disp, mask_feat_4, stem_2x, use_reentrant=False,
+                              preserve_rng_state=False)
+        return self._upsample_disp(disp, mask_feat_4, stem_2x)
+
+    def _upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
         with autocast(self, disp.device):
             weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
         return context_upsample(disp * 4.0, weights, self.backend)
+
+
+def updates_statistics(*modules: nn.Module) -> bool:
+    """Whether a forward of ``modules`` updates BatchNorm running statistics (one in train mode)."""
+    return any(isinstance(m, nn.modules.batchnorm._BatchNorm) and m.training and m.track_running_stats
+               for module in modules for m in module.modules())

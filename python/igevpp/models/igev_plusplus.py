@@ -9,8 +9,8 @@ from torch import nn
 from .common import StereoNetwork, autocast, check_images, matching_features, normalize, precision
 from .extractor import Feature, MultiBasicEncoder
 from .hourglass import Hourglass
-from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
-from .update import MultiUpdateBlock, lean_inference
+from .layers import BasicConv, Conv2x, conv_block, disparity_regression, lean_inference, upcast
+from .update import MultiUpdateBlock
 from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
 
 

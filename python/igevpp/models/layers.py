@@ -1,9 +1,12 @@
-"""Convolution blocks shared by IGEV++ and RT-IGEV (their ``submodule.py``), and two small functions.
+"""Convolution blocks shared by IGEV++ and RT-IGEV (their ``submodule.py``), and a few small functions.
 
 The official code has two flavours of its conv-norm-activation block: IGEV++'s ``BasicConv`` and
 RT-IGEV's ``BasicConv_IN`` normalise with ``InstanceNorm`` (no parameters, attribute ``IN``),
 RT-IGEV's ``BasicConv`` with ``BatchNorm`` (attribute ``bn``, kept in the state dict even where the
 block does not apply it). :class:`BasicConv` is both, chosen by ``norm``.
+
+Among the small functions: the predicates of the native networks' memory-lean sequences
+(:func:`lean_inference`, :func:`lean_training`), which several modules consult.
 """
 
 import torch
@@ -120,3 +123,14 @@ def upcast(x: torch.Tensor) -> torch.Tensor:
     """fp16/bf16 to fp32, other dtypes as they are: what CUDA autocast does to the inputs of the ops
     it runs in fp32 (softmax), done explicitly so CPU autocast gives the same dtypes."""
     return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
+
+
+def lean_inference(lean: bool) -> bool:
+    """Whether the lean inference sequences run: asked for, without autograd, outside torch.compile."""
+    return lean and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
+
+
+def lean_training(lean: bool) -> bool:
+    """Whether the lean training sequences run: asked for, with autograd, outside torch.compile (whose
+    partitioner chooses what to save and what to recompute itself)."""
+    return lean and torch.is_grad_enabled() and not torch.compiler.is_compiling()

@@ -103,7 +103,8 @@ class RTIGEV(StereoNetwork):
             disp = disp.detach()
             geo_feat = geometry(disp)
             with autocast(self, image1.device):
-                net, mask_feat_4, delta_disp = self.update_block(net, context, geo_feat, disp)
+                net, mask_feat_4, delta_disp = self.update_block(net, context, geo_feat, disp,
+                                                                  lean=self.backend == "native")
             disp = disp + delta_disp
             if test_mode and itr < iters - 1:
                 continue

@@ -16,6 +16,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .gru_training import gru_step
+from .layers import lean_inference, lean_training
+
 
 class DispHead(nn.Module):
     """Two 3x3 convs with a ReLU between: hidden state -> disparity increment."""
@@ -45,12 +48,15 @@ class ConvGRU(nn.Module):
 
     def forward(self, h: torch.Tensor, context: Sequence[torch.Tensor], *inputs: torch.Tensor,
                 lean: bool = False) -> torch.Tensor:
-        """``lean``: the same values with less alive at once (:meth:`lean_step`) where that is sound:
-        in eager inference. With autograd (which saves the activations anyway) and under torch.compile
-        (inductor plans the buffers itself, and it reorders the write into a slice of ``[h, x]``
-        against the convolutions that read it) the official sequence runs."""
+        """``lean``: the same values with less memory, in eager mode: without autograd less alive at
+        once (:meth:`lean_step`), with autograd less saved for the backward
+        (:func:`~igevpp.models.gru_training.gru_step`). Under torch.compile (inductor plans the buffers
+        and what to recompute itself, and it reorders the write into a slice of ``[h, x]`` against the
+        convolutions that read it) the official sequence runs."""
         if lean_inference(lean):
             return self.lean_step(h, context, list(inputs))
+        if lean_training(lean):
+            return gru_step(self, h, context, inputs)
         cz, cr, cq = context
         x = torch.cat(inputs, dim=1)
         hx = torch.cat([h, x], dim=1)
@@ -74,11 +80,6 @@ class ConvGRU(nn.Module):
         del hx
         out = torch.rsub(z, 1).mul_(h)
         return out.add_(z.mul_(q))
-
-
-def lean_inference(lean: bool) -> bool:
-    """Whether the lean sequences run: asked for, without autograd, outside torch.compile."""
-    return lean and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
 
 
 class GeoEncoder(nn.Module):
@@ -176,7 +177,7 @@ class MultiUpdateBlock(nn.Module):
                 inputs.append(interp(net[1], net[0]))
             # Lean: the GRU takes the only references to its inputs, freed once concatenated.
             net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
-                net[0], inp[0], *inputs)
+                net[0], inp[0], *inputs, lean=lean)
         if not update:
             return net
         return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
@@ -200,6 +201,8 @@ class UpdateBlock(nn.Module):
         self.disp_head = DispHead(hidden_dim, hidden_dim=128, output_dim=1)
         self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dim, 32, 3, padding=1), nn.ReLU(inplace=True))
 
-    def forward(self, net: torch.Tensor, context: Sequence[torch.Tensor], geo: torch.Tensor, disp: torch.Tensor):
-        net = self.gru(net, context, self.encoder(disp, geo))
+    def forward(self, net: torch.Tensor, context: Sequence[torch.Tensor], geo: torch.Tensor, disp: torch.Tensor,
+                lean: bool = False):
+        """``lean``: the GRU's lean sequence (same values)."""
+        net = self.gru(net, context, self.encoder(disp, geo), lean=lean)
         return net, self.mask_feat_4(net), self.disp_head(net)
