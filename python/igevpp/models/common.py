@@ -114,7 +114,7 @@ class StereoNetwork(nn.Module):
         memory), where recomputing gives the same values: when none of its BatchNorms updates running
         statistics (which a second forward would update twice).
         """
-        if self.backend == "native" and lean_training(True) and not updates_statistics(self.spx_2_gru, self.spx_gru):
+        if lean_training(self.backend == "native") and not updates_statistics(self.spx_2_gru, self.spx_gru):
             return checkpoint(self._upsample_disp, disp, mask_feat_4, stem_2x, use_reentrant=False,
                               preserve_rng_state=False)
         return self._upsample_disp(disp, mask_feat_4, stem_2x)
