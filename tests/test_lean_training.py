@@ -55,7 +55,7 @@ def test_gru_step_gives_the_official_values_and_gradients_fp64():
     gru = ConvGRU(HIDDEN, INPUTS).double()
     h, context, x = gru_inputs(torch.float64)
     official, lean = gru(h, context, *x), gru(h, context, *x, lean=True)
-    assert lean.grad_fn is not official.grad_fn and torch.equal(lean, official)  # the official ops, bitwise
+    assert type(lean.grad_fn).__name__ == "GRUStepBackward" and torch.equal(lean, official)  # official ops, bitwise
     inputs = [h, *context, *x, *gru.parameters()]
     expected = torch.autograd.grad((official * official).sum(), inputs)
     got = torch.autograd.grad((lean * lean).sum(), inputs)
