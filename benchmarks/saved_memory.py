@@ -11,11 +11,10 @@ what keeps their inputs alive is counted where those inputs are saved anyway.
 """
 
 import argparse
-import collections
 
 import torch
 
-from igevpp.bench import ModelCase
+from igevpp.bench import ModelCase, saved_for_backward
 from profile_network import MODULE_FAMILIES
 
 BODY = "network body (volumes, lookups, disparity updates)"
@@ -31,17 +30,6 @@ def saved_bytes(case: ModelCase, backend: str, device: str) -> dict:
     for module, family in family_of.items():
         handles.append(module.register_forward_pre_hook(lambda m, i, family=family: current.append(family)))
         handles.append(module.register_forward_hook(lambda m, i, o: current.pop() and None))
-    parameters = {p.untyped_storage().data_ptr() for p in network.parameters()}
-    seen, totals = set(), collections.Counter()
-
-    def pack(tensor):
-        storage = tensor.untyped_storage()
-        key = (storage.data_ptr(), storage.nbytes())
-        if key not in seen and key[0] not in parameters:
-            seen.add(key)
-            totals[current[-1]] += key[1]
-        return tensor
-
     forward = network.forward
 
     def counted_forward(*args, **kwargs):
@@ -51,12 +39,11 @@ def saved_bytes(case: ModelCase, backend: str, device: str) -> dict:
 
     network.forward = counted_forward
     try:
-        with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
-            step()
+        _, totals = saved_for_backward(step, exclude=list(network.parameters()), where=lambda: current[-1])
     finally:
         for handle in handles:
             handle.remove()
-    return dict(totals)
+    return totals
 
 
 def format_table(native: dict, reference: dict) -> str:

@@ -4,6 +4,7 @@ upsampling recomputed in the backward give the official values and gradients, an
 import pytest
 import torch
 
+from igevpp.bench import saved_for_backward
 from igevpp.models import IGEVPlusPlus, RTIGEV
 from igevpp.models.gru_training import GRUStep
 from igevpp.models.update import ConvGRU
@@ -12,19 +13,9 @@ HIDDEN, INPUTS = 8, 12
 
 
 def saved_activation_bytes(fn, parameters):
-    """Bytes of the tensors autograd saves while ``fn`` runs (each storage once, parameters left out)."""
-    skip = {p.untyped_storage().data_ptr() for p in parameters}
-    seen = {}
-
-    def pack(tensor):
-        storage = tensor.untyped_storage()
-        if storage.data_ptr() not in skip:
-            seen[storage.data_ptr()] = storage.nbytes()
-        return tensor
-
-    with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
-        out = fn()
-    return out, sum(seen.values())
+    """``(fn's result, bytes of the tensors autograd saves while it runs, parameters left out)``."""
+    out, totals = saved_for_backward(fn, exclude=parameters)
+    return out, sum(totals.values())
 
 
 def gru_inputs(dtype, seed=0):

@@ -386,6 +386,27 @@ def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, mi
     return {name: statistics.median(times) for name, times in samples.items()}
 
 
+def saved_for_backward(fn: Callable[[], object], exclude=(), where: Callable[[], object] = lambda: None):
+    """``(fn's result, {where(): bytes})``: the tensors autograd saves while ``fn`` runs, each storage
+    counted once, under what ``where()`` returns when it is first saved; storages of ``exclude``
+    (the parameters, say) left out."""
+    skip = {t.untyped_storage().data_ptr() for t in exclude}
+    seen, totals = set(), {}
+
+    def pack(tensor):
+        storage = tensor.untyped_storage()
+        key = (storage.data_ptr(), storage.nbytes())
+        if key not in seen and key[0] not in skip:
+            seen.add(key)
+            place = where()
+            totals[place] = totals.get(place, 0) + key[1]
+        return tensor
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda tensor: tensor):
+        result = fn()
+    return result, totals
+
+
 def peak_mib(fn: Callable[[], object], device: str) -> Optional[float]:
     """Peak CUDA memory one call of ``fn`` allocates beyond what was allocated before it, in MiB."""
     if device != "cuda":
