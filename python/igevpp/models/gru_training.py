@@ -51,9 +51,11 @@ class GRUStep(torch.autograd.Function):
         padding, dtype, hidden = ctx.padding, ctx.dtype, ctx.channels[0]
         h = hx[:, :hidden] if saved_h is None else saved_h
         with torch.autocast(grad.device.type, enabled=False):
-            grad_h = grad * (1 - z)
+            one_minus_z = 1 - z
+            grad_h = grad * one_minus_z
             grad_q = grad * z * (1 - q * q)
-            grad_z = grad * (q - h) * z * (1 - z)
+            grad_z = grad * (q - h) * z * one_minus_z
+            del one_minus_z
             grad_rhx, grad_wq, grad_bq = _conv_backward(grad_q, rh_x(r, h, hx, dtype), wq, padding, dtype)
             grad_rh = grad_rhx[:, :hidden]
             grad_h = grad_h + grad_rh * r
