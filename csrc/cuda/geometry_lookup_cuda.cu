@@ -5,11 +5,11 @@
 // its own disparity line V[b, c, :, h, w] at disp * scale / 2^l + t.
 // corr_lookup: the stored all-pairs correlation [B, H, W, W2], line corr[b, h, w, :]
 // sampled at w / 2^l - disp / 2^l + t.
-// Forward: a thread per output element (pixel, channel, tap) with w fastest, so writes
-// coalesce and neighbouring pixels read neighbouring addresses of nearby bins; the many
-// independent threads hide the latency of the bin reads. Backward: a thread per element
-// of the source's gradient gathers the taps that touched it (each pixel owns its line:
-// deterministic, no atomics, zeros written too, no memset).
+// Forward: a thread per (pixel, volume channel), which walks its own line, or per
+// correlation output element, with w fastest, so tap writes coalesce and neighbouring
+// pixels read neighbouring addresses of nearby bins. Backward: a thread per element (a
+// chunk of bins for the volumes) of the source's gradient gathers the taps that touched
+// it (each pixel owns its line: deterministic, no atomics, zeros written too, no memset).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
@@ -43,68 +43,90 @@ inline VolumeStrides volume_strides(const at::Tensor& v) {
 inline VolumeShape volume_shape(const at::Tensor& v) { return {v.size(0), v.size(1), v.size(2), v.size(3), v.size(4)}; }
 
 // out[b, (l*C + c)*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of V[b, c, :, h, w].
-// A thread per output element: blockIdx.y decodes to the output channel (l, c, k), blockIdx.z to b.
+// A thread per (pixel, channel): blockIdx.y decodes to c, blockIdx.z to b. It walks its own line level by
+// level, each bin read once for the two taps it weighs: T + 1 reads per level, not 2T (H100 runs 2 and 3,
+// build + 22 iterations at the train point: this walk 5.0 ms, a thread per output element 10.6 ms).
 template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict__ volume, VolumeStrides s,
                                                       VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
                                                       int64_t levels, int64_t radius, acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1, channels = levels * n.C * T;
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   const int64_t pixel_offset = (p / n.W) * s.h + (p % n.W) * s.w;
   IGEV_EXT_GRID_Z_LOOP(b, n.B) {
     const acc_t x = disp[b * HW + p] * scale;
-    IGEV_EXT_GRID_Y_LOOP(channel, channels) {
-      const int ch = static_cast<int>(channel), taps = static_cast<int>(T), C = static_cast<int>(n.C);
-      const int l = ch / (C * taps), c = (ch / taps) % C, k = ch % taps;  // 32-bit: a cheap, block-uniform decode
-      const acc_t size = static_cast<acc_t>(int64_t(1) << l), position = x / size - static_cast<acc_t>(radius);
-      const auto window = tap_window(position);
-      acc_t value = invalid_tap_value(position);
-      if (window.valid) {
-        const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
-        const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
-        const int64_t bins = n.D >> l, j = window.first + k;
-        value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +
-                window.a * pooled_bin<acc_t>(read, bins, l, j + 1);
+    IGEV_EXT_GRID_Y_LOOP(c, n.C) {
+      const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
+      const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
+      for (int64_t l = 0; l < levels; ++l) {
+        acc_t* taps = out + ((b * levels + l) * n.C + c) * T * HW + p;  // tap k at taps[k * HW]
+        const acc_t position = x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
+        const auto window = tap_window(position);
+        if (!window.valid) {
+          const acc_t value = invalid_tap_value(position);
+          for (int64_t k = 0; k < T; ++k) taps[k * HW] = value;
+          continue;
+        }
+        const int64_t bins = n.D >> l;
+        acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
+        for (int64_t k = 0; k < T; ++k) {
+          const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
+          taps[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
+          low = high;
+        }
       }
-      out[(b * channels + channel) * HW + p] = value;
     }
   }
 }
 
+constexpr int kBinChunk = 8;
+
+__host__ __device__ inline int64_t bin_chunks(int64_t bins) { return (bins + kBinChunk - 1) / kBinChunk; }
+
 // grad_volume[b, c, d, h, w] (contiguous) = sum_l (1 / 2^l) d(taps of level l) / d(bin d >> l).
-// A thread per element: blockIdx.y decodes to d, blockIdx.z to (b, c). kAccumulate: the sum is added to the
-// fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere it is an exact zero and
-// the element is neither read nor written), so the iterations of a training step sum in place.
+// A thread per pixel and chunk of kBinChunk bins: blockIdx.y decodes to the chunk, blockIdx.z to (b, c); each
+// level's window is found once per chunk, not once per bin, and the sums still run over l in order. kAccumulate:
+// the sum is added to the fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere it is an
+// exact zero and the element is neither read nor written), so the iterations of a training step sum in place.
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
                                                        const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
                                                        int64_t radius, out_t* __restrict__ grad_volume) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1, chunks = bin_chunks(n.D);
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
     const int64_t b = bc / n.C, c = bc % n.C;
     const acc_t x = disp[b * HW + p] * scale;
-    IGEV_EXT_GRID_Y_LOOP(d, n.D) {
-      acc_t sum = acc_t(0);
-      bool touched = false;
+    IGEV_EXT_GRID_Y_LOOP(chunk, chunks) {
+      const int64_t d0 = chunk * kBinChunk;
+      acc_t sum[kBinChunk];
+      bool touched[kBinChunk];
+#pragma unroll
+      for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
       for (int64_t l = 0; l < levels; ++l) {
-        const int64_t j = d >> l;
-        if (j >= (n.D >> l)) continue;  // the odd last sample that pooling drops
         const acc_t size = static_cast<acc_t>(int64_t(1) << l);
         const auto window = tap_window(x / size - static_cast<acc_t>(radius));
-        const int64_t k = j - window.first;
-        if (!window.valid || k < 0 || k > T) continue;
+        if (!window.valid) continue;
         const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-        sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
-        touched = true;
+#pragma unroll
+        for (int i = 0; i < kBinChunk; ++i) {
+          const int64_t j = (d0 + i) >> l, k = j - window.first;
+          if (d0 + i >= n.D || j >= (n.D >> l) || k < 0 || k > T) continue;  // (n.D >> l: the sample pooling drops)
+          sum[i] += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+          touched[i] = true;
+        }
       }
-      out_t* element = grad_volume + (bc * n.D + d) * HW + p;
-      if constexpr (kAccumulate) {
-        if (touched) *element += sum;
-      } else {
-        *element = static_cast<out_t>(sum);
+#pragma unroll
+      for (int i = 0; i < kBinChunk; ++i) {
+        if (d0 + i >= n.D) break;
+        out_t* element = grad_volume + (bc * n.D + d0 + i) * HW + p;
+        if constexpr (kAccumulate) {
+          if (touched[i]) *element += sum[i];
+        } else {
+          *element = static_cast<out_t>(sum[i]);
+        }
       }
     }
   }
@@ -264,7 +286,7 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, c
     outputs.push_back(out);
     if (out.numel() == 0) continue;
     const auto x = disp.to(lookup_dtype(v)).contiguous();
-    const dim3 grid = pixel_grid(v.size(3) * v.size(4), out.size(1), v.size(0));
+    const dim3 grid = pixel_grid(v.size(3) * v.size(4), v.size(1), v.size(0));
     AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cuda", [&] {
       using acc_t = at::opmath_type<scalar_t>;
       geo_volume_lookup_forward_cuda_kernel<scalar_t, acc_t><<<grid, kElementThreads, 0, stream>>>(
@@ -294,7 +316,8 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
     AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda", [&] {
       using acc_t = at::opmath_type<scalar_t>;
       geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
-          <<<pixel_grid(v.size(3) * v.size(4), v.size(2), v.size(0) * v.size(1)), kElementThreads, 0, stream>>>(
+          <<<pixel_grid(v.size(3) * v.size(4), bin_chunks(v.size(2)), v.size(0) * v.size(1)), kElementThreads, 0,
+             stream>>>(
               g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scales[i]),
               levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
@@ -388,7 +411,7 @@ void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at:
     AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cuda", [&] {
       const auto shape = volume_shape(grad_volume);
       geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
-          <<<pixel_grid(shape.H * shape.W, shape.D, shape.B * shape.C), kElementThreads, 0, stream>>>(
+          <<<pixel_grid(shape.H * shape.W, bin_chunks(shape.D), shape.B * shape.C), kElementThreads, 0, stream>>>(
               g.const_data_ptr<scalar_t>(), shape, x.const_data_ptr<scalar_t>(), static_cast<scalar_t>(scales[i]),
               levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
       C10_CUDA_KERNEL_LAUNCH_CHECK();
