@@ -8,49 +8,10 @@ import torch
 import igev_ext
 from igev_ext import reference
 from igev_ext.compat import Combined_Geo_Encoding_Volume, Geo_Encoding_Volume
+from helpers import oracle_corr, oracle_geo
 
 # CUDA kernels of the lookups do not exist yet: their CUDA path runs the reference (and warns).
 pytestmark = pytest.mark.filterwarnings("ignore:igev_ext. no native")
-
-
-def oracle_level(line: torch.Tensor, level: int, x: torch.Tensor) -> torch.Tensor:
-    """float64 SPEC.md §4 sampling. line [N, C, L]; x [N, T] -> [N, C, T]."""
-    line = line.double()
-    for _ in range(level):
-        length = line.shape[-1] // 2
-        line = (line[..., 0:2 * length:2] + line[..., 1:2 * length:2]) / 2
-    length = line.shape[-1]
-    x = x.double()
-    i0 = torch.floor(x)
-    a = x - i0
-    out = torch.zeros(line.shape[0], line.shape[1], x.shape[1], dtype=torch.float64)
-    for offset, weight in ((0, 1 - a), (1, a)):
-        index = (i0 + offset).long()
-        valid = (index >= 0) & (index < length)
-        gathered = torch.gather(line, 2, index.clamp(0, max(length - 1, 0)).unsqueeze(1).expand(-1, line.shape[1], -1)) \
-            if length > 0 else torch.zeros_like(out)
-        out += torch.where(valid.unsqueeze(1), gathered * weight.unsqueeze(1), torch.zeros_like(out))
-    return out
-
-
-def oracle_geo(volume, disp, scale, levels, radius):
-    batch, channels, bins, height, width = volume.shape
-    lines = volume.double().permute(0, 3, 4, 1, 2).reshape(-1, channels, bins)
-    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    base = disp.double().reshape(-1, 1) * scale
-    outs = [oracle_level(lines, level, base / 2**level + taps) for level in range(levels)]
-    out = torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1)
-    return out.permute(0, 3, 1, 2)
-
-
-def oracle_corr(corr, disp, levels, radius):
-    batch, height, width, width2 = corr.shape
-    lines = corr.double().reshape(-1, 1, width2)
-    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    x = torch.arange(width, dtype=torch.float64).view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
-    d = disp.double().reshape(-1, 1)
-    outs = [oracle_level(lines, level, x / 2**level - d / 2**level + taps) for level in range(levels)]
-    return torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1).permute(0, 3, 1, 2)
 
 
 def disparities(shape, generator, kind):

@@ -1,0 +1,267 @@
+// Device code of the geometry lookups (SPEC.md §4), included by geometry_lookup_cuda.cu, and
+// with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run these kernels on
+// the CPU (they use no shared memory, barriers or warp shuffles: a block's threads can run one
+// after another).
+//
+// geo_volume_lookup: each volume [B, C, D, H, W] is read in place (any layout and
+// float dtype, no permuted or fp32 copy, no stored pyramid); pixel (b, h, w) samples
+// its own disparity line V[b, c, :, h, w] at disp * scale / 2^l + t.
+// corr_lookup: the stored all-pairs correlation [B, H, W, W2], line corr[b, h, w, :]
+// sampled at w / 2^l - disp / 2^l + t.
+// Forward: a thread per (pixel, volume channel), which walks its own line, or per
+// correlation output element, with w fastest, so tap writes coalesce and neighbouring
+// pixels read neighbouring addresses of nearby bins. Backward: a thread per element (a
+// chunk of bins for the volumes) of the source's gradient gathers the taps that touched
+// it (each pixel owns its line: deterministic, no atomics, zeros written too, no memset).
+#pragma once
+
+#include <cstdint>
+
+#include "grid_stride.cuh"
+#include "linear_sampling.cuh"
+
+namespace igev_ext {
+namespace {
+
+struct VolumeStrides {
+  int64_t b, c, d, h, w;
+};
+
+struct VolumeShape {
+  int64_t B, C, D, H, W;
+};
+
+// out[b, (l*C + c)*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of V[b, c, :, h, w].
+// A thread per (pixel, channel): blockIdx.y decodes to c, blockIdx.z to b. It walks its own line level by
+// level, each bin read once for the two taps it weighs: T + 1 reads per level, not 2T (H100 runs 2 and 3,
+// build + 22 iterations at the train point: this walk 5.0 ms, a thread per output element 10.6 ms).
+template <typename scalar_t, typename acc_t>
+__global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict__ volume, VolumeStrides s,
+                                                      VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
+                                                      int64_t levels, int64_t radius, acc_t* __restrict__ out) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  const int64_t pixel_offset = (p / n.W) * s.h + (p % n.W) * s.w;
+  IGEV_EXT_GRID_Z_LOOP(b, n.B) {
+    const acc_t x = disp[b * HW + p] * scale;
+    IGEV_EXT_GRID_Y_LOOP(c, n.C) {
+      const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
+      const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
+      for (int64_t l = 0; l < levels; ++l) {
+        acc_t* taps = out + ((b * levels + l) * n.C + c) * T * HW + p;  // tap k at taps[k * HW]
+        const acc_t position = x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
+        const auto window = tap_window(position);
+        if (!window.valid) {
+          const acc_t value = invalid_tap_value(position);
+          for (int64_t k = 0; k < T; ++k) taps[k * HW] = value;
+          continue;
+        }
+        const int64_t bins = n.D >> l;
+        acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
+        for (int64_t k = 0; k < T; ++k) {
+          const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
+          taps[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
+          low = high;
+        }
+      }
+    }
+  }
+}
+
+constexpr int kBinChunk = 8;
+
+__host__ __device__ inline int64_t bin_chunks(int64_t bins) { return (bins + kBinChunk - 1) / kBinChunk; }
+
+// grad_volume[b, c, d, h, w] (contiguous) = sum_l (1 / 2^l) d(taps of level l) / d(bin d >> l).
+// A thread per pixel and chunk of kBinChunk bins: blockIdx.y decodes to the chunk, blockIdx.z to (b, c); each
+// level's window is found once per chunk, not once per bin, and the sums still run over l in order. kAccumulate:
+// the sum is added to the fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere it is an
+// exact zero and the element is neither read nor written), so the iterations of a training step sum in place.
+template <typename out_t, typename acc_t, bool kAccumulate>
+__global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
+                                                       const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
+                                                       int64_t radius, out_t* __restrict__ grad_volume) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1, chunks = bin_chunks(n.D);
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
+    const int64_t b = bc / n.C, c = bc % n.C;
+    const acc_t x = disp[b * HW + p] * scale;
+    IGEV_EXT_GRID_Y_LOOP(chunk, chunks) {
+      const int64_t d0 = chunk * kBinChunk;
+      acc_t sum[kBinChunk];
+      bool touched[kBinChunk];
+#pragma unroll
+      for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
+      for (int64_t l = 0; l < levels; ++l) {
+        const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+        const auto window = tap_window(x / size - static_cast<acc_t>(radius));
+        if (!window.valid) continue;
+        const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
+#pragma unroll
+        for (int i = 0; i < kBinChunk; ++i) {
+          const int64_t j = (d0 + i) >> l, k = j - window.first;
+          if (d0 + i >= n.D || j >= (n.D >> l) || k < 0 || k > T) continue;  // (n.D >> l: the sample pooling drops)
+          sum[i] += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+          touched[i] = true;
+        }
+      }
+#pragma unroll
+      for (int i = 0; i < kBinChunk; ++i) {
+        if (d0 + i >= n.D) break;
+        out_t* element = grad_volume + (bc * n.D + d0 + i) * HW + p;
+        if constexpr (kAccumulate) {
+          if (touched[i]) *element += sum[i];
+        } else {
+          *element = static_cast<out_t>(sum[i]);
+        }
+      }
+    }
+  }
+}
+
+// grad_disp[b, 0, h, w] += sum_{l, c, t} g * (P_l[first + t + 1] - P_l[first + t]) * scale / 2^l.
+template <typename scalar_t, typename acc_t>
+__global__ void geo_volume_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ grad,
+                                                            const scalar_t* __restrict__ volume, VolumeStrides s,
+                                                            VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
+                                                            int64_t levels, int64_t radius,
+                                                            acc_t* __restrict__ grad_disp) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {  // index decodes to (b, h, w)
+    const int64_t p = index % HW, b = index / HW;
+    acc_t sum = acc_t(0);
+    for (int64_t l = 0; l < levels; ++l) {
+      const acc_t slope_scale = scale / static_cast<acc_t>(int64_t(1) << l);
+      const auto window = tap_window(disp[index] * slope_scale - static_cast<acc_t>(radius));
+      if (!window.valid) continue;
+      const int64_t bins = n.D >> l;
+      for (int64_t c = 0; c < n.C; ++c) {
+        const scalar_t* line = volume + b * s.b + c * s.c + (p / n.W) * s.h + (p % n.W) * s.w;
+        const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
+        const acc_t* g = grad + (b * levels * n.C + l * n.C + c) * T * HW + p;
+        acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
+        for (int64_t k = 0; k < T; ++k) {
+          const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
+          sum += g[k * HW] * (high - low) * slope_scale;
+          low = high;
+        }
+      }
+    }
+    grad_disp[index] += sum;
+  }
+}
+
+struct CorrShape {
+  int64_t B, H, W, W2;
+};
+
+struct CorrStrides {
+  int64_t b, h, w, v;
+};
+
+// out[b, l*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of corr[b, h, w, :],
+// first + a the position (w - disp) / 2^l - r of tap -r. A thread per output element: blockIdx.y decodes
+// to the output channel (l, k), blockIdx.z to b.
+template <typename scalar_t, typename acc_t>
+__global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
+                                                const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
+                                                acc_t* __restrict__ out) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1, channels = levels * T;
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  const int64_t w = p % n.W, pixel_offset = (p / n.W) * s.h + w * s.w;
+  IGEV_EXT_GRID_Z_LOOP(b, n.B) {
+    const acc_t position = static_cast<acc_t>(w) - disp[b * HW + p];
+    const scalar_t* line = corr + b * s.b + pixel_offset;
+    const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s.v]); };
+    IGEV_EXT_GRID_Y_LOOP(channel, channels) {
+      const int l = static_cast<int>(channel) / static_cast<int>(T), k = static_cast<int>(channel) % static_cast<int>(T);
+      const acc_t first_tap = position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
+      const auto window = tap_window(first_tap);
+      acc_t value = invalid_tap_value(first_tap);
+      if (window.valid) {
+        const int64_t bins = n.W2 >> l, j = window.first + k;
+        value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +
+                window.a * pooled_bin<acc_t>(read, bins, l, j + 1);
+      }
+      out[(b * channels + channel) * HW + p] = value;
+    }
+  }
+}
+
+constexpr int kCorrGradThreads = 128;
+
+// grad_corr[b, h, w, v] (contiguous): blockIdx.x decodes to the pixel (b, h, w), threads run along v
+// (coalesced writes), and share the pixel's windows and tap gradients. kAccumulate: added to the fp32 (fp64)
+// buffer grad_corr where a window touched the bin, as the volumes' gradient.
+template <typename out_t, typename acc_t, bool kAccumulate>
+__global__ void __launch_bounds__(kCorrGradThreads)
+    corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n, const acc_t* __restrict__ disp,
+                                     int64_t levels, int64_t radius, out_t* __restrict__ grad_corr) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
+  const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
+  for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
+    acc_t sum = acc_t(0);
+    bool touched = false;
+    for (int64_t l = 0; l < levels; ++l) {
+      const int64_t j = v >> l;
+      if (j >= (n.W2 >> l)) continue;
+      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+      const auto window = tap_window(position / size - static_cast<acc_t>(radius));
+      const int64_t k = j - window.first;
+      if (!window.valid || k < 0 || k > T) continue;
+      const acc_t* g = grad + (b * levels + l) * T * HW + p;
+      sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+      touched = true;
+    }
+    out_t* element = grad_corr + pixel * n.W2 + v;
+    if constexpr (kAccumulate) {
+      if (touched) *element += sum;
+    } else {
+      *element = static_cast<out_t>(sum);
+    }
+  }
+}
+
+// grad_disp[b, 0, h, w] = -sum_{l, t} g * (P_l[first + t + 1] - P_l[first + t]) / 2^l.
+template <typename scalar_t, typename acc_t>
+__global__ void corr_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ grad,
+                                                      const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
+                                                      const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
+                                                      acc_t* __restrict__ grad_disp) {
+  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {
+    const int64_t p = index % HW, b = index / HW, w = p % n.W;
+    const scalar_t* line = corr + b * s.b + (p / n.W) * s.h + w * s.w;
+    const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s.v]); };
+    acc_t sum = acc_t(0);
+    for (int64_t l = 0; l < levels; ++l) {
+      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+      const auto window = tap_window((static_cast<acc_t>(w) - disp[index]) / size - static_cast<acc_t>(radius));
+      if (!window.valid) continue;
+      const int64_t bins = n.W2 >> l;
+      const acc_t* g = grad + (b * levels + l) * T * HW + p;
+      acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
+      for (int64_t k = 0; k < T; ++k) {
+        const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
+        sum -= g[k * HW] * (high - low) / size;
+        low = high;
+      }
+    }
+    grad_disp[index] = sum;
+  }
+}
+
+// Launch geometry of each kernel (threads per block: kElementThreads, the correlation gradient's kCorrGradThreads).
+inline dim3 volume_forward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, n.C, n.B); }
+inline dim3 volume_backward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, bin_chunks(n.D), n.B * n.C); }
+inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
+  return pixel_grid(n.H * n.W, levels * (2 * radius + 1), n.B);
+}
+inline dim3 corr_backward_grid(const CorrShape& n) { return dim3(static_cast<unsigned int>(n.B * n.H * n.W)); }
+
+}  // namespace
+}  // namespace igev_ext

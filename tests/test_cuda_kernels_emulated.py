@@ -1,0 +1,154 @@
+"""The CUDA geometry-lookup kernels, run on the CPU, against float64 math (SPEC.md §4).
+
+CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise go untested there.
+``csrc/cuda/geometry_lookup_kernels.cuh`` holds kernels whose threads never see one another (no
+shared memory, barriers or shuffles); ``tests/cuda_emulation`` compiles them as plain C++ and runs
+every thread of their real launch geometry in turn, in float64. Outputs are poisoned with NaN first;
+values and gradients are compared with the float64 oracle and its autograd gradients.
+"""
+
+import ctypes
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+
+from helpers import assert_close, oracle_corr, oracle_geo
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE = ROOT / "tests" / "cuda_emulation" / "geometry_lookup_kernels.cpp"
+COMPILER = os.environ.get("CXX", "c++")
+pytestmark = pytest.mark.skipif(shutil.which(COMPILER) is None, reason=f"no C++ compiler {COMPILER!r}")
+
+
+@pytest.fixture(scope="module")
+def kernels(tmp_path_factory):
+    library = tmp_path_factory.mktemp("emulated") / "geometry_lookup_kernels.so"
+    subprocess.run([COMPILER, "-std=c++17", "-O1", "-shared", "-fPIC", "-I", str(ROOT / "csrc" / "cuda"),
+                    "-I", str(SOURCE.parent), str(SOURCE), "-o", str(library)], check=True)
+    return ctypes.CDLL(str(library))
+
+
+def _pointer(tensor):
+    return ctypes.c_void_p(tensor.data_ptr())
+
+
+def _int64s(values):
+    return (ctypes.c_int64 * len(values))(*values)
+
+
+def _nan_like(shape):
+    return torch.full(shape, float("nan"), dtype=torch.float64)
+
+
+def _disparity(generator, batch, height, width, extent):
+    """Disparities across and beyond [0, extent); pixels 0, 1, 2 at NaN, inf and far out (1e20)."""
+    disp = torch.rand(batch, 1, height, width, generator=generator, dtype=torch.float64) * (extent + 8) - 4
+    disp.view(-1)[:3] = torch.tensor([float("nan"), float("inf"), 1e20], dtype=torch.float64)
+    return disp
+
+
+def _check_special_pixels(out):
+    """A NaN or inf position reads NaN at every tap (as grid_sample); one far out reads zero padding."""
+    taps = out.permute(0, 2, 3, 1).reshape(-1, out.shape[1])
+    assert torch.isnan(taps[:2]).all() and (taps[2] == 0).all()
+
+
+def _finite(disp):
+    """The disparity with the special pixels at 0: the oracle's input; their output gradient is 0."""
+    keep = torch.isfinite(disp) & (disp.abs() < 1e6)
+    return disp.where(keep, 0.0), keep
+
+
+# (B, C, D, H, W, levels, radius, scale, layout): odd D (the sample pooling drops), D = 1, a 1-bin
+# top level, W = 1, a volume with bins fastest in memory (as the networks' permuted volumes).
+VOLUME_CASES = [
+    (2, 3, 48, 3, 37, 2, 4, 1.0, "contiguous"),
+    (1, 2, 13, 2, 300, 3, 2, 0.5, "bins fastest"),
+    (2, 1, 7, 1, 5, 3, 1, 0.25, "contiguous"),
+    (3, 2, 1, 2, 9, 1, 3, 2.0, "contiguous"),
+    (1, 4, 20, 5, 1, 2, 4, 1.0, "bins fastest"),
+]
+
+
+@pytest.mark.parametrize("batch,channels,bins,height,width,levels,radius,scale,layout", VOLUME_CASES)
+def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, levels, radius, scale, layout):
+    generator = torch.Generator().manual_seed(batch * 1000 + bins)
+    volume = torch.randn(batch, channels, bins, height, width, generator=generator, dtype=torch.float64)
+    if layout == "bins fastest":
+        volume = volume.permute(0, 3, 4, 1, 2).contiguous().permute(0, 3, 4, 1, 2)
+    disp = _disparity(generator, batch, height, width, bins / scale)
+    shape, strides = _int64s(volume.shape), _int64s(volume.stride())
+    scale_, levels_, radius_ = ctypes.c_double(scale), ctypes.c_int64(levels), ctypes.c_int64(radius)
+
+    out = _nan_like((batch, levels * channels * (2 * radius + 1), height, width))
+    kernels.volume_forward(_pointer(volume), shape, strides, _pointer(disp), scale_, levels_, radius_, _pointer(out))
+    _check_special_pixels(out)
+    finite, keep = _finite(disp)
+    volume_ref = volume.clone().requires_grad_()
+    disp_ref = finite.clone().requires_grad_()
+    expected = oracle_geo(volume_ref, disp_ref, scale, levels, radius)
+    assert_close(out.where(keep, 0.0), expected.detach().where(keep, 0.0), torch.float64)
+
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
+    grad_volume_ref, grad_disp_ref = torch.autograd.grad(expected, [volume_ref, disp_ref], grad)
+    grad_volume = _nan_like(volume.shape)  # contiguous, as the host entry allocates it
+    kernels.volume_backward(_pointer(grad), shape, _pointer(disp), scale_, levels_, radius_, _pointer(grad_volume), 0)
+    assert_close(grad_volume, grad_volume_ref, torch.float64)
+
+    # The in-place sums of a training step: an existing buffer gains exactly the gradient.
+    buffer = torch.randn(volume.shape, generator=generator, dtype=torch.float64)
+    summed = buffer.clone()
+    kernels.volume_backward(_pointer(grad), shape, _pointer(disp), scale_, levels_, radius_, _pointer(summed), 1)
+    assert_close(summed, buffer + grad_volume_ref, torch.float64)
+
+    grad_disp = torch.zeros_like(disp)  # the host entry zeroes it, then each volume adds its share
+    kernels.volume_disp_backward(_pointer(grad), _pointer(volume), shape, strides, _pointer(disp), scale_, levels_,
+                                 radius_, _pointer(grad_disp))
+    assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
+
+
+# (B, H, W, W2, levels, radius, layout): W2 = 1, W != W2, a correlation with w fastest in memory
+CORR_CASES = [
+    (2, 3, 40, 40, 2, 4, "contiguous"),
+    (1, 2, 9, 300, 3, 2, "transposed"),
+    (2, 1, 2, 1, 1, 1, "contiguous"),
+]
+
+
+@pytest.mark.parametrize("batch,height,width,width2,levels,radius,layout", CORR_CASES)
+def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radius, layout):
+    generator = torch.Generator().manual_seed(width2)
+    corr = torch.randn(batch, height, width, width2, generator=generator, dtype=torch.float64)
+    if layout == "transposed":
+        corr = corr.transpose(2, 3).contiguous().transpose(2, 3)
+    disp = _disparity(generator, batch, height, width, width)
+    shape, strides = _int64s(corr.shape), _int64s(corr.stride())
+    levels_, radius_ = ctypes.c_int64(levels), ctypes.c_int64(radius)
+
+    out = _nan_like((batch, levels * (2 * radius + 1), height, width))
+    kernels.corr_forward(_pointer(corr), shape, strides, _pointer(disp), levels_, radius_, _pointer(out))
+    _check_special_pixels(out)
+    finite, keep = _finite(disp)
+    corr_ref = corr.clone().requires_grad_()
+    disp_ref = finite.clone().requires_grad_()
+    expected = oracle_corr(corr_ref, disp_ref, levels, radius)
+    assert_close(out.where(keep, 0.0), expected.detach().where(keep, 0.0), torch.float64)
+
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
+    grad_corr_ref, grad_disp_ref = torch.autograd.grad(expected, [corr_ref, disp_ref], grad)
+    grad_corr = _nan_like(corr.shape)
+    kernels.corr_backward(_pointer(grad), shape, _pointer(disp), levels_, radius_, _pointer(grad_corr), 0)
+    assert_close(grad_corr, grad_corr_ref, torch.float64)
+    buffer = torch.randn(corr.shape, generator=generator, dtype=torch.float64)
+    summed = buffer.clone()
+    kernels.corr_backward(_pointer(grad), shape, _pointer(disp), levels_, radius_, _pointer(summed), 1)
+    assert_close(summed, buffer + grad_corr_ref, torch.float64)
+
+    grad_disp = _nan_like(disp.shape)
+    kernels.corr_disp_backward(_pointer(grad), _pointer(corr), shape, strides, _pointer(disp), levels_, radius_,
+                               _pointer(grad_disp))
+    assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
