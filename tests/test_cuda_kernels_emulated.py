@@ -1,10 +1,11 @@
-"""The CUDA geometry-lookup kernels, run on the CPU, against float64 math (SPEC.md §4).
+"""The CUDA kernels of the lookups and the context upsampling, run on the CPU, against float64 math.
 
 CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise go untested there.
-``csrc/cuda/geometry_lookup_kernels.cuh`` holds kernels whose threads never see one another (no
-shared memory, barriers or shuffles); ``tests/cuda_emulation`` compiles them as plain C++ and runs
-every thread of their real launch geometry in turn, in float64. Outputs are poisoned with NaN first;
-values and gradients are compared with the float64 oracle and its autograd gradients.
+``csrc/cuda/geometry_lookup_kernels.cuh`` and ``context_upsample_kernels.cuh`` hold kernels whose
+threads never see one another (no shared memory, barriers or shuffles); ``tests/cuda_emulation``
+compiles them as plain C++ and runs every thread of their real launch geometry in turn, in float64.
+Outputs are poisoned with NaN first; values and gradients are compared with the SPEC.md §4 oracle or
+the §5 reference and their autograd gradients.
 """
 
 import ctypes
@@ -16,19 +17,21 @@ from pathlib import Path
 import pytest
 import torch
 
+from igev_ext import reference
 from helpers import assert_close, oracle_corr, oracle_geo
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE = ROOT / "tests" / "cuda_emulation" / "geometry_lookup_kernels.cpp"
+EMULATION = ROOT / "tests" / "cuda_emulation"
+SOURCES = [EMULATION / "geometry_lookup_kernels.cpp", EMULATION / "context_upsample_kernels.cpp"]
 COMPILER = os.environ.get("CXX", "c++")
 pytestmark = pytest.mark.skipif(shutil.which(COMPILER) is None, reason=f"no C++ compiler {COMPILER!r}")
 
 
 @pytest.fixture(scope="module")
 def kernels(tmp_path_factory):
-    library = tmp_path_factory.mktemp("emulated") / "geometry_lookup_kernels.so"
+    library = tmp_path_factory.mktemp("emulated") / "emulated_kernels.so"
     subprocess.run([COMPILER, "-std=c++17", "-O1", "-shared", "-fPIC", "-I", str(ROOT / "csrc" / "cuda"),
-                    "-I", str(SOURCE.parent), str(SOURCE), "-o", str(library)], check=True)
+                    "-I", str(EMULATION), *map(str, SOURCES), "-o", str(library)], check=True)
     return ctypes.CDLL(str(library))
 
 
@@ -152,3 +155,29 @@ def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radi
     kernels.corr_disp_backward(_pointer(grad), _pointer(corr), shape, strides, _pointer(disp), levels_, radius_,
                                _pointer(grad_disp))
     assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
+
+
+# (B, h, w, factor): the networks' x4, a 1x1 coarse image (every neighbour but the centre outside), x1, x3
+UPSAMPLE_CASES = [(2, 3, 5, 4), (1, 1, 1, 4), (1, 4, 2, 1), (3, 2, 3, 3)]
+
+
+@pytest.mark.parametrize("batch,height,width,factor", UPSAMPLE_CASES)
+def test_context_upsample_kernels(kernels, batch, height, width, factor):
+    generator = torch.Generator().manual_seed(height * 10 + width)
+    disp_low = torch.randn(batch, 1, height, width, generator=generator, dtype=torch.float64).requires_grad_()
+    logits = torch.randn(batch, 9, factor * height, factor * width, generator=generator, dtype=torch.float64)
+    weights = logits.softmax(1).requires_grad_()
+    shape = _int64s([batch, height, width, factor * height, factor * width, factor])
+
+    out = _nan_like((batch, 1, factor * height, factor * width))
+    kernels.upsample_forward(_pointer(disp_low), _pointer(weights), shape, _pointer(out))
+    expected = reference.context_upsample(disp_low, weights)
+    assert_close(out, expected.detach(), torch.float64)
+
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64)
+    grad_disp_ref, grad_weights_ref = torch.autograd.grad(expected, [disp_low, weights], grad)
+    grad_disp, grad_weights = _nan_like(disp_low.shape), _nan_like(weights.shape)
+    kernels.upsample_backward(_pointer(grad), _pointer(disp_low), _pointer(weights), shape, _pointer(grad_disp),
+                              _pointer(grad_weights))
+    assert_close(grad_disp, grad_disp_ref, torch.float64)
+    assert_close(grad_weights, grad_weights_ref, torch.float64)
