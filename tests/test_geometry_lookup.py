@@ -10,7 +10,7 @@ from igev_ext import reference
 from igev_ext.compat import Combined_Geo_Encoding_Volume, Geo_Encoding_Volume
 from helpers import oracle_corr, oracle_geo
 
-# CUDA kernels of the lookups do not exist yet: their CUDA path runs the reference (and warns).
+# CUDA tensors with a build that lacks CUDA kernels run the reference (and warn).
 pytestmark = pytest.mark.filterwarnings("ignore:igev_ext. no native")
 
 

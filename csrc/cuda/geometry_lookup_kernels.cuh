@@ -255,7 +255,8 @@ __global__ void corr_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ 
   }
 }
 
-// Launch geometry of each kernel (threads per block: kElementThreads, the correlation gradient's kCorrGradThreads).
+// Launch geometry (threads per block: kElementThreads, the correlation gradient's kCorrGradThreads; the
+// disparity gradients run element_blocks over the B * H * W pixels).
 inline dim3 volume_forward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, n.C, n.B); }
 inline dim3 volume_backward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, bin_chunks(n.D), n.B * n.C); }
 inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
