@@ -1,4 +1,11 @@
-"""Shared test helpers: seeded inputs, per-dtype comparisons, the float64 lookup oracle."""
+"""Shared test helpers: seeded inputs, per-dtype comparisons, the float64 lookup oracle, the build of
+the CUDA-kernel emulation."""
+
+import ctypes
+import os
+import shutil
+import subprocess
+from pathlib import Path
 
 import torch
 
@@ -64,3 +71,20 @@ def oracle_corr(corr, disp, levels, radius):
     d = disp.double().reshape(-1, 1)
     outs = [oracle_level(lines, level, x / 2**level - d / 2**level + taps) for level in range(levels)]
     return torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1).permute(0, 3, 1, 2)
+
+
+EMULATION = Path(__file__).resolve().parent / "cuda_emulation"
+
+
+def emulator_compiler():
+    """The C++ compiler that builds the CUDA-kernel emulation ($CXX, else c++), or None."""
+    return shutil.which(os.environ.get("CXX", "c++"))
+
+
+def compile_emulated_kernels(sources, directory):
+    """``tests/cuda_emulation`` sources compiled with ``csrc/cuda`` into one library, loaded with ctypes."""
+    library = Path(directory) / "emulated_kernels.so"
+    subprocess.run([emulator_compiler(), "-std=c++17", "-O1", "-shared", "-fPIC", "-I",
+                    str(EMULATION.parents[1] / "csrc" / "cuda"), "-I", str(EMULATION),
+                    *(str(EMULATION / source) for source in sources), "-o", str(library)], check=True)
+    return ctypes.CDLL(str(library))

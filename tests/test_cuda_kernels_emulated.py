@@ -1,38 +1,30 @@
 """The CUDA kernels of the lookups and the context upsampling, run on the CPU, against float64 math.
 
 CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise go untested there.
-``csrc/cuda/geometry_lookup_kernels.cuh`` and ``context_upsample_kernels.cuh`` hold kernels whose
-threads never see one another (no shared memory, barriers or shuffles); ``tests/cuda_emulation``
-compiles them as plain C++ and runs every thread of their real launch geometry in turn, in float64.
-Outputs are poisoned with NaN first; values and gradients are compared with the SPEC.md §4 oracle or
-the §5 reference and their autograd gradients.
+``csrc/cuda/geometry_lookup_kernels.cuh``, ``feature_corr_lookup_kernels.cuh`` and
+``context_upsample_kernels.cuh`` have no ATen in them; ``tests/cuda_emulation`` compiles them as plain
+C++ and runs every thread of their real launch geometry, in float64: a thread after another where
+threads share nothing, as cooperative threads for the on-the-fly correlation's dR (a row's counting
+sort in shared memory, warp scans; see ``test_cuda_volume_kernels_emulated.py``). Outputs are poisoned
+with NaN first; values and gradients are compared with the SPEC.md §4 oracle or the §5 reference and
+their autograd gradients.
 """
 
 import ctypes
-import os
-import shutil
-import subprocess
-from pathlib import Path
 
 import pytest
 import torch
 
 from igev_ext import reference
-from helpers import assert_close, oracle_corr, oracle_geo
+from helpers import assert_close, compile_emulated_kernels, emulator_compiler, oracle_corr, oracle_geo
 
-ROOT = Path(__file__).resolve().parents[1]
-EMULATION = ROOT / "tests" / "cuda_emulation"
-SOURCES = [EMULATION / "geometry_lookup_kernels.cpp", EMULATION / "context_upsample_kernels.cpp"]
-COMPILER = os.environ.get("CXX", "c++")
-pytestmark = pytest.mark.skipif(shutil.which(COMPILER) is None, reason=f"no C++ compiler {COMPILER!r}")
+pytestmark = pytest.mark.skipif(emulator_compiler() is None, reason="no C++ compiler")
 
 
 @pytest.fixture(scope="module")
 def kernels(tmp_path_factory):
-    library = tmp_path_factory.mktemp("emulated") / "emulated_kernels.so"
-    subprocess.run([COMPILER, "-std=c++17", "-O1", "-shared", "-fPIC", "-I", str(ROOT / "csrc" / "cuda"),
-                    "-I", str(EMULATION), *map(str, SOURCES), "-o", str(library)], check=True)
-    return ctypes.CDLL(str(library))
+    return compile_emulated_kernels(["geometry_lookup_kernels.cpp", "feature_corr_lookup_kernels.cpp",
+                                     "context_upsample_kernels.cpp"], tmp_path_factory.mktemp("emulated"))
 
 
 def _pointer(tensor):
@@ -154,6 +146,50 @@ def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radi
     grad_disp = _nan_like(disp.shape)
     kernels.corr_disp_backward(_pointer(grad), _pointer(corr), shape, strides, _pointer(disp), levels_, radius_,
                                _pointer(grad_disp))
+    assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
+
+
+# (B, C, H, W, W2, levels, radius, layout): W != W2 with channels_last features; C = 40 (two blocks of 32
+# channels for dR) over 33 pixels (two 32-pixel chunks in the row sort); W = W2 = 1.
+FEATURE_CORR_CASES = [
+    (2, 5, 2, 40, 40, 2, 4, "contiguous"),
+    (1, 3, 2, 9, 70, 3, 2, "channels_last"),
+    (1, 40, 1, 33, 33, 2, 4, "contiguous"),
+    (2, 2, 3, 1, 1, 1, 1, "contiguous"),
+]
+
+
+@pytest.mark.parametrize("batch,channels,height,width,width2,levels,radius,layout", FEATURE_CORR_CASES)
+def test_feature_corr_lookup_kernels(kernels, batch, channels, height, width, width2, levels, radius, layout):
+    generator = torch.Generator().manual_seed(channels * 100 + width2)
+    left = torch.randn(batch, channels, height, width, generator=generator, dtype=torch.float64)
+    right = torch.randn(batch, channels, height, width2, generator=generator, dtype=torch.float64)
+    if layout == "channels_last":
+        left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
+    disp = _disparity(generator, batch, height, width, width2)
+    features = (_pointer(left), _int64s(left.stride()), _pointer(right), _int64s(right.stride()),
+                _int64s([batch, channels, height, width, width2]))
+    levels_, radius_ = ctypes.c_int64(levels), ctypes.c_int64(radius)
+
+    out = _nan_like((batch, levels * (2 * radius + 1), height, width))
+    kernels.feature_corr_forward(*features, _pointer(disp), levels_, radius_, _pointer(out))
+    _check_special_pixels(out)
+    finite, keep = _finite(disp)
+    left_ref, right_ref, disp_ref = (t.clone().requires_grad_() for t in (left, right, finite))
+    expected = oracle_corr(reference.all_pairs_correlation(left_ref, right_ref), disp_ref, levels, radius)
+    assert_close(out.where(keep, 0.0), expected.detach().where(keep, 0.0), torch.float64)
+
+    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
+    grad_left_ref, grad_right_ref, grad_disp_ref = torch.autograd.grad(expected, [left_ref, right_ref, disp_ref], grad)
+    grad_left, grad_right = _nan_like((batch, channels, height, width)), _nan_like((batch, channels, height, width2))
+    kernels.feature_corr_backward(_pointer(grad), *features[:4], features[4], _pointer(disp), levels_, radius_,
+                                  _pointer(grad_left), _pointer(grad_right))
+    assert_close(grad_left, grad_left_ref, torch.float64)
+    assert_close(grad_right, grad_right_ref, torch.float64)
+
+    grad_disp = _nan_like(disp.shape)
+    kernels.feature_corr_disp_backward(_pointer(grad), *features, _pointer(disp), levels_, radius_,
+                                       _pointer(grad_disp))
     assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
 
 

@@ -8,14 +8,13 @@
 // output element is summed by one thread in increasing d: deterministic, no atomics.
 // A launch may cover image rows [h_begin, h_begin + rows) only: the volume's
 // gradient can then come in chunks of rows.
+// Device code only, with no ATen in it (tests/test_cuda_kernels_emulated.py runs it on the CPU);
+// the host launch is correlation_gather_launch.cuh.
 #pragma once
 
-#include <ATen/core/Tensor.h>
-#include <c10/cuda/CUDAException.h>
-#include <cuda_runtime.h>
+#include <cstdint>
 
-#include <limits>
-
+#include "launch_grid.cuh"
 #include "staging.cuh"
 
 namespace igev_ext {
@@ -27,13 +26,6 @@ constexpr int kGatherChunkD = 16;                 // disparities staged per pass
 constexpr int kGatherChannelsPerThread = 4;
 constexpr int kGatherChunkC = 16;                 // channels per block: blockDim.y <= 4 threads x 4 channels
 constexpr int kGatherSourceW = kGatherTileW + kGatherChunkD;
-
-__host__ __device__ inline int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
-
-inline void check_cuda_grid(int64_t x, int64_t y, int64_t z, const char* op) {
-  TORCH_CHECK(x <= std::numeric_limits<int32_t>::max() && y <= 65535 && z <= 65535, op,
-              ": input too large for one launch (grid ", x, " x ", y, " x ", z, ")");
-}
 
 // Gradient: `bins` (D of the implicit volume), `kRows` and `load4_rows(v, b, g, d, h, w, W)`, which sets
 // v[r][k] = gV[b,g,d+r,h,w+k] as acc_t for r < kRows, w + k < W (w % 4 == 0; d a multiple of kRows)
@@ -142,34 +134,13 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
   }
 }
 
-// Writes grad_left and grad_right ([B, C, H, W], contiguous) from the implicit volume's gradient, in image
-// rows [h_begin, h_begin + rows) (default: all).
-template <typename scalar_t, typename acc_t, typename Gradient>
-void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left, const at::Tensor& right,
-                               at::Tensor& grad_left, at::Tensor& grad_right, int64_t num_groups,
-                               cudaStream_t stream, const char* op, int64_t h_begin = 0, int64_t rows = -1) {
-  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), Cg = C / num_groups;
-  if (rows < 0) rows = H;
-  const int64_t blocks = B * num_groups * rows, tiles_w = ceil_div(W, kGatherTileW);
-  const int64_t tiles_c = ceil_div(Cg, kGatherChunkC);
-  check_cuda_grid(blocks, tiles_w, tiles_c, op);
-  const dim3 grid(static_cast<unsigned>(blocks), static_cast<unsigned>(tiles_w), static_cast<unsigned>(tiles_c));
-  // Four thread rows even for small groups: the idle rows still share the staging.
-  const dim3 block(kGatherLanesW, kGatherChunkC / kGatherChannelsPerThread);
-  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
-  const int64_t element = left.element_size();
-  const bool vector = W % 4 == 0 && aligned4(left.const_data_ptr(), element) &&
-                      aligned4(right.const_data_ptr(), element) && aligned4(grad_left.const_data_ptr(), element) &&
-                      aligned4(grad_right.const_data_ptr(), element);
-  correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient><<<grid, block, 0, stream>>>(
-      gradient, right.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      h_begin, rows, inv_cg, vector);
-  C10_CUDA_KERNEL_LAUNCH_CHECK();
-  correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient><<<grid, block, 0, stream>>>(
-      gradient, left.const_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      h_begin, rows, inv_cg, vector);
-  C10_CUDA_KERNEL_LAUNCH_CHECK();
+// A block per (b, g, image row, 64-pixel strip, chunk of 16 channels of the group), rows h_begin on.
+inline TileGrid gather_grid(int64_t B, int64_t G, int64_t rows, int64_t W, int64_t Cg) {
+  return {B * G * rows, ceil_div(W, kGatherTileW), ceil_div(Cg, kGatherChunkC)};
 }
+
+// Four thread rows even for small groups: the idle rows still share the staging.
+inline dim3 gather_block() { return dim3(kGatherLanesW, kGatherChunkC / kGatherChannelsPerThread); }
 
 }  // namespace
 }  // namespace igev_ext

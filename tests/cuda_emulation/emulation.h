@@ -1,10 +1,27 @@
-// Runs sync-free CUDA kernels on the CPU: the CUDA keywords become plain C++, and a launch runs
-// every thread of every block one after another with blockIdx / threadIdx set. Only for kernels
-// with no shared memory, barriers or warp shuffles, whose threads cannot see one another.
+// Runs CUDA kernels on the CPU: the CUDA keywords become plain C++, and a launch runs every thread of
+// every block with blockIdx / threadIdx set, one block after another.
+// - emulate_launch: a block's threads one after another, for kernels whose threads never see one another
+//   (no shared memory, barriers or warp shuffles).
+// - emulate_cooperative_launch: each thread of a block is a coroutine (ucontext) that runs until it
+//   reaches __syncthreads or a warp shuffle, where it waits for the others, as on the GPU. __shared__
+//   variables are function statics, one copy for the block's threads; blocks run in turn and so reuse
+//   it, finding the previous block's values in it (stale, as uninitialised shared memory may be).
+//   Dynamic shared memory (dynamic_shared_memory(), the launch's `shared_bytes`) is filled with 0xff
+//   bytes (NaN as floats, -1 as ints) before each block, so a read of what no thread wrote shows.
+//   A barrier reached at different source lines by threads of one block, a shuffle whose warp is not
+//   whole, or threads that can never proceed stop the program with a message.
 #pragma once
+
+#include <ucontext.h>
 
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <algorithm>
+#include <cstring>
+#include <functional>
+#include <vector>
 
 using std::fabs;
 using std::floor;
@@ -23,6 +40,18 @@ inline dim3 blockIdx, threadIdx, blockDim, gridDim;
 #define __forceinline__ inline
 #define __restrict__
 #define __launch_bounds__(threads)
+#define __shared__ static
+#define __align__(bytes) __attribute__((aligned(bytes)))
+
+inline int64_t min(int64_t a, int64_t b) { return a < b ? a : b; }
+
+struct uint2 {
+  unsigned int x, y;
+};
+struct alignas(16) uint4 {
+  unsigned int x, y, z, w;
+};
+inline uint4 make_uint4(unsigned int x, unsigned int y, unsigned int z, unsigned int w) { return {x, y, z, w}; }
 
 template <typename Kernel, typename... Args>
 void emulate_launch(dim3 grid, unsigned int threads, Kernel kernel, Args... args) {
@@ -34,4 +63,199 @@ void emulate_launch(dim3 grid, unsigned int threads, Kernel kernel, Args... args
           blockIdx = dim3(x, y, z), threadIdx = dim3(t);
           kernel(args...);
         }
+}
+
+namespace emulation {
+
+[[noreturn]] inline void fail(const char* what, int line) {
+  std::fprintf(stderr, "cuda emulation: %s (line %d, block %u %u %u, thread %u %u)\n", what, line, blockIdx.x,
+               blockIdx.y, blockIdx.z, threadIdx.x, threadIdx.y);
+  std::abort();
+}
+
+// A barrier over some threads: `arrived` of `members` are waiting at `line`; `generation` counts releases.
+struct Barrier {
+  int arrived = 0, line = 0;
+  uint64_t generation = 0;
+};
+
+struct Thread {
+  ucontext_t context;
+  std::vector<char> stack;
+  bool done = false;
+  const uint64_t* waiting_on = nullptr;  // a barrier's generation, while waiting there
+  uint64_t waiting_for = 0;              // ... until it differs from this
+};
+
+constexpr int kWarp = 32;
+
+struct Block {
+  std::vector<Thread> threads;
+  ucontext_t scheduler;
+  int current = 0, live = 0;
+  Barrier block_barrier;
+  std::vector<Barrier> warp_barriers;
+  std::vector<uint64_t> lanes;  // a shuffle's values, a slot per thread
+  std::vector<unsigned char> dynamic_shared;
+  std::function<void()> body;
+};
+
+inline Block* block = nullptr;
+
+inline void yield() {
+  Thread& t = block->threads[block->current];
+  swapcontext(&t.context, &block->scheduler);
+}
+
+inline void wait(Barrier& barrier, int members, int line) {
+  if (barrier.arrived == 0) barrier.line = line;
+  else if (barrier.line != line) fail("barrier reached at different lines by threads of one group", line);
+  const uint64_t generation = barrier.generation;
+  if (++barrier.arrived == members) {
+    barrier.arrived = 0;
+    ++barrier.generation;
+    return;
+  }
+  Thread& t = block->threads[block->current];
+  t.waiting_on = &barrier.generation, t.waiting_for = generation;
+  while (barrier.generation == generation) yield();
+  t.waiting_on = nullptr;
+}
+
+inline void syncthreads(int line) { wait(block->block_barrier, block->live, line); }
+
+// Waits for the 32 lanes of this thread's warp (all of them: every warp-synchronous call here takes the
+// full mask).
+inline void syncwarp(int line) {
+  const int warp = block->current / kWarp;
+  if (static_cast<int>(block->threads.size()) < (warp + 1) * kWarp)
+    fail("warp shuffle in a warp that is not whole", line);
+  for (int lane = 0; lane < kWarp; ++lane)
+    if (block->threads[warp * kWarp + lane].done) fail("warp shuffle after a lane of the warp exited", line);
+  wait(block->warp_barriers[warp], kWarp, line);
+}
+
+// Publishes this lane's value to its warp, then gives `read` the warp's 32 slots (uint64_t, bytes of T).
+template <typename T, typename Read>
+auto exchange(T value, int line, Read read) {
+  static_assert(sizeof(T) <= sizeof(uint64_t), "shuffles of up to 8 bytes");
+  const int tid = block->current, warp = tid / kWarp;
+  block->lanes[tid] = 0;
+  std::memcpy(&block->lanes[tid], &value, sizeof(T));
+  syncwarp(line);
+  const auto result = read(&block->lanes[warp * kWarp]);
+  syncwarp(line);  // every lane has read before the slots are reused
+  return result;
+}
+
+// The value lane `source` of this thread's warp passed, or this thread's own when `source` is outside it.
+template <typename T>
+T shuffle(T value, int source, int line) {
+  return exchange(value, line, [&](const uint64_t* slots) {
+    T result = value;
+    if (source >= 0 && source < kWarp) std::memcpy(&result, &slots[source], sizeof(T));
+    return result;
+  });
+}
+
+// The lanes of this thread's warp that passed the same value.
+template <typename T>
+unsigned match_any(T value, int line) {
+  const int me = static_cast<int>(block->current % kWarp);
+  return exchange(value, line, [&](const uint64_t* slots) {
+    unsigned peers = 0;
+    for (int lane = 0; lane < kWarp; ++lane)
+      if (slots[lane] == slots[me]) peers |= 1u << lane;
+    return peers;
+  });
+}
+
+inline int lane() { return static_cast<int>(block->current % kWarp); }
+
+// Threads run one at a time: an atomic is a plain read-modify-write.
+inline int atomic_add(int* address, int value) {
+  const int old = *address;
+  *address += value;
+  return old;
+}
+
+inline void set_thread_index(int tid) { threadIdx = dim3(tid % blockDim.x, tid / blockDim.x); }
+
+inline void thread_entry() {
+  block->body();
+  Thread& t = block->threads[block->current];
+  t.done = true;
+  --block->live;
+  // Threads that exited no longer hold up a barrier (as on the GPU).
+  Barrier& barrier = block->block_barrier;
+  if (barrier.arrived > 0 && barrier.arrived == block->live) barrier.arrived = 0, ++barrier.generation;
+}
+
+}  // namespace emulation
+
+#define __syncthreads() emulation::syncthreads(__LINE__)
+#define __syncwarp() emulation::syncwarp(__LINE__)
+#define __match_any_sync(mask, value) emulation::match_any(value, __LINE__)
+#define __shfl_sync(mask, value, source) emulation::shuffle(value, source, __LINE__)
+#define __shfl_xor_sync(mask, value, lane_mask) emulation::shuffle(value, emulation::lane() ^ (lane_mask), __LINE__)
+#define __shfl_down_sync(mask, value, delta) \
+  emulation::shuffle(value, emulation::lane() + static_cast<int>(delta), __LINE__)
+#define __shfl_up_sync(mask, value, delta) \
+  emulation::shuffle(value, emulation::lane() - static_cast<int>(delta), __LINE__)
+
+inline int atomicAdd(int* address, int value) { return emulation::atomic_add(address, value); }
+inline int __popc(unsigned int bits) { return __builtin_popcount(bits); }
+
+namespace igev_ext {
+namespace {
+inline unsigned char* dynamic_shared_memory() { return emulation::block->dynamic_shared.data(); }
+}  // namespace
+}  // namespace igev_ext
+
+// kernel<<<grid, threads, shared_bytes>>>(args...)
+template <typename Kernel, typename... Args>
+void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Kernel kernel, Args... args) {
+  using namespace emulation;
+  constexpr size_t kStack = 128 * 1024;
+  const int count = static_cast<int>(threads.x * threads.y * threads.z);
+  Block b;
+  b.threads.resize(count);
+  for (auto& t : b.threads) t.stack.resize(kStack);
+  b.warp_barriers.resize((count + kWarp - 1) / kWarp);
+  b.lanes.resize(count);
+  b.dynamic_shared.resize(shared_bytes + 16);  // + 16: the data() of a vector is 16-byte aligned at least
+  b.body = [&] { kernel(args...); };
+  block = &b;
+  gridDim = grid, blockDim = threads;
+  for (unsigned int z = 0; z < grid.z; ++z)
+    for (unsigned int y = 0; y < grid.y; ++y)
+      for (unsigned int x = 0; x < grid.x; ++x) {
+        blockIdx = dim3(x, y, z);
+        b.live = count;
+        std::fill(b.dynamic_shared.begin(), b.dynamic_shared.end(), 0xff);
+        b.block_barrier = Barrier{};
+        for (auto& w : b.warp_barriers) w = Barrier{};
+        for (auto& t : b.threads) {
+          t.done = false, t.waiting_on = nullptr;
+          getcontext(&t.context);
+          t.context.uc_stack.ss_sp = t.stack.data();
+          t.context.uc_stack.ss_size = t.stack.size();
+          t.context.uc_link = &b.scheduler;
+          makecontext(&t.context, thread_entry, 0);
+        }
+        // Round robin over the threads that can run: a waiting thread resumes once its barrier has released.
+        while (b.live > 0) {
+          bool ran = false;
+          for (int tid = 0; tid < count; ++tid) {
+            Thread& t = b.threads[tid];
+            if (t.done || (t.waiting_on != nullptr && *t.waiting_on == t.waiting_for)) continue;
+            b.current = tid;
+            set_thread_index(tid);
+            swapcontext(&b.scheduler, &t.context);
+            ran = true;
+          }
+          if (!ran) fail("deadlock: every live thread waits at a barrier that cannot release", 0);
+        }
+      }
+  block = nullptr;
 }

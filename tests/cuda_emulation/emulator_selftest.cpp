@@ -1,0 +1,64 @@
+// Checks of emulation.h itself, a case per run (tests/test_cuda_volume_kernels_emulated.py): `reduce` must
+// print the right block sums; every other case must stop the run with the emulator's message.
+#include "emulation.h"
+
+#include <cstring>
+
+namespace {
+
+constexpr int kThreads = 64;
+
+// A block's sum of 1..64 through shared memory and shuffles, written by thread 0: 2080 per block.
+__global__ void block_sum(int* out) {
+  __shared__ int s_warp[kThreads / 32];
+  int value = static_cast<int>(threadIdx.x) + 1;
+  for (int offset = 16; offset > 0; offset /= 2) value += __shfl_down_sync(0xffffffffu, value, offset);
+  if (threadIdx.x % 32 == 0) s_warp[threadIdx.x / 32] = value;
+  __syncthreads();
+  if (threadIdx.x == 0) out[blockIdx.x] = s_warp[0] + s_warp[1];
+}
+
+__global__ void divergent_barrier() {
+  if (threadIdx.x % 2 == 0) {
+    __syncthreads();
+  } else {
+    __syncthreads();
+  }
+}
+
+__global__ void shuffle_after_exit() {
+  if (threadIdx.x == 5) return;
+  __shfl_xor_sync(0xffffffffu, 1, 1);
+}
+
+__global__ void shuffle_everywhere() { __shfl_xor_sync(0xffffffffu, 1, 1); }
+
+// Warp 0 shuffles and exits; thread 40 then waits at the barrier for the rest of warp 1, which waits in a
+// shuffle for thread 40.
+__global__ void deadlock() {
+  if (threadIdx.x < 32) __shfl_xor_sync(0xffffffffu, 1, 1);
+  if (threadIdx.x == 40) __syncthreads();
+  if (threadIdx.x >= 32) __shfl_xor_sync(0xffffffffu, 1, 1);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const char* name = argc > 1 ? argv[1] : "";
+  if (std::strcmp(name, "reduce") == 0) {
+    int out[3] = {0, 0, 0};
+    emulate_cooperative_launch(dim3(3), dim3(kThreads), 0, block_sum, out);
+    std::printf("%d %d %d\n", out[0], out[1], out[2]);
+  } else if (std::strcmp(name, "divergent_barrier") == 0) {
+    emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, divergent_barrier);
+  } else if (std::strcmp(name, "broken_warp") == 0) {
+    emulate_cooperative_launch(dim3(1), dim3(48), 0, shuffle_everywhere);
+  } else if (std::strcmp(name, "shuffle_after_exit") == 0) {
+    emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, shuffle_after_exit);
+  } else if (std::strcmp(name, "deadlock") == 0) {
+    emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, deadlock);
+  } else {
+    return 2;
+  }
+  return 0;
+}

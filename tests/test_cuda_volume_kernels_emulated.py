@@ -1,0 +1,217 @@
+"""The CUDA volume kernels (gwc, patch and multi-range volumes), run on the CPU, against float64 math.
+
+These kernels share data between a block's threads (shared-memory tiles, barriers, warp shuffles), so
+``tests/cuda_emulation/emulation.h`` runs each thread of a block as a coroutine that waits at
+``__syncthreads`` and at every shuffle as on the GPU (a barrier reached at different lines, a shuffle
+in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches the kernels of
+``csrc/cuda/*_kernels.cuh`` with the host entries' grids and vector-access choices, in float64 and in
+bfloat16 (the 2-byte paths: the 16-byte row-pair stores of the gwc forward). Outputs are poisoned with
+NaN and bounded by guard zones that must stay intact; inputs sit between NaN guards, so a read past
+them shows. Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
+"""
+
+import ctypes
+import math
+import subprocess
+
+import pytest
+import torch
+
+from igev_ext import reference
+from helpers import EMULATION, assert_close, compile_emulated_kernels, emulator_compiler
+
+pytestmark = pytest.mark.skipif(emulator_compiler() is None, reason="no C++ compiler")
+
+GUARD = 64  # elements each side of a buffer: keeps the 64-byte alignment of the allocation
+SENTINEL = 1234.5
+
+
+@pytest.fixture(scope="module")
+def kernels(tmp_path_factory):
+    return compile_emulated_kernels(["volume_kernels.cpp"], tmp_path_factory.mktemp("emulated_volumes"))
+
+
+@pytest.fixture(scope="module")
+def selftest(tmp_path_factory):
+    program = tmp_path_factory.mktemp("emulator") / "selftest"
+    subprocess.run([emulator_compiler(), "-std=c++17", "-O1", "-I", str(EMULATION),
+                    str(EMULATION / "emulator_selftest.cpp"), "-o", str(program)], check=True)
+    return program
+
+
+def test_emulator_runs_block_reductions(selftest):
+    """Shared memory, __syncthreads and shuffles give each block's sum of 1..64 (2080)."""
+    result = subprocess.run([selftest, "reduce"], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["2080"] * 3
+
+
+@pytest.mark.parametrize("case,message", [
+    ("divergent_barrier", "barrier reached at different lines"),
+    ("broken_warp", "warp shuffle in a warp that is not whole"),
+    ("shuffle_after_exit", "warp shuffle after a lane of the warp exited"),
+    ("deadlock", "deadlock"),
+])
+def test_emulator_stops_on_misuse(selftest, case, message):
+    """What would hang or be undefined on the GPU stops the emulated run with a message."""
+    result = subprocess.run([selftest, case], capture_output=True, text=True)
+    assert result.returncode != 0 and message in result.stderr
+
+
+class Guarded:
+    """A tensor placed ``offset`` elements into its own buffer, between guard zones of ``fill``."""
+
+    def __init__(self, shape, dtype, fill, offset=0):
+        self.numel, self.offset = math.prod(shape), GUARD + offset
+        self.buffer = torch.full((self.numel + 2 * GUARD + offset,), fill, dtype=dtype)
+        self.tensor = self.buffer[self.offset:self.offset + self.numel].view(shape)
+
+    @classmethod
+    def input(cls, tensor, offset=0):
+        placed = cls(tensor.shape, tensor.dtype, float("nan"), offset)
+        placed.tensor.copy_(tensor)
+        return placed
+
+    @classmethod
+    def output(cls, shape, dtype, offset=0):
+        placed = cls(shape, dtype, SENTINEL, offset)
+        placed.tensor.fill_(float("nan"))
+        return placed
+
+    @property
+    def pointer(self):
+        return ctypes.c_void_p(self.tensor.data_ptr())
+
+    def assert_guards_intact(self):
+        outside = torch.cat([self.buffer[:self.offset], self.buffer[self.offset + self.numel:]])
+        assert (outside == SENTINEL).all(), "a kernel wrote outside its output"
+
+
+def _int64s(values):
+    return (ctypes.c_int64 * len(values))(*values)
+
+
+def _inputs(shape, dtype, seed, offset=0):
+    generator = torch.Generator().manual_seed(seed)
+    left, right = (torch.randn(*shape, generator=generator, dtype=torch.float64).to(dtype) for _ in range(2))
+    return left, right, Guarded.input(left, offset), Guarded.input(right, offset), generator
+
+
+def _call(kernels, name, *args):
+    """kernels.name(*args), Python ints passed as int64."""
+    getattr(kernels, name)(*(ctypes.c_int64(a) if isinstance(a, int) else a for a in args))
+
+
+def _suffix(dtype):
+    return "bf16" if dtype == torch.bfloat16 else "f64"
+
+
+# (B, C, G, H, W, D, offset): two disparity tiles with D > W and W % 8 == 0 (bf16: the row-pair stores);
+# odd W (scalar stores); Cg = 20 > 16 channels staged per pass and W % 8 == 4 (4-wide, no row pairs);
+# W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access).
+GWC_CASES = [
+    (2, 8, 2, 3, 72, 80, 0),
+    (1, 6, 3, 2, 37, 20, 0),
+    (1, 40, 2, 2, 68, 70, 0),
+    (2, 4, 4, 1, 1, 3, 0),
+    (1, 8, 2, 2, 64, 48, 1),
+]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
+@pytest.mark.parametrize("batch,channels,groups,height,width,bins,offset", GWC_CASES)
+def test_gwc_volume_kernels(kernels, dtype, batch, channels, groups, height, width, bins, offset):
+    shape = (batch, channels, height, width)
+    left, right, left_in, right_in, generator = _inputs(shape, dtype, channels * 100 + width, offset)
+    left_ref, right_ref = (t.double().requires_grad_() for t in (left, right))
+    expected = reference.gwc_volume(left_ref, right_ref, bins, groups)
+
+    volume = Guarded.output(expected.shape, dtype, offset)
+    _call(kernels, f"gwc_forward_{_suffix(dtype)}", left_in.pointer, right_in.pointer, _int64s(shape), bins, groups,
+          volume.pointer)
+    volume.assert_guards_intact()
+    assert_close(volume.tensor, expected.detach(), dtype)
+
+    grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
+    grad_left_ref, grad_right_ref = torch.autograd.grad(expected, [left_ref, right_ref], grad.double())
+    grad_in = Guarded.input(grad, offset)
+    grad_left, grad_right = Guarded.output(shape, dtype, offset), Guarded.output(shape, dtype, offset)
+    _call(kernels, f"gwc_backward_{_suffix(dtype)}", grad_in.pointer, left_in.pointer, right_in.pointer,
+          _int64s(shape), bins, groups, grad_left.pointer, grad_right.pointer)
+    grad_left.assert_guards_intact(), grad_right.assert_guards_intact()
+    assert_close(grad_left.tensor, grad_left_ref, dtype)
+    assert_close(grad_right.tensor, grad_right_ref, dtype)
+
+
+# (B, C, G, H, W, O, k, J): the tiled patch sizes 1, 2, 4, 8 (two disparity tiles with W % 4 != 0; fewer
+# outputs than a block's chunk; Cg = 17 > 16; D > W) and the direct path (k = 3, O = 9 > 8 per thread).
+PATCH_CASES = [
+    (1, 8, 2, 2, 70, 8, 2, 40),
+    (2, 4, 4, 2, 36, 5, 4, 12),
+    (1, 34, 2, 1, 64, 3, 8, 9),
+    (1, 4, 2, 2, 20, 4, 1, 24),
+    (1, 6, 3, 2, 19, 9, 3, 8),
+]
+
+
+@pytest.mark.parametrize("batch,channels,groups,height,width,outputs,k,patches", PATCH_CASES)
+def test_patch_volume_kernels(kernels, batch, channels, groups, height, width, outputs, k, patches):
+    shape, max_disp = (batch, channels, height, width), k * patches
+    left, right, left_in, right_in, generator = _inputs(shape, torch.float64, outputs * 10 + k)
+    weight = torch.randn(outputs, groups, k, generator=generator, dtype=torch.float64)
+    left_ref, right_ref, weight_ref = (t.clone().requires_grad_() for t in (left, right, weight))
+    expected = reference.patch_volume(left_ref, right_ref, weight_ref, max_disp, groups)
+    weight_in = Guarded.input(weight)
+    sizes = (_int64s(shape), outputs, k, max_disp, groups)
+
+    out = Guarded.output(expected.shape, torch.float64)
+    _call(kernels, "patch_forward_f64", left_in.pointer, right_in.pointer, weight_in.pointer, *sizes, out.pointer)
+    out.assert_guards_intact()
+    assert_close(out.tensor, expected.detach(), torch.float64)
+
+    grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64)
+    expected_grads = torch.autograd.grad(expected, [left_ref, right_ref, weight_ref], grad)
+    grad_in = Guarded.input(grad)
+    grads = [Guarded.output(shape, torch.float64), Guarded.output(shape, torch.float64),
+             Guarded.output(weight.shape, torch.float64)]
+    _call(kernels, "patch_backward_f64", grad_in.pointer, left_in.pointer, right_in.pointer, weight_in.pointer, *sizes,
+          *(g.pointer for g in grads))
+    for actual, reference_grad in zip(grads, expected_grads):
+        actual.assert_guards_intact()
+        assert_close(actual.tensor, reference_grad, torch.float64)
+
+
+# (B, C, G, H, W, ranges, outputs per patch range, the outputs that get a gradient): IGEV++'s ranges
+# scaled down over 10 image rows (chunks of one row in float64); two ranges over 17 rows with W < the
+# bins, no gradient for the slice.
+MULTI_RANGE_CASES = [
+    (1, 8, 2, 10, 52, (12, 24, 48), (8, 8), (0, 1, 2)),
+    (2, 6, 3, 17, 13, (8, 16), (5,), (1,)),
+]
+
+
+@pytest.mark.parametrize("batch,channels,groups,height,width,ranges,outputs,with_grad", MULTI_RANGE_CASES)
+def test_multi_range_volume_gradient_kernels(kernels, batch, channels, groups, height, width, ranges, outputs,
+                                             with_grad):
+    shape = (batch, channels, height, width)
+    left, right, left_in, right_in, generator = _inputs(shape, torch.float64, height * 100 + width)
+    weights = [torch.randn(o, groups, r // ranges[0], generator=generator, dtype=torch.float64)
+               for o, r in zip(outputs, ranges[1:])]
+    left_ref, right_ref = left.clone().requires_grad_(), right.clone().requires_grad_()
+    expected = reference.multi_range_volumes(left_ref, right_ref, weights, ranges, groups)
+    grads = [torch.randn(e.shape, generator=generator, dtype=torch.float64) if i in with_grad else None
+             for i, e in enumerate(expected)]
+    used = [(e, g) for e, g in zip(expected, grads) if g is not None]
+    grad_left_ref, grad_right_ref = torch.autograd.grad([e for e, _ in used], [left_ref, right_ref],
+                                                        [g for _, g in used])
+
+    grads_in = [Guarded.input(g) if g is not None else None for g in grads]
+    weights_in = [Guarded.input(w) for w in weights]
+    grad_pointers = (ctypes.c_void_p * len(ranges))(*(g.tensor.data_ptr() if g else None for g in grads_in))
+    weight_pointers = (ctypes.c_void_p * len(weights))(*(w.tensor.data_ptr() for w in weights_in))
+    grad_left, grad_right = Guarded.output(shape, torch.float64), Guarded.output(shape, torch.float64)
+    _call(kernels, "multi_range_backward_f64", grad_pointers, left_in.pointer, right_in.pointer, weight_pointers,
+          _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups, grad_left.pointer,
+          grad_right.pointer)
+    grad_left.assert_guards_intact(), grad_right.assert_guards_intact()
+    assert_close(grad_left.tensor, grad_left_ref, torch.float64)
+    assert_close(grad_right.tensor, grad_right_ref, torch.float64)
