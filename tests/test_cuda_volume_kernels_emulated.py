@@ -5,9 +5,9 @@ These kernels share data between a block's threads (shared-memory tiles, barrier
 ``__syncthreads`` and at every shuffle as on the GPU (a barrier reached at different lines, a shuffle
 in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches the kernels of
 ``csrc/cuda/*_kernels.cuh`` with the host entries' grids and vector-access choices, in float64 and in
-bfloat16 (the 2-byte paths: the 16-byte row-pair stores of the gwc forward). Outputs are poisoned with
-NaN and bounded by guard zones that must stay intact; inputs sit between NaN guards, so a read past
-them shows. Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
+bfloat16 with float accumulation (the 2-byte paths, such as the gwc forward's 16-byte row-pair
+stores). Outputs are poisoned with NaN and bounded by guard zones that must stay intact; inputs sit
+between NaN guards, so a read past them shows. Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
 """
 
 import ctypes
@@ -105,6 +105,11 @@ def _suffix(dtype):
     return "bf16" if dtype == torch.bfloat16 else "f64"
 
 
+def _accumulation(dtype):
+    """The kernels' accumulation type, in which the host entries pass the patch weights."""
+    return torch.float32 if dtype == torch.bfloat16 else torch.float64
+
+
 # (B, C, G, H, W, D, offset): two disparity tiles with D > W and W % 8 == 0 (bf16: the row-pair stores);
 # odd W (scalar stores); Cg = 20 > 16 channels staged per pass and W % 8 == 4 (4-wide, no row pairs);
 # W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access).
@@ -153,31 +158,33 @@ PATCH_CASES = [
 ]
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
 @pytest.mark.parametrize("batch,channels,groups,height,width,outputs,k,patches", PATCH_CASES)
-def test_patch_volume_kernels(kernels, batch, channels, groups, height, width, outputs, k, patches):
+def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, width, outputs, k, patches):
     shape, max_disp = (batch, channels, height, width), k * patches
-    left, right, left_in, right_in, generator = _inputs(shape, torch.float64, outputs * 10 + k)
-    weight = torch.randn(outputs, groups, k, generator=generator, dtype=torch.float64)
-    left_ref, right_ref, weight_ref = (t.clone().requires_grad_() for t in (left, right, weight))
+    left, right, left_in, right_in, generator = _inputs(shape, dtype, outputs * 10 + k)
+    weight = torch.randn(outputs, groups, k, generator=generator, dtype=torch.float64).to(_accumulation(dtype))
+    left_ref, right_ref, weight_ref = (t.double().requires_grad_() for t in (left, right, weight))
     expected = reference.patch_volume(left_ref, right_ref, weight_ref, max_disp, groups)
     weight_in = Guarded.input(weight)
     sizes = (_int64s(shape), outputs, k, max_disp, groups)
 
-    out = Guarded.output(expected.shape, torch.float64)
-    _call(kernels, "patch_forward_f64", left_in.pointer, right_in.pointer, weight_in.pointer, *sizes, out.pointer)
+    out = Guarded.output(expected.shape, dtype)
+    _call(kernels, f"patch_forward_{_suffix(dtype)}", left_in.pointer, right_in.pointer, weight_in.pointer, *sizes,
+          out.pointer)
     out.assert_guards_intact()
-    assert_close(out.tensor, expected.detach(), torch.float64)
+    assert_close(out.tensor, expected.detach(), dtype)
 
-    grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64)
-    expected_grads = torch.autograd.grad(expected, [left_ref, right_ref, weight_ref], grad)
+    grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
+    expected_grads = torch.autograd.grad(expected, [left_ref, right_ref, weight_ref], grad.double())
     grad_in = Guarded.input(grad)
-    grads = [Guarded.output(shape, torch.float64), Guarded.output(shape, torch.float64),
-             Guarded.output(weight.shape, torch.float64)]
-    _call(kernels, "patch_backward_f64", grad_in.pointer, left_in.pointer, right_in.pointer, weight_in.pointer, *sizes,
-          *(g.pointer for g in grads))
+    grads = [Guarded.output(shape, dtype), Guarded.output(shape, dtype),
+             Guarded.output(weight.shape, weight.dtype)]
+    _call(kernels, f"patch_backward_{_suffix(dtype)}", grad_in.pointer, left_in.pointer, right_in.pointer,
+          weight_in.pointer, *sizes, *(g.pointer for g in grads))
     for actual, reference_grad in zip(grads, expected_grads):
         actual.assert_guards_intact()
-        assert_close(actual.tensor, reference_grad, torch.float64)
+        assert_close(actual.tensor, reference_grad, dtype)
 
 
 # (B, C, G, H, W, ranges, outputs per patch range, the outputs that get a gradient): IGEV++'s ranges
@@ -189,18 +196,19 @@ MULTI_RANGE_CASES = [
 ]
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
 @pytest.mark.parametrize("batch,channels,groups,height,width,ranges,outputs,with_grad", MULTI_RANGE_CASES)
-def test_multi_range_volume_gradient_kernels(kernels, batch, channels, groups, height, width, ranges, outputs,
+def test_multi_range_volume_gradient_kernels(kernels, dtype, batch, channels, groups, height, width, ranges, outputs,
                                              with_grad):
     shape = (batch, channels, height, width)
-    left, right, left_in, right_in, generator = _inputs(shape, torch.float64, height * 100 + width)
-    weights = [torch.randn(o, groups, r // ranges[0], generator=generator, dtype=torch.float64)
+    left, right, left_in, right_in, generator = _inputs(shape, dtype, height * 100 + width)
+    weights = [torch.randn(o, groups, r // ranges[0], generator=generator, dtype=torch.float64).to(_accumulation(dtype))
                for o, r in zip(outputs, ranges[1:])]
-    left_ref, right_ref = left.clone().requires_grad_(), right.clone().requires_grad_()
-    expected = reference.multi_range_volumes(left_ref, right_ref, weights, ranges, groups)
-    grads = [torch.randn(e.shape, generator=generator, dtype=torch.float64) if i in with_grad else None
+    left_ref, right_ref = left.double().requires_grad_(), right.double().requires_grad_()
+    expected = reference.multi_range_volumes(left_ref, right_ref, [w.double() for w in weights], ranges, groups)
+    grads = [torch.randn(e.shape, generator=generator, dtype=torch.float64).to(dtype) if i in with_grad else None
              for i, e in enumerate(expected)]
-    used = [(e, g) for e, g in zip(expected, grads) if g is not None]
+    used = [(e, g.double()) for e, g in zip(expected, grads) if g is not None]
     grad_left_ref, grad_right_ref = torch.autograd.grad([e for e, _ in used], [left_ref, right_ref],
                                                         [g for _, g in used])
 
@@ -208,10 +216,10 @@ def test_multi_range_volume_gradient_kernels(kernels, batch, channels, groups, h
     weights_in = [Guarded.input(w) for w in weights]
     grad_pointers = (ctypes.c_void_p * len(ranges))(*(g.tensor.data_ptr() if g else None for g in grads_in))
     weight_pointers = (ctypes.c_void_p * len(weights))(*(w.tensor.data_ptr() for w in weights_in))
-    grad_left, grad_right = Guarded.output(shape, torch.float64), Guarded.output(shape, torch.float64)
-    _call(kernels, "multi_range_backward_f64", grad_pointers, left_in.pointer, right_in.pointer, weight_pointers,
-          _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups, grad_left.pointer,
+    grad_left, grad_right = Guarded.output(shape, dtype), Guarded.output(shape, dtype)
+    _call(kernels, f"multi_range_backward_{_suffix(dtype)}", grad_pointers, left_in.pointer, right_in.pointer,
+          weight_pointers, _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups, grad_left.pointer,
           grad_right.pointer)
     grad_left.assert_guards_intact(), grad_right.assert_guards_intact()
-    assert_close(grad_left.tensor, grad_left_ref, torch.float64)
-    assert_close(grad_right.tensor, grad_right_ref, torch.float64)
+    assert_close(grad_left.tensor, grad_left_ref, dtype)
+    assert_close(grad_right.tensor, grad_right_ref, dtype)

@@ -1,9 +1,9 @@
 // csrc/cuda/gwc_volume_kernels.cuh, patch_volume_kernels.cuh and correlation_gather.cuh run on the CPU
 // (cooperative threads: shared memory, barriers and warp shuffles as on the GPU) with the launch geometry
 // and vector-access choices of gwc_volume_cuda.cu, patch_volume_cuda.cu and correlation_gather_launch.cuh,
-// for tests/test_cuda_kernels_emulated.py (ctypes). Features [B, C, H, W] contiguous (shape: B, C, H, W),
-// weights [O, G, k] in the accumulation type, as the host entries pass them. Scalars: double (float64),
-// or bfloat16 with float accumulation for the 2-byte paths.
+// for tests/test_cuda_volume_kernels_emulated.py (ctypes). Features [B, C, H, W] contiguous (shape: B, C, H, W),
+// weights [O, G, k] in the accumulation type, as the host entries pass them. Every entry in float64 (_f64)
+// and in bfloat16 with float accumulation (_bf16: the 2-byte paths).
 #include "emulation.h"
 
 #include "bfloat16.h"
@@ -80,77 +80,55 @@ void gwc_backward(const scalar_t* grad, const scalar_t* left, const scalar_t* ri
   gather<scalar_t, acc_t>(gradient, left, right, f, G, grad_left, grad_right, 0, f.H);
 }
 
-}  // namespace
-
-extern "C" {
-
-void gwc_forward_f64(const double* left, const double* right, const int64_t* shape, int64_t D, int64_t G,
-                     double* volume) {
-  gwc_forward(left, right, shape, D, G, volume);
-}
-
-void gwc_forward_bf16(const BFloat16* left, const BFloat16* right, const int64_t* shape, int64_t D, int64_t G,
-                      BFloat16* volume) {
-  gwc_forward(left, right, shape, D, G, volume);
-}
-
-void gwc_backward_f64(const double* grad, const double* left, const double* right, const int64_t* shape, int64_t D,
-                      int64_t G, double* grad_left, double* grad_right) {
-  gwc_backward(grad, left, right, shape, D, G, grad_left, grad_right);
-}
-
-void gwc_backward_bf16(const BFloat16* grad, const BFloat16* left, const BFloat16* right, const int64_t* shape,
-                       int64_t D, int64_t G, BFloat16* grad_left, BFloat16* grad_right) {
-  gwc_backward(grad, left, right, shape, D, G, grad_left, grad_right);
-}
-
 // patch_volume_cuda.cu's launch_patch_volume_forward; weight [O, G, k].
-void patch_forward_f64(const double* left, const double* right, const double* weight, const int64_t* shape, int64_t O,
-                       int64_t k, int64_t max_disp, int64_t G, double* out) {
+template <typename scalar_t, typename acc_t = typename Accumulation<scalar_t>::type>
+void patch_forward(const scalar_t* left, const scalar_t* right, const acc_t* weight, const int64_t* shape, int64_t O,
+                   int64_t k, int64_t max_disp, int64_t G, scalar_t* out) {
   const Features f(shape);
   const int64_t J = max_disp / k;
-  const double inv_cg = 1.0 / static_cast<double>(f.C / G);
-  const bool vector = vector_access<double>(f.W, {left, right, out});
+  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(f.C / G);
+  const bool vector = vector_access<scalar_t>(f.W, {left, right, out});
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_forward_tiled_grid<K>(f.B, f.H, O, f.W);
     check_grid(grid);
     emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
-                               patch_volume_forward_tiled_cuda_kernel<double, double, K>, left, right, weight, out,
+                               patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>, left, right, weight, out,
                                f.C, f.H, f.W, G, O, J, inv_cg, vector);
   });
   if (tiled) return;
   const TileGrid grid = patch_forward_direct_grid(f.B, f.H, O, f.W, J);
   check_grid(grid);
-  emulate_cooperative_launch(grid.dims(), dim3(kForwardThreads), 0, patch_volume_forward_cuda_kernel<double, double>,
+  emulate_cooperative_launch(grid.dims(), dim3(kForwardThreads), 0, patch_volume_forward_cuda_kernel<scalar_t, acc_t>,
                              left, right, weight, out, f.C, f.H, f.W, G, O, J, k, inv_cg);
 }
 
 // patch_volume_cuda.cu's patch_volume_backward_cuda: the gathers, and the weight gradient's per-block partials
 // summed over blocks in order (the host sums them with at::sum).
-void patch_backward_f64(const double* grad, const double* left, const double* right, const double* weight,
-                        const int64_t* shape, int64_t O, int64_t k, int64_t max_disp, int64_t G, double* grad_left,
-                        double* grad_right, double* grad_weight) {
+template <typename scalar_t, typename acc_t = typename Accumulation<scalar_t>::type>
+void patch_backward(const scalar_t* grad, const scalar_t* left, const scalar_t* right, const acc_t* weight,
+                    const int64_t* shape, int64_t O, int64_t k, int64_t max_disp, int64_t G, scalar_t* grad_left,
+                    scalar_t* grad_right, acc_t* grad_weight) {
   const Features f(shape);
   const int64_t J = max_disp / k;
-  const bool grad_vector = vector_access<double>(f.W, {grad});
+  const bool grad_vector = vector_access<scalar_t>(f.W, {grad});
   const auto run_gather = [&](auto rows) {
-    const PatchVolumeGradient<double, double, decltype(rows)::value> gradient{grad, weight, O, G, J, k, f.H, max_disp,
+    const PatchVolumeGradient<scalar_t, acc_t, decltype(rows)::value> gradient{grad, weight, O, G, J, k, f.H, max_disp,
                                                                               grad_vector};
-    gather<double, double>(gradient, left, right, f, G, grad_left, grad_right, 0, f.H);
+    gather<scalar_t, acc_t>(gradient, left, right, f, G, grad_left, grad_right, 0, f.H);
   };
   if (!dispatch_tiled_patch_size(k, run_gather)) run_gather(std::integral_constant<int, 1>{});
 
-  const double inv_cg = 1.0 / static_cast<double>(f.C / G);
-  const bool vector = vector_access<double>(f.W, {grad, left, right});
-  std::vector<double> partials;
+  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(f.C / G);
+  const bool vector = vector_access<scalar_t>(f.W, {grad, left, right});
+  std::vector<acc_t> partials;
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_weight_grad_tiled_grid(f.B, f.H, f.W);
     check_grid(grid);
     partials.assign(grid.x * grid.y * O * G * k, std::nan(""));
     emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
-                               patch_volume_weight_grad_tiled_cuda_kernel<double, double, K>, grad, left, right,
+                               patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>, grad, left, right,
                                partials.data(), f.C, f.H, f.W, G, O, J, inv_cg, vector);
   });
   if (!tiled) {
@@ -158,12 +136,12 @@ void patch_backward_f64(const double* grad, const double* left, const double* ri
     check_grid(grid);
     partials.assign(grid.x * O * G * k, std::nan(""));
     emulate_cooperative_launch(grid.dims(), dim3(kWeightGradThreads), 0,
-                               patch_volume_weight_grad_cuda_kernel<double, double>, grad, left, right,
+                               patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>, grad, left, right,
                                partials.data(), f.C, f.H, f.W, G, O, J, k, inv_cg);
   }
   const int64_t weights = O * G * k, blocks = static_cast<int64_t>(partials.size()) / weights;
   for (int64_t i = 0; i < weights; ++i) {
-    grad_weight[i] = 0.0;
+    grad_weight[i] = acc_t(0);
     for (int64_t block = 0; block < blocks; ++block) grad_weight[i] += partials[block * weights + i];
   }
 }
@@ -171,32 +149,65 @@ void patch_backward_f64(const double* grad, const double* left, const double* ri
 // patch_volume_cuda.cu's multi_range_volumes_backward_cuda, feature gradients: V's gradient chunk by chunk of
 // image rows from every output's gradient (grads[i] null: none reached output i), each chunk's rows gathered.
 // ranges[0] is the slice's; weights[i] [O[i], G, ranges[i + 1] / ranges[0]] is range i + 1's.
-void multi_range_backward_f64(const double* const* grads, const double* left, const double* right,
-                              const double* const* weights, const int64_t* O, const int64_t* ranges, int64_t count,
-                              const int64_t* shape, int64_t G, double* grad_left, double* grad_right) {
+template <typename scalar_t, typename acc_t = typename Accumulation<scalar_t>::type>
+void multi_range_backward(const scalar_t* const* grads, const scalar_t* left, const scalar_t* right,
+                          const acc_t* const* weights, const int64_t* O, const int64_t* ranges, int64_t count,
+                          const int64_t* shape, int64_t G, scalar_t* grad_left, scalar_t* grad_right) {
   const Features f(shape);
   if (count > kMaxRanges) emulation::fail("more ranges than the CUDA kernel takes", 0);
-  MultiRangeGradients<double, double> spec{};
+  MultiRangeGradients<scalar_t, acc_t> spec{};
   spec.count = static_cast<int>(count), spec.G = G, spec.J = ranges[0];
   bool vector = f.W % 4 == 0;
   for (int64_t i = 0; i < count; ++i) {
-    if (grads[i] != nullptr) vector = vector && aligned4(grads[i], sizeof(double));
-    spec.ranges[i] = i == 0 ? RangeGradient<double, double>{grads[i], nullptr, G, 1}
-                            : RangeGradient<double, double>{grads[i], weights[i - 1], O[i - 1], ranges[i] / ranges[0]};
+    if (grads[i] != nullptr) vector = vector && aligned4(grads[i], sizeof(scalar_t));
+    spec.ranges[i] = i == 0 ? RangeGradient<scalar_t, acc_t>{grads[i], nullptr, G, 1}
+                            : RangeGradient<scalar_t, acc_t>{grads[i], weights[i - 1], O[i - 1], ranges[i] / ranges[0]};
   }
   const int64_t bins = std::min(ranges[count - 1], f.W);
-  const int64_t chunk_rows = multi_range_chunk_rows(f.H, sizeof(double), sizeof(double));
-  std::vector<double> chunk(f.B * G * bins * chunk_rows * f.W, std::nan(""));
+  const int64_t chunk_rows = multi_range_chunk_rows(f.H, sizeof(scalar_t), sizeof(acc_t));
+  std::vector<acc_t> chunk(f.B * G * bins * chunk_rows * f.W, std::nan(""));
   for (int64_t h0 = 0; h0 < f.H; h0 += chunk_rows) {
     const int64_t rows = std::min(chunk_rows, f.H - h0);
     const TileGrid grid = multi_range_gradient_grid(f.B, rows, G, f.W, bins);
     check_grid(grid);
     emulate_cooperative_launch(grid.dims(), dim3(kChunkThreads), 0,
-                               multi_range_volume_gradient_cuda_kernel<double, double>, spec, chunk.data(), h0, rows,
+                               multi_range_volume_gradient_cuda_kernel<scalar_t, acc_t>, spec, chunk.data(), h0, rows,
                                chunk_rows, bins, f.H, f.W, vector);
-    const VolumeGradientRows<double> gradient{chunk.data(), G, bins, h0, chunk_rows, f.W % 4 == 0};
-    gather<double, double>(gradient, left, right, f, G, grad_left, grad_right, h0, rows);
+    const VolumeGradientRows<acc_t> gradient{chunk.data(), G, bins, h0, chunk_rows, f.W % 4 == 0};
+    gather<scalar_t, acc_t>(gradient, left, right, f, G, grad_left, grad_right, h0, rows);
   }
 }
+
+}  // namespace
+
+extern "C" {
+
+#define IGEV_EXT_VOLUME_ENTRIES(suffix, scalar_t, acc_t)                                                             \
+  void gwc_forward_##suffix(const scalar_t* left, const scalar_t* right, const int64_t* shape, int64_t D, int64_t G, \
+                            scalar_t* volume) {                                                                      \
+    gwc_forward(left, right, shape, D, G, volume);                                                                   \
+  }                                                                                                                  \
+  void gwc_backward_##suffix(const scalar_t* grad, const scalar_t* left, const scalar_t* right, const int64_t* shape, \
+                             int64_t D, int64_t G, scalar_t* grad_left, scalar_t* grad_right) {                      \
+    gwc_backward(grad, left, right, shape, D, G, grad_left, grad_right);                                             \
+  }                                                                                                                  \
+  void patch_forward_##suffix(const scalar_t* left, const scalar_t* right, const acc_t* weight, const int64_t* shape, \
+                              int64_t O, int64_t k, int64_t max_disp, int64_t G, scalar_t* out) {                    \
+    patch_forward(left, right, weight, shape, O, k, max_disp, G, out);                                               \
+  }                                                                                                                  \
+  void patch_backward_##suffix(const scalar_t* grad, const scalar_t* left, const scalar_t* right, const acc_t* weight, \
+                               const int64_t* shape, int64_t O, int64_t k, int64_t max_disp, int64_t G,              \
+                               scalar_t* grad_left, scalar_t* grad_right, acc_t* grad_weight) {                      \
+    patch_backward(grad, left, right, weight, shape, O, k, max_disp, G, grad_left, grad_right, grad_weight);         \
+  }                                                                                                                  \
+  void multi_range_backward_##suffix(const scalar_t* const* grads, const scalar_t* left, const scalar_t* right,      \
+                                     const acc_t* const* weights, const int64_t* O, const int64_t* ranges,           \
+                                     int64_t count, const int64_t* shape, int64_t G, scalar_t* grad_left,            \
+                                     scalar_t* grad_right) {                                                         \
+    multi_range_backward(grads, left, right, weights, O, ranges, count, shape, G, grad_left, grad_right);            \
+  }
+
+IGEV_EXT_VOLUME_ENTRIES(f64, double, double)
+IGEV_EXT_VOLUME_ENTRIES(bf16, BFloat16, float)
 
 }  // extern "C"
