@@ -186,6 +186,15 @@ def test_feature_corr_lookup_kernels(kernels, batch, channels, height, width, wi
                                   _pointer(grad_left), _pointer(grad_right))
     assert_close(grad_left, grad_left_ref, torch.float64)
     assert_close(grad_right, grad_right_ref, torch.float64)
+    try:  # dR's blocks share a row sort: other thread schedules must give the same bits (no race)
+        for schedule in (1, 7):
+            kernels.emulation_set_schedule(schedule)
+            again_left, again = _nan_like(grad_left.shape), _nan_like(grad_right.shape)
+            kernels.feature_corr_backward(_pointer(grad), *features[:4], features[4], _pointer(disp), levels_,
+                                          radius_, _pointer(again_left), _pointer(again))
+            assert torch.equal(again.view(torch.int64), grad_right.view(torch.int64)), f"schedule {schedule}"
+    finally:
+        kernels.emulation_set_schedule(0)
 
     grad_disp = _nan_like(disp.shape)
     kernels.feature_corr_disp_backward(_pointer(grad), *features, _pointer(disp), levels_, radius_,

@@ -7,7 +7,8 @@ in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches t
 ``csrc/cuda/*_kernels.cuh`` with the host entries' grids and vector-access choices, in float64 and in
 bfloat16 with float accumulation (the 2-byte paths, such as the gwc forward's 16-byte row-pair
 stores). Outputs are poisoned with NaN and bounded by guard zones that must stay intact; inputs sit
-between NaN guards, so a read past them shows. Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
+between NaN guards, so a read past them shows. Every launch runs under three thread schedules whose
+results must agree bitwise (a race between a block's threads would make them differ). Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
 """
 
 import ctypes
@@ -43,6 +44,12 @@ def test_emulator_runs_block_reductions(selftest):
     """Shared memory, __syncthreads and shuffles give each block's sum of 1..64 (2080)."""
     result = subprocess.run([selftest, "reduce"], capture_output=True, text=True, check=True)
     assert result.stdout.split() == ["2080"] * 3
+
+
+def test_emulator_schedules_expose_races(selftest):
+    """A read racing a write sees the write under thread order and misses it under the reverse order."""
+    result = subprocess.run([selftest, "race"], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["1", "0"]
 
 
 @pytest.mark.parametrize("case,message", [
@@ -101,6 +108,32 @@ def _call(kernels, name, *args):
     getattr(kernels, name)(*(ctypes.c_int64(a) if isinstance(a, int) else a for a in args))
 
 
+# Thread order, reverse, shuffled afresh each round (emulation.h): a race between a block's threads makes
+# the result depend on the schedule.
+SCHEDULES = (0, 1, 7)
+
+
+def _launch(kernels, name, outputs, *args):
+    """kernels.name(*args, *outputs), the outputs ((shape, dtype[, offset]) each) poisoned and guarded,
+    under every schedule: the guards must hold and the results agree bitwise. Returns the first."""
+    results = []
+    try:
+        for schedule in SCHEDULES:
+            kernels.emulation_set_schedule(schedule)
+            placed = [Guarded.output(*output) for output in outputs]
+            _call(kernels, name, *args, *(p.pointer for p in placed))
+            for p in placed:
+                p.assert_guards_intact()
+            results.append([p.tensor for p in placed])
+    finally:
+        kernels.emulation_set_schedule(0)
+    for schedule, result in zip(SCHEDULES[1:], results[1:]):
+        for first, other in zip(results[0], result):
+            assert torch.equal(first.view(torch.uint8), other.view(torch.uint8)), \
+                f"{name}: schedule {schedule} changed the result: threads of a block race"
+    return results[0]
+
+
 def _suffix(dtype):
     return "bf16" if dtype == torch.bfloat16 else "f64"
 
@@ -130,21 +163,17 @@ def test_gwc_volume_kernels(kernels, dtype, batch, channels, groups, height, wid
     left_ref, right_ref = (t.double().requires_grad_() for t in (left, right))
     expected = reference.gwc_volume(left_ref, right_ref, bins, groups)
 
-    volume = Guarded.output(expected.shape, dtype, offset)
-    _call(kernels, f"gwc_forward_{_suffix(dtype)}", left_in.pointer, right_in.pointer, _int64s(shape), bins, groups,
-          volume.pointer)
-    volume.assert_guards_intact()
-    assert_close(volume.tensor, expected.detach(), dtype)
+    volume, = _launch(kernels, f"gwc_forward_{_suffix(dtype)}", [(expected.shape, dtype, offset)], left_in.pointer,
+                      right_in.pointer, _int64s(shape), bins, groups)
+    assert_close(volume, expected.detach(), dtype)
 
     grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
     grad_left_ref, grad_right_ref = torch.autograd.grad(expected, [left_ref, right_ref], grad.double())
-    grad_in = Guarded.input(grad, offset)
-    grad_left, grad_right = Guarded.output(shape, dtype, offset), Guarded.output(shape, dtype, offset)
-    _call(kernels, f"gwc_backward_{_suffix(dtype)}", grad_in.pointer, left_in.pointer, right_in.pointer,
-          _int64s(shape), bins, groups, grad_left.pointer, grad_right.pointer)
-    grad_left.assert_guards_intact(), grad_right.assert_guards_intact()
-    assert_close(grad_left.tensor, grad_left_ref, dtype)
-    assert_close(grad_right.tensor, grad_right_ref, dtype)
+    grad_in = Guarded.input(grad, offset)  # held: its pointer alone would not keep the buffer alive
+    grad_left, grad_right = _launch(kernels, f"gwc_backward_{_suffix(dtype)}", [(shape, dtype, offset)] * 2,
+                                    grad_in.pointer, left_in.pointer, right_in.pointer, _int64s(shape), bins, groups)
+    assert_close(grad_left, grad_left_ref, dtype)
+    assert_close(grad_right, grad_right_ref, dtype)
 
 
 # (B, C, G, H, W, O, k, J): the tiled patch sizes 1, 2, 4, 8 (two disparity tiles with W % 4 != 0; fewer
@@ -169,22 +198,18 @@ def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, w
     weight_in = Guarded.input(weight)
     sizes = (_int64s(shape), outputs, k, max_disp, groups)
 
-    out = Guarded.output(expected.shape, dtype)
-    _call(kernels, f"patch_forward_{_suffix(dtype)}", left_in.pointer, right_in.pointer, weight_in.pointer, *sizes,
-          out.pointer)
-    out.assert_guards_intact()
-    assert_close(out.tensor, expected.detach(), dtype)
+    out, = _launch(kernels, f"patch_forward_{_suffix(dtype)}", [(expected.shape, dtype)], left_in.pointer,
+                   right_in.pointer, weight_in.pointer, *sizes)
+    assert_close(out, expected.detach(), dtype)
 
     grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
     expected_grads = torch.autograd.grad(expected, [left_ref, right_ref, weight_ref], grad.double())
     grad_in = Guarded.input(grad)
-    grads = [Guarded.output(shape, dtype), Guarded.output(shape, dtype),
-             Guarded.output(weight.shape, weight.dtype)]
-    _call(kernels, f"patch_backward_{_suffix(dtype)}", grad_in.pointer, left_in.pointer, right_in.pointer,
-          weight_in.pointer, *sizes, *(g.pointer for g in grads))
+    grads = _launch(kernels, f"patch_backward_{_suffix(dtype)}", [(shape, dtype), (shape, dtype),
+                                                                  (weight.shape, weight.dtype)],
+                    grad_in.pointer, left_in.pointer, right_in.pointer, weight_in.pointer, *sizes)
     for actual, reference_grad in zip(grads, expected_grads):
-        actual.assert_guards_intact()
-        assert_close(actual.tensor, reference_grad, dtype)
+        assert_close(actual, reference_grad, dtype)
 
 
 # (B, C, G, H, W, ranges, outputs per patch range, the outputs that get a gradient): IGEV++'s ranges
@@ -216,10 +241,8 @@ def test_multi_range_volume_gradient_kernels(kernels, dtype, batch, channels, gr
     weights_in = [Guarded.input(w) for w in weights]
     grad_pointers = (ctypes.c_void_p * len(ranges))(*(g.tensor.data_ptr() if g else None for g in grads_in))
     weight_pointers = (ctypes.c_void_p * len(weights))(*(w.tensor.data_ptr() for w in weights_in))
-    grad_left, grad_right = Guarded.output(shape, dtype), Guarded.output(shape, dtype)
-    _call(kernels, f"multi_range_backward_{_suffix(dtype)}", grad_pointers, left_in.pointer, right_in.pointer,
-          weight_pointers, _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups, grad_left.pointer,
-          grad_right.pointer)
-    grad_left.assert_guards_intact(), grad_right.assert_guards_intact()
-    assert_close(grad_left.tensor, grad_left_ref, dtype)
-    assert_close(grad_right.tensor, grad_right_ref, dtype)
+    grad_left, grad_right = _launch(kernels, f"multi_range_backward_{_suffix(dtype)}", [(shape, dtype)] * 2,
+                                    grad_pointers, left_in.pointer, right_in.pointer, weight_pointers,
+                                    _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups)
+    assert_close(grad_left, grad_left_ref, dtype)
+    assert_close(grad_right, grad_right_ref, dtype)

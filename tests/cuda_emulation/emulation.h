@@ -10,6 +10,11 @@
 //   bytes (NaN as floats, -1 as ints) before each block, so a read of what no thread wrote shows.
 //   A barrier reached at different source lines by threads of one block, a shuffle whose warp is not
 //   whole, or threads that can never proceed stop the program with a message.
+//   Threads switch only where they wait, so each runs a whole stretch between barriers at a time, in an
+//   order set by emulation_set_schedule: 0 thread order, 1 reverse, s > 1 an order shuffled afresh at
+//   every round (seed s). Where two threads of a block race (one writes shared memory that another reads
+//   or writes between the same barriers) the result depends on that order: running under several
+//   schedules and comparing bitwise is the emulation's race check.
 #pragma once
 
 #include <ucontext.h>
@@ -101,6 +106,7 @@ struct Block {
 };
 
 inline Block* block = nullptr;
+inline int schedule = 0;
 
 inline void yield() {
   Thread& t = block->threads[block->current];
@@ -114,6 +120,7 @@ inline void wait(Barrier& barrier, int members, int line) {
   if (++barrier.arrived == members) {
     barrier.arrived = 0;
     ++barrier.generation;
+    yield();  // the releasing thread, too, goes on in its turn of the schedule
     return;
   }
   Thread& t = block->threads[block->current];
@@ -179,6 +186,15 @@ inline int atomic_add(int* address, int value) {
   return old;
 }
 
+// A new order for the next round under a shuffled schedule (schedule > 1): Fisher-Yates on a 64-bit LCG.
+inline void shuffle_order(std::vector<int>& order, uint64_t& random) {
+  if (schedule <= 1) return;
+  for (size_t i = order.size(); i > 1; --i) {
+    random = random * 6364136223846793005ull + 1442695040888963407ull;
+    std::swap(order[i - 1], order[(random >> 33) % i]);
+  }
+}
+
 inline void set_thread_index(int tid) { threadIdx = dim3(tid % blockDim.x, tid / blockDim.x); }
 
 inline void thread_entry() {
@@ -212,6 +228,8 @@ inline unsigned char* dynamic_shared_memory() { return emulation::block->dynamic
 }  // namespace
 }  // namespace igev_ext
 
+extern "C" __attribute__((used)) inline void emulation_set_schedule(int schedule) { emulation::schedule = schedule; }
+
 // kernel<<<grid, threads, shared_bytes>>>(args...)
 template <typename Kernel, typename... Args>
 void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Kernel kernel, Args... args) {
@@ -226,6 +244,9 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
   b.dynamic_shared.resize(shared_bytes + 16);  // + 16: the data() of a vector is 16-byte aligned at least
   b.body = [&] { kernel(args...); };
   block = &b;
+  std::vector<int> order(count);
+  for (int tid = 0; tid < count; ++tid) order[tid] = schedule == 1 ? count - 1 - tid : tid;
+  uint64_t random = static_cast<uint64_t>(schedule);
   gridDim = grid, blockDim = threads;
   for (unsigned int z = 0; z < grid.z; ++z)
     for (unsigned int y = 0; y < grid.y; ++y)
@@ -243,10 +264,12 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
           t.context.uc_link = &b.scheduler;
           makecontext(&t.context, thread_entry, 0);
         }
-        // Round robin over the threads that can run: a waiting thread resumes once its barrier has released.
+        // Rounds over the threads that can run, in the schedule's order: a waiting thread resumes once its
+        // barrier has released.
         while (b.live > 0) {
           bool ran = false;
-          for (int tid = 0; tid < count; ++tid) {
+          shuffle_order(order, random);
+          for (const int tid : order) {
             Thread& t = b.threads[tid];
             if (t.done || (t.waiting_on != nullptr && *t.waiting_on == t.waiting_for)) continue;
             b.current = tid;

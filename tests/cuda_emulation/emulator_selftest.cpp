@@ -1,5 +1,6 @@
 // Checks of emulation.h itself, a case per run (tests/test_cuda_volume_kernels_emulated.py): `reduce` must
-// print the right block sums; every other case must stop the run with the emulator's message.
+// print the right block sums, `race` what thread 1 read under thread order and under the reverse order
+// (the race shows as a difference); every other case must stop the run with the emulator's message.
 #include "emulation.h"
 
 #include <cstring>
@@ -16,6 +17,15 @@ __global__ void block_sum(int* out) {
   if (threadIdx.x % 32 == 0) s_warp[threadIdx.x / 32] = value;
   __syncthreads();
   if (threadIdx.x == 0) out[blockIdx.x] = s_warp[0] + s_warp[1];
+}
+
+// Thread 1 reads what thread 0 writes with no barrier between: what it sees depends on the schedule.
+__global__ void racy_read(int* out) {
+  __shared__ int s_value;
+  if (threadIdx.x == 0) s_value = 0;
+  __syncthreads();
+  if (threadIdx.x == 0) s_value = 1;
+  if (threadIdx.x == 1) *out = s_value;
 }
 
 __global__ void divergent_barrier() {
@@ -49,6 +59,13 @@ int main(int argc, char** argv) {
     int out[3] = {0, 0, 0};
     emulate_cooperative_launch(dim3(3), dim3(kThreads), 0, block_sum, out);
     std::printf("%d %d %d\n", out[0], out[1], out[2]);
+  } else if (std::strcmp(name, "race") == 0) {
+    int seen[2] = {-1, -1};
+    for (int schedule = 0; schedule < 2; ++schedule) {
+      emulation_set_schedule(schedule);
+      emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, racy_read, &seen[schedule]);
+    }
+    std::printf("%d %d\n", seen[0], seen[1]);
   } else if (std::strcmp(name, "divergent_barrier") == 0) {
     emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, divergent_barrier);
   } else if (std::strcmp(name, "broken_warp") == 0) {
