@@ -145,13 +145,15 @@ def _accumulation(dtype):
 
 # (B, C, G, H, W, D, offset): two disparity tiles with D > W and W % 8 == 0 (bf16: the row-pair stores);
 # odd W (scalar stores); Cg = 20 > 16 channels staged per pass and W % 8 == 4 (4-wide, no row pairs);
-# W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access).
+# W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access); a row of
+# IGEV++'s training point (C 96, G 8, 1/4 of 256 x 768, D 192).
 GWC_CASES = [
     (2, 8, 2, 3, 72, 80, 0),
     (1, 6, 3, 2, 37, 20, 0),
     (1, 40, 2, 2, 68, 70, 0),
     (2, 4, 4, 1, 1, 3, 0),
     (1, 8, 2, 2, 64, 48, 1),
+    (1, 96, 8, 1, 192, 192, 0),
 ]
 
 
@@ -214,10 +216,11 @@ def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, w
 
 # (B, C, G, H, W, ranges, outputs per patch range, the outputs that get a gradient): IGEV++'s ranges
 # scaled down over 10 image rows (chunks of one row in float64); two ranges over 17 rows with W < the
-# bins, no gradient for the slice.
+# bins, no gradient for the slice; two rows of IGEV++'s training point (C 96, G 8, 48 / 96 / 192 bins).
 MULTI_RANGE_CASES = [
     (1, 8, 2, 10, 52, (12, 24, 48), (8, 8), (0, 1, 2)),
     (2, 6, 3, 17, 13, (8, 16), (5,), (1,)),
+    (1, 96, 8, 2, 192, (48, 96, 192), (8, 8), (0, 1, 2)),
 ]
 
 
