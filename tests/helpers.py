@@ -81,10 +81,39 @@ def emulator_compiler():
     return shutil.which(os.environ.get("CXX", "c++"))
 
 
+class EmulatedKernels:
+    """The emulation library, each call checked: a launch the emulator stopped (emulation.h) or undefined
+    behaviour that UBSan saw in the kernels (a misaligned vector access, an index past a fixed-size array
+    such as a shared-memory tile, a signed overflow) raises AssertionError with the message."""
+
+    def __init__(self, library, ubsan_log):
+        self._library, self._ubsan_log = library, Path(ubsan_log)
+        library.emulation_take_failure.restype = ctypes.c_char_p
+
+    def __getattr__(self, name):
+        function = getattr(self._library, name)
+
+        def checked(*args):
+            function(*args)
+            failure = self._library.emulation_take_failure().decode()
+            reports = sorted(self._ubsan_log.parent.glob(self._ubsan_log.name + ".*"))
+            text = "".join(report.read_text() for report in reports)
+            for report in reports:
+                report.unlink()
+            assert not failure and not text, f"{name}: {failure}{text}"
+
+        return checked
+
+
 def compile_emulated_kernels(sources, directory):
-    """``tests/cuda_emulation`` sources compiled with ``csrc/cuda`` into one library, loaded with ctypes."""
-    library = Path(directory) / "emulated_kernels.so"
-    subprocess.run([emulator_compiler(), "-std=c++17", "-O1", "-shared", "-fPIC", "-I",
-                    str(EMULATION.parents[1] / "csrc" / "cuda"), "-I", str(EMULATION),
+    """``tests/cuda_emulation`` sources compiled with ``csrc/cuda`` and UBSan into one library, loaded with
+    ctypes as :class:`EmulatedKernels`."""
+    directory = Path(directory)
+    library = directory / "emulated_kernels.so"
+    subprocess.run([emulator_compiler(), "-std=c++17", "-O1", "-shared", "-fPIC", "-fsanitize=undefined",
+                    "-fno-sanitize=vptr", "-I", str(EMULATION.parents[1] / "csrc" / "cuda"), "-I", str(EMULATION),
                     *(str(EMULATION / source) for source in sources), "-o", str(library)], check=True)
-    return ctypes.CDLL(str(library))
+    # UBSan reads its options when the library loads it, and then reports to <log>.<pid>.
+    ubsan_log = directory / "ubsan"
+    os.environ["UBSAN_OPTIONS"] = f"log_path={ubsan_log}:print_stacktrace=1"
+    return EmulatedKernels(ctypes.CDLL(str(library)), ubsan_log)

@@ -7,7 +7,8 @@ in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches t
 ``csrc/cuda/*_kernels.cuh`` with the host entries' grids and vector-access choices, in float64 and in
 bfloat16 with float accumulation (the 2-byte paths, such as the gwc forward's 16-byte row-pair
 stores). Outputs are poisoned with NaN and bounded by guard zones that must stay intact; inputs sit
-between NaN guards, so a read past them shows. Every launch runs under three thread schedules whose
+between NaN guards, so a read past them shows; shared memory is poisoned before each block; UBSan
+watches the kernels (``helpers.EmulatedKernels``). Every launch runs under three thread schedules whose
 results must agree bitwise (a race between a block's threads would make them differ). Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.
 """
 
@@ -145,14 +146,17 @@ def _accumulation(dtype):
 
 # (B, C, G, H, W, D, offset): two disparity tiles with D > W and W % 8 == 0 (bf16: the row-pair stores);
 # odd W (scalar stores); Cg = 20 > 16 channels staged per pass and W % 8 == 4 (4-wide, no row pairs);
-# W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access); a row of
-# IGEV++'s training point (C 96, G 8, 1/4 of 256 x 768, D 192).
+# W = 1 and Cg = 1; features and outputs one element off their alignment (no vector access); four off
+# (bf16: 8-byte but not 16-byte aligned, so 4-wide stores without row pairs); odd D with row pairs (the
+# last pair's odd row is outside); a row of IGEV++'s training point (C 96, G 8, 1/4 of 256 x 768, D 192).
 GWC_CASES = [
     (2, 8, 2, 3, 72, 80, 0),
     (1, 6, 3, 2, 37, 20, 0),
     (1, 40, 2, 2, 68, 70, 0),
     (2, 4, 4, 1, 1, 3, 0),
     (1, 8, 2, 2, 64, 48, 1),
+    (1, 8, 2, 2, 64, 48, 4),
+    (1, 8, 2, 2, 64, 79, 0),
     (1, 96, 8, 1, 192, 192, 0),
 ]
 
@@ -178,36 +182,38 @@ def test_gwc_volume_kernels(kernels, dtype, batch, channels, groups, height, wid
     assert_close(grad_right, grad_right_ref, dtype)
 
 
-# (B, C, G, H, W, O, k, J): the tiled patch sizes 1, 2, 4, 8 (two disparity tiles with W % 4 != 0; fewer
-# outputs than a block's chunk; Cg = 17 > 16; D > W) and the direct path (k = 3, O = 9 > 8 per thread).
+# (B, C, G, H, W, O, k, J, offset): the tiled patch sizes 1, 2, 4, 8 (two disparity tiles with W % 4 != 0;
+# fewer outputs than a block's chunk; Cg = 17 > 16; D > W; features and outputs off their alignment) and the
+# direct path (k = 3, O = 9 > 8 per thread).
 PATCH_CASES = [
-    (1, 8, 2, 2, 70, 8, 2, 40),
-    (2, 4, 4, 2, 36, 5, 4, 12),
-    (1, 34, 2, 1, 64, 3, 8, 9),
-    (1, 4, 2, 2, 20, 4, 1, 24),
-    (1, 6, 3, 2, 19, 9, 3, 8),
+    (1, 8, 2, 2, 70, 8, 2, 40, 0),
+    (2, 4, 4, 2, 36, 5, 4, 12, 0),
+    (1, 34, 2, 1, 64, 3, 8, 9, 0),
+    (1, 4, 2, 2, 20, 4, 1, 24, 0),
+    (1, 8, 2, 2, 64, 8, 4, 12, 1),
+    (1, 6, 3, 2, 19, 9, 3, 8, 0),
 ]
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
-@pytest.mark.parametrize("batch,channels,groups,height,width,outputs,k,patches", PATCH_CASES)
-def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, width, outputs, k, patches):
+@pytest.mark.parametrize("batch,channels,groups,height,width,outputs,k,patches,offset", PATCH_CASES)
+def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, width, outputs, k, patches, offset):
     shape, max_disp = (batch, channels, height, width), k * patches
-    left, right, left_in, right_in, generator = _inputs(shape, dtype, outputs * 10 + k)
+    left, right, left_in, right_in, generator = _inputs(shape, dtype, outputs * 10 + k, offset)
     weight = torch.randn(outputs, groups, k, generator=generator, dtype=torch.float64).to(_accumulation(dtype))
     left_ref, right_ref, weight_ref = (t.double().requires_grad_() for t in (left, right, weight))
     expected = reference.patch_volume(left_ref, right_ref, weight_ref, max_disp, groups)
     weight_in = Guarded.input(weight)
     sizes = (_int64s(shape), outputs, k, max_disp, groups)
 
-    out, = _launch(kernels, f"patch_forward_{_suffix(dtype)}", [(expected.shape, dtype)], left_in.pointer,
+    out, = _launch(kernels, f"patch_forward_{_suffix(dtype)}", [(expected.shape, dtype, offset)], left_in.pointer,
                    right_in.pointer, weight_in.pointer, *sizes)
     assert_close(out, expected.detach(), dtype)
 
     grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
     expected_grads = torch.autograd.grad(expected, [left_ref, right_ref, weight_ref], grad.double())
-    grad_in = Guarded.input(grad)
-    grads = _launch(kernels, f"patch_backward_{_suffix(dtype)}", [(shape, dtype), (shape, dtype),
+    grad_in = Guarded.input(grad, offset)
+    grads = _launch(kernels, f"patch_backward_{_suffix(dtype)}", [(shape, dtype, offset), (shape, dtype, offset),
                                                                   (weight.shape, weight.dtype)],
                     grad_in.pointer, left_in.pointer, right_in.pointer, weight_in.pointer, *sizes)
     for actual, reference_grad in zip(grads, expected_grads):
@@ -215,7 +221,7 @@ def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, w
 
 
 # (B, C, G, H, W, ranges, outputs per patch range, the outputs that get a gradient): IGEV++'s ranges
-# scaled down over 10 image rows (chunks of one row in float64); two ranges over 17 rows with W < the
+# scaled down over 10 image rows (chunks of one row); two ranges over 17 rows with W < the
 # bins, no gradient for the slice; two rows of IGEV++'s training point (C 96, G 8, 48 / 96 / 192 bins).
 MULTI_RANGE_CASES = [
     (1, 8, 2, 10, 52, (12, 24, 48), (8, 8), (0, 1, 2)),

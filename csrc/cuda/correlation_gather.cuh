@@ -8,8 +8,8 @@
 // output element is summed by one thread in increasing d: deterministic, no atomics.
 // A launch may cover image rows [h_begin, h_begin + rows) only: the volume's
 // gradient can then come in chunks of rows.
-// Device code only, with no ATen in it (tests/test_cuda_kernels_emulated.py runs it on the CPU);
-// the host launch is correlation_gather_launch.cuh.
+// No ATen here (tests/test_cuda_volume_kernels_emulated.py runs the kernel on the CPU): the host launch
+// is correlation_gather_launch.cuh.
 #pragma once
 
 #include <cstdint>

@@ -4,12 +4,13 @@
 //   (no shared memory, barriers or warp shuffles).
 // - emulate_cooperative_launch: each thread of a block is a coroutine (ucontext) that runs until it
 //   reaches __syncthreads or a warp shuffle, where it waits for the others, as on the GPU. __shared__
-//   variables are function statics, one copy for the block's threads; blocks run in turn and so reuse
-//   it, finding the previous block's values in it (stale, as uninitialised shared memory may be).
-//   Dynamic shared memory (dynamic_shared_memory(), the launch's `shared_bytes`) is filled with 0xff
-//   bytes (NaN as floats, -1 as ints) before each block, so a read of what no thread wrote shows.
+//   variables are function statics, one copy for the block's threads, kept in their own section
+//   (emu_shared); it and the dynamic shared memory (dynamic_shared_memory(), the launch's
+//   `shared_bytes`) are filled with 0xff bytes (NaN as floats, -1 as ints) before each block, so a read
+//   of what no thread of the block wrote shows.
 //   A barrier reached at different source lines by threads of one block, a shuffle whose warp is not
-//   whole, or threads that can never proceed stop the program with a message.
+//   whole, threads that can never proceed, or a grid the harness finds too large stop the launch: the
+//   first message waits in emulation_take_failure(), and later launches do nothing until it is taken.
 //   Threads switch only where they wait, so each runs a whole stretch between barriers at a time, in an
 //   order set by emulation_set_schedule: 0 thread order, 1 reverse, s > 1 an order shuffled afresh at
 //   every round (seed s). Where two threads of a block race (one writes shared memory that another reads
@@ -26,6 +27,7 @@
 #include <algorithm>
 #include <cstring>
 #include <functional>
+#include <string>
 #include <vector>
 
 using std::fabs;
@@ -45,7 +47,7 @@ inline dim3 blockIdx, threadIdx, blockDim, gridDim;
 #define __forceinline__ inline
 #define __restrict__
 #define __launch_bounds__(threads)
-#define __shared__ static
+#define __shared__ static __attribute__((section("emu_shared")))
 #define __align__(bytes) __attribute__((aligned(bytes)))
 
 inline int64_t min(int64_t a, int64_t b) { return a < b ? a : b; }
@@ -65,18 +67,18 @@ void emulate_launch(dim3 grid, unsigned int threads, Kernel kernel, Args... args
     for (unsigned int y = 0; y < grid.y; ++y)
       for (unsigned int x = 0; x < grid.x; ++x)
         for (unsigned int t = 0; t < threads; ++t) {
-          blockIdx = dim3(x, y, z), threadIdx = dim3(t);
+          blockIdx = dim3(x, y, z), threadIdx = dim3(t, 0, 0);
           kernel(args...);
         }
 }
 
+// The bounds of the emu_shared section, defined by the linker where a __shared__ variable exists.
+extern "C" char __start_emu_shared[] __attribute__((weak));
+extern "C" char __stop_emu_shared[] __attribute__((weak));
+
 namespace emulation {
 
-[[noreturn]] inline void fail(const char* what, int line) {
-  std::fprintf(stderr, "cuda emulation: %s (line %d, block %u %u %u, thread %u %u)\n", what, line, blockIdx.x,
-               blockIdx.y, blockIdx.z, threadIdx.x, threadIdx.y);
-  std::abort();
-}
+inline std::string failure;  // the first failure not yet taken
 
 // A barrier over some threads: `arrived` of `members` are waiting at `line`; `generation` counts releases.
 struct Barrier {
@@ -98,6 +100,7 @@ struct Block {
   std::vector<Thread> threads;
   ucontext_t scheduler;
   int current = 0, live = 0;
+  bool in_thread = false, failed = false;
   Barrier block_barrier;
   std::vector<Barrier> warp_barriers;
   std::vector<uint64_t> lanes;  // a shuffle's values, a slot per thread
@@ -107,6 +110,21 @@ struct Block {
 
 inline Block* block = nullptr;
 inline int schedule = 0;
+
+// Records the first failure. Called by a block's thread, it abandons the launch: the thread never resumes
+// and the scheduler returns.
+inline void fail(const char* what, int line) {
+  if (failure.empty()) {
+    char text[256];
+    std::snprintf(text, sizeof(text), "cuda emulation: %s (line %d, block %u %u %u, thread %u %u %u)", what, line,
+                  blockIdx.x, blockIdx.y, blockIdx.z, threadIdx.x, threadIdx.y, threadIdx.z);
+    failure = text;
+  }
+  if (block != nullptr) {
+    block->failed = true;
+    if (block->in_thread) setcontext(&block->scheduler);
+  }
+}
 
 inline void yield() {
   Thread& t = block->threads[block->current];
@@ -195,7 +213,9 @@ inline void shuffle_order(std::vector<int>& order, uint64_t& random) {
   }
 }
 
-inline void set_thread_index(int tid) { threadIdx = dim3(tid % blockDim.x, tid / blockDim.x); }
+inline void set_thread_index(int tid) {
+  threadIdx = dim3(tid % blockDim.x, (tid / blockDim.x) % blockDim.y, tid / (blockDim.x * blockDim.y));
+}
 
 inline void thread_entry() {
   block->body();
@@ -212,7 +232,7 @@ inline void thread_entry() {
 #define __syncthreads() emulation::syncthreads(__LINE__)
 #define __syncwarp() emulation::syncwarp(__LINE__)
 #define __match_any_sync(mask, value) emulation::match_any(value, __LINE__)
-#define __shfl_sync(mask, value, source) emulation::shuffle(value, source, __LINE__)
+#define __shfl_sync(mask, value, source) emulation::shuffle(value, (source) & 31, __LINE__)
 #define __shfl_xor_sync(mask, value, lane_mask) emulation::shuffle(value, emulation::lane() ^ (lane_mask), __LINE__)
 #define __shfl_down_sync(mask, value, delta) \
   emulation::shuffle(value, emulation::lane() + static_cast<int>(delta), __LINE__)
@@ -230,10 +250,19 @@ inline unsigned char* dynamic_shared_memory() { return emulation::block->dynamic
 
 extern "C" __attribute__((used)) inline void emulation_set_schedule(int schedule) { emulation::schedule = schedule; }
 
+// The first failure since the last call ("" if none); clears it.
+extern "C" __attribute__((used)) inline const char* emulation_take_failure() {
+  static std::string taken;
+  taken.swap(emulation::failure);
+  emulation::failure.clear();
+  return taken.c_str();
+}
+
 // kernel<<<grid, threads, shared_bytes>>>(args...)
 template <typename Kernel, typename... Args>
 void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Kernel kernel, Args... args) {
   using namespace emulation;
+  if (!failure.empty()) return;
   constexpr size_t kStack = 128 * 1024;
   const int count = static_cast<int>(threads.x * threads.y * threads.z);
   Block b;
@@ -241,7 +270,7 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
   for (auto& t : b.threads) t.stack.resize(kStack);
   b.warp_barriers.resize((count + kWarp - 1) / kWarp);
   b.lanes.resize(count);
-  b.dynamic_shared.resize(shared_bytes + 16);  // + 16: the data() of a vector is 16-byte aligned at least
+  b.dynamic_shared.resize(shared_bytes);  // operator new: 16-byte aligned, as the kernels' declaration
   b.body = [&] { kernel(args...); };
   block = &b;
   std::vector<int> order(count);
@@ -254,6 +283,7 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
         blockIdx = dim3(x, y, z);
         b.live = count;
         std::fill(b.dynamic_shared.begin(), b.dynamic_shared.end(), 0xff);
+        if (__start_emu_shared != nullptr) std::memset(__start_emu_shared, 0xff, __stop_emu_shared - __start_emu_shared);
         b.block_barrier = Barrier{};
         for (auto& w : b.warp_barriers) w = Barrier{};
         for (auto& t : b.threads) {
@@ -266,7 +296,7 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
         }
         // Rounds over the threads that can run, in the schedule's order: a waiting thread resumes once its
         // barrier has released.
-        while (b.live > 0) {
+        while (b.live > 0 && !b.failed) {
           bool ran = false;
           shuffle_order(order, random);
           for (const int tid : order) {
@@ -274,10 +304,17 @@ void emulate_cooperative_launch(dim3 grid, dim3 threads, size_t shared_bytes, Ke
             if (t.done || (t.waiting_on != nullptr && *t.waiting_on == t.waiting_for)) continue;
             b.current = tid;
             set_thread_index(tid);
+            b.in_thread = true;
             swapcontext(&b.scheduler, &t.context);
+            b.in_thread = false;
             ran = true;
+            if (b.failed) break;
           }
           if (!ran) fail("deadlock: every live thread waits at a barrier that cannot release", 0);
+        }
+        if (b.failed) {
+          block = nullptr;
+          return;
         }
       }
   block = nullptr;

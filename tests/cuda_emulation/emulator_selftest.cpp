@@ -1,6 +1,7 @@
 // Checks of emulation.h itself, a case per run (tests/test_cuda_volume_kernels_emulated.py): `reduce` must
 // print the right block sums, `race` what thread 1 read under thread order and under the reverse order
-// (the race shows as a difference); every other case must stop the run with the emulator's message.
+// (the race shows as a difference), `poison` what a block reads of shared memory no thread of it wrote;
+// every other case must stop the launch, and the program prints the emulator's message and fails.
 #include "emulation.h"
 
 #include <cstring>
@@ -26,6 +27,14 @@ __global__ void racy_read(int* out) {
   __syncthreads();
   if (threadIdx.x == 0) s_value = 1;
   if (threadIdx.x == 1) *out = s_value;
+}
+
+// Block 0 writes its shared value; block 1 reads it unwritten: the emulator's 0xff poison, not block 0's.
+__global__ void read_unwritten(int* out) {
+  __shared__ int s_value;
+  if (blockIdx.x == 0) s_value = 7;
+  __syncthreads();
+  if (threadIdx.x == 0) out[blockIdx.x] = s_value;
 }
 
 __global__ void divergent_barrier() {
@@ -66,6 +75,10 @@ int main(int argc, char** argv) {
       emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, racy_read, &seen[schedule]);
     }
     std::printf("%d %d\n", seen[0], seen[1]);
+  } else if (std::strcmp(name, "poison") == 0) {
+    int out[2] = {0, 0};
+    emulate_cooperative_launch(dim3(2), dim3(kThreads), 0, read_unwritten, out);
+    std::printf("%d %d\n", out[0], out[1]);
   } else if (std::strcmp(name, "divergent_barrier") == 0) {
     emulate_cooperative_launch(dim3(1), dim3(kThreads), 0, divergent_barrier);
   } else if (std::strcmp(name, "broken_warp") == 0) {
@@ -77,5 +90,8 @@ int main(int argc, char** argv) {
   } else {
     return 2;
   }
-  return 0;
+  const std::string failure = emulation_take_failure();
+  if (failure.empty()) return 0;
+  std::fprintf(stderr, "%s\n", failure.c_str());
+  return 1;
 }

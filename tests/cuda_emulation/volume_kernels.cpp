@@ -36,6 +36,22 @@ bool vector_access(int64_t W, std::initializer_list<const void*> pointers) {
   return vector;
 }
 
+// n elements of T at a 64-byte boundary, as at::empty allocates (the kernels' 4-wide access needs 4 elements),
+// poisoned with NaN.
+template <typename T>
+class AlignedBuffer {
+ public:
+  explicit AlignedBuffer(size_t n) : storage_(n + 64 / sizeof(T), T(std::nan(""))) {
+    const auto address = reinterpret_cast<uintptr_t>(storage_.data());
+    data_ = storage_.data() + (64 - address % 64) % 64 / sizeof(T);
+  }
+  T* data() { return data_; }
+
+ private:
+  std::vector<T> storage_;
+  T* data_;
+};
+
 void check_grid(const TileGrid& grid) {
   if (!grid.fits()) emulation::fail("grid too large for one launch", 0);
 }
@@ -154,7 +170,7 @@ void multi_range_backward(const scalar_t* const* grads, const scalar_t* left, co
                           const acc_t* const* weights, const int64_t* O, const int64_t* ranges, int64_t count,
                           const int64_t* shape, int64_t G, scalar_t* grad_left, scalar_t* grad_right) {
   const Features f(shape);
-  if (count > kMaxRanges) emulation::fail("more ranges than the CUDA kernel takes", 0);
+  if (count > kMaxRanges) return emulation::fail("more ranges than the CUDA kernel takes", 0);
   MultiRangeGradients<scalar_t, acc_t> spec{};
   spec.count = static_cast<int>(count), spec.G = G, spec.J = ranges[0];
   bool vector = f.W % 4 == 0;
@@ -165,7 +181,7 @@ void multi_range_backward(const scalar_t* const* grads, const scalar_t* left, co
   }
   const int64_t bins = std::min(ranges[count - 1], f.W);
   const int64_t chunk_rows = multi_range_chunk_rows(f.H, sizeof(scalar_t), sizeof(acc_t));
-  std::vector<acc_t> chunk(f.B * G * bins * chunk_rows * f.W, std::nan(""));
+  AlignedBuffer<acc_t> chunk(f.B * G * bins * chunk_rows * f.W);
   for (int64_t h0 = 0; h0 < f.H; h0 += chunk_rows) {
     const int64_t rows = std::min(chunk_rows, f.H - h0);
     const TileGrid grid = multi_range_gradient_grid(f.B, rows, G, f.W, bins);
