@@ -159,47 +159,58 @@ FEATURE_CORR_CASES = [
 ]
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
 @pytest.mark.parametrize("batch,channels,height,width,width2,levels,radius,layout", FEATURE_CORR_CASES)
-def test_feature_corr_lookup_kernels(kernels, batch, channels, height, width, width2, levels, radius, layout):
+def test_feature_corr_lookup_kernels(kernels, dtype, batch, channels, height, width, width2, levels, radius, layout):
+    """bfloat16 features: the lookups, the disparity and their gradients in fp32, as the host entries pass them;
+    the features' gradients in bfloat16."""
+    lookup = torch.float32 if dtype == torch.bfloat16 else torch.float64
+    suffix = "bf16" if dtype == torch.bfloat16 else "f64"
     generator = torch.Generator().manual_seed(channels * 100 + width2)
-    left = torch.randn(batch, channels, height, width, generator=generator, dtype=torch.float64)
-    right = torch.randn(batch, channels, height, width2, generator=generator, dtype=torch.float64)
+    left = torch.randn(batch, channels, height, width, generator=generator, dtype=torch.float64).to(dtype)
+    right = torch.randn(batch, channels, height, width2, generator=generator, dtype=torch.float64).to(dtype)
     if layout == "channels_last":
         left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
-    disp = _disparity(generator, batch, height, width, width2)
+    disp = _disparity(generator, batch, height, width, width2).to(lookup)
     features = (_pointer(left), _int64s(left.stride()), _pointer(right), _int64s(right.stride()),
                 _int64s([batch, channels, height, width, width2]))
     levels_, radius_ = ctypes.c_int64(levels), ctypes.c_int64(radius)
 
-    out = _nan_like((batch, levels * (2 * radius + 1), height, width))
-    kernels.feature_corr_forward(*features, _pointer(disp), levels_, radius_, _pointer(out))
+    out = _nan_like((batch, levels * (2 * radius + 1), height, width)).to(lookup)
+    getattr(kernels, f"feature_corr_forward_{suffix}")(*features, _pointer(disp), levels_, radius_, _pointer(out))
     _check_special_pixels(out)
-    finite, keep = _finite(disp)
-    left_ref, right_ref, disp_ref = (t.clone().requires_grad_() for t in (left, right, finite))
+    finite, keep = _finite(disp.double())
+    left_ref, right_ref, disp_ref = (t.double().requires_grad_() for t in (left, right, finite))
     expected = oracle_corr(reference.all_pairs_correlation(left_ref, right_ref), disp_ref, levels, radius)
-    assert_close(out.where(keep, 0.0), expected.detach().where(keep, 0.0), torch.float64)
+    assert_close(out.where(keep, 0.0), expected.detach().where(keep, 0.0), lookup)
 
-    grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
-    grad_left_ref, grad_right_ref, grad_disp_ref = torch.autograd.grad(expected, [left_ref, right_ref, disp_ref], grad)
-    grad_left, grad_right = _nan_like((batch, channels, height, width)), _nan_like((batch, channels, height, width2))
-    kernels.feature_corr_backward(_pointer(grad), *features[:4], features[4], _pointer(disp), levels_, radius_,
-                                  _pointer(grad_left), _pointer(grad_right))
-    assert_close(grad_left, grad_left_ref, torch.float64)
-    assert_close(grad_right, grad_right_ref, torch.float64)
+    grad = (torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep).to(lookup)
+    grad_left_ref, grad_right_ref, grad_disp_ref = torch.autograd.grad(expected, [left_ref, right_ref, disp_ref],
+                                                                       grad.double())
+    backward = getattr(kernels, f"feature_corr_backward_{suffix}")
+
+    def feature_grads():
+        grad_left = _nan_like((batch, channels, height, width)).to(dtype)
+        grad_right = _nan_like((batch, channels, height, width2)).to(dtype)
+        backward(_pointer(grad), *features[:4], features[4], _pointer(disp), levels_, radius_, _pointer(grad_left),
+                 _pointer(grad_right))
+        return grad_left, grad_right
+
+    grad_left, grad_right = feature_grads()
+    assert_close(grad_left, grad_left_ref, dtype)
+    assert_close(grad_right, grad_right_ref, dtype)
     try:  # dR's blocks share a row sort: other thread schedules must give the same bits (no race)
         for schedule in (1, 7):
             kernels.emulation_set_schedule(schedule)
-            again_left, again = _nan_like(grad_left.shape), _nan_like(grad_right.shape)
-            kernels.feature_corr_backward(_pointer(grad), *features[:4], features[4], _pointer(disp), levels_,
-                                          radius_, _pointer(again_left), _pointer(again))
-            assert torch.equal(again.view(torch.int64), grad_right.view(torch.int64)), f"schedule {schedule}"
+            again = feature_grads()[1]
+            assert torch.equal(again.view(torch.uint8), grad_right.view(torch.uint8)), f"schedule {schedule}"
     finally:
         kernels.emulation_set_schedule(0)
 
-    grad_disp = _nan_like(disp.shape)
-    kernels.feature_corr_disp_backward(_pointer(grad), *features, _pointer(disp), levels_, radius_,
-                                       _pointer(grad_disp))
-    assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
+    grad_disp = _nan_like(disp.shape).to(lookup)
+    getattr(kernels, f"feature_corr_disp_backward_{suffix}")(_pointer(grad), *features, _pointer(disp), levels_,
+                                                             radius_, _pointer(grad_disp))
+    assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, lookup)
 
 
 # (B, h, w, factor): the networks' x4, a 1x1 coarse image (every neighbour but the centre outside), x1, x3
