@@ -81,6 +81,11 @@ def emulator_compiler():
     return shutil.which(os.environ.get("CXX", "c++"))
 
 
+def int64s(values):
+    """``values`` as a ctypes int64 array: the emulation entries' shapes and strides."""
+    return (ctypes.c_int64 * len(values))(*values)
+
+
 class EmulatedKernels:
     """The emulation library, each call checked: a launch the emulator stopped (emulation.h) or undefined
     behaviour that UBSan saw in the kernels (a misaligned vector access, an index past a fixed-size array

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from igev_ext import reference
-from helpers import assert_close, compile_emulated_kernels, emulator_compiler, oracle_corr, oracle_geo
+from helpers import assert_close, compile_emulated_kernels, emulator_compiler, int64s, oracle_corr, oracle_geo
 
 pytestmark = pytest.mark.skipif(emulator_compiler() is None, reason="no C++ compiler")
 
@@ -29,10 +29,6 @@ def kernels(tmp_path_factory):
 
 def _pointer(tensor):
     return ctypes.c_void_p(tensor.data_ptr())
-
-
-def _int64s(values):
-    return (ctypes.c_int64 * len(values))(*values)
 
 
 def _nan_like(shape):
@@ -76,7 +72,7 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     if layout == "bins fastest":
         volume = volume.permute(0, 3, 4, 1, 2).contiguous().permute(0, 3, 4, 1, 2)
     disp = _disparity(generator, batch, height, width, bins / scale)
-    shape, strides = _int64s(volume.shape), _int64s(volume.stride())
+    shape, strides = int64s(volume.shape), int64s(volume.stride())
     scale_, levels_, radius_ = ctypes.c_double(scale), ctypes.c_int64(levels), ctypes.c_int64(radius)
 
     out = _nan_like((batch, levels * channels * (2 * radius + 1), height, width))
@@ -121,7 +117,7 @@ def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radi
     if layout == "transposed":
         corr = corr.transpose(2, 3).contiguous().transpose(2, 3)
     disp = _disparity(generator, batch, height, width, width)
-    shape, strides = _int64s(corr.shape), _int64s(corr.stride())
+    shape, strides = int64s(corr.shape), int64s(corr.stride())
     levels_, radius_ = ctypes.c_int64(levels), ctypes.c_int64(radius)
 
     out = _nan_like((batch, levels * (2 * radius + 1), height, width))
@@ -172,8 +168,8 @@ def test_feature_corr_lookup_kernels(kernels, dtype, batch, channels, height, wi
     if layout == "channels_last":
         left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
     disp = _disparity(generator, batch, height, width, width2).to(lookup)
-    features = (_pointer(left), _int64s(left.stride()), _pointer(right), _int64s(right.stride()),
-                _int64s([batch, channels, height, width, width2]))
+    features = (_pointer(left), int64s(left.stride()), _pointer(right), int64s(right.stride()),
+                int64s([batch, channels, height, width, width2]))
     levels_, radius_ = ctypes.c_int64(levels), ctypes.c_int64(radius)
 
     out = _nan_like((batch, levels * (2 * radius + 1), height, width)).to(lookup)
@@ -223,7 +219,7 @@ def test_context_upsample_kernels(kernels, batch, height, width, factor):
     disp_low = torch.randn(batch, 1, height, width, generator=generator, dtype=torch.float64).requires_grad_()
     logits = torch.randn(batch, 9, factor * height, factor * width, generator=generator, dtype=torch.float64)
     weights = logits.softmax(1).requires_grad_()
-    shape = _int64s([batch, height, width, factor * height, factor * width, factor])
+    shape = int64s([batch, height, width, factor * height, factor * width, factor])
 
     out = _nan_like((batch, 1, factor * height, factor * width))
     kernels.upsample_forward(_pointer(disp_low), _pointer(weights), shape, _pointer(out))

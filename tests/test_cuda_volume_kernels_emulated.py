@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from igev_ext import reference
-from helpers import EMULATION, assert_close, compile_emulated_kernels, emulator_compiler
+from helpers import EMULATION, assert_close, compile_emulated_kernels, emulator_compiler, int64s
 
 pytestmark = pytest.mark.skipif(emulator_compiler() is None, reason="no C++ compiler")
 
@@ -92,10 +92,6 @@ class Guarded:
     def assert_guards_intact(self):
         outside = torch.cat([self.buffer[:self.offset], self.buffer[self.offset + self.numel:]])
         assert (outside == SENTINEL).all(), "a kernel wrote outside its output"
-
-
-def _int64s(values):
-    return (ctypes.c_int64 * len(values))(*values)
 
 
 def _inputs(shape, dtype, seed, offset=0):
@@ -170,14 +166,14 @@ def test_gwc_volume_kernels(kernels, dtype, batch, channels, groups, height, wid
     expected = reference.gwc_volume(left_ref, right_ref, bins, groups)
 
     volume, = _launch(kernels, f"gwc_forward_{_suffix(dtype)}", [(expected.shape, dtype, offset)], left_in.pointer,
-                      right_in.pointer, _int64s(shape), bins, groups)
+                      right_in.pointer, int64s(shape), bins, groups)
     assert_close(volume, expected.detach(), dtype)
 
     grad = torch.randn(expected.shape, generator=generator, dtype=torch.float64).to(dtype)
     grad_left_ref, grad_right_ref = torch.autograd.grad(expected, [left_ref, right_ref], grad.double())
     grad_in = Guarded.input(grad, offset)  # held: its pointer alone would not keep the buffer alive
     grad_left, grad_right = _launch(kernels, f"gwc_backward_{_suffix(dtype)}", [(shape, dtype, offset)] * 2,
-                                    grad_in.pointer, left_in.pointer, right_in.pointer, _int64s(shape), bins, groups)
+                                    grad_in.pointer, left_in.pointer, right_in.pointer, int64s(shape), bins, groups)
     assert_close(grad_left, grad_left_ref, dtype)
     assert_close(grad_right, grad_right_ref, dtype)
 
@@ -204,7 +200,7 @@ def test_patch_volume_kernels(kernels, dtype, batch, channels, groups, height, w
     left_ref, right_ref, weight_ref = (t.double().requires_grad_() for t in (left, right, weight))
     expected = reference.patch_volume(left_ref, right_ref, weight_ref, max_disp, groups)
     weight_in = Guarded.input(weight)
-    sizes = (_int64s(shape), outputs, k, max_disp, groups)
+    sizes = (int64s(shape), outputs, k, max_disp, groups)
 
     out, = _launch(kernels, f"patch_forward_{_suffix(dtype)}", [(expected.shape, dtype, offset)], left_in.pointer,
                    right_in.pointer, weight_in.pointer, *sizes)
@@ -252,6 +248,6 @@ def test_multi_range_volume_gradient_kernels(kernels, dtype, batch, channels, gr
     weight_pointers = (ctypes.c_void_p * len(weights))(*(w.tensor.data_ptr() for w in weights_in))
     grad_left, grad_right = _launch(kernels, f"multi_range_backward_{_suffix(dtype)}", [(shape, dtype)] * 2,
                                     grad_pointers, left_in.pointer, right_in.pointer, weight_pointers,
-                                    _int64s(outputs), _int64s(ranges), len(ranges), _int64s(shape), groups)
+                                    int64s(outputs), int64s(ranges), len(ranges), int64s(shape), groups)
     assert_close(grad_left, grad_left_ref, dtype)
     assert_close(grad_right, grad_right_ref, dtype)
