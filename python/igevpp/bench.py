@@ -259,7 +259,7 @@ class ModelCase:
         """``(network, call)``: the network and the benchmarked call (an inference or a training step,
         its loss and backward in profiler ranges named "loss" and "backward")."""
         from .models import IGEVPlusPlus, RTIGEV
-        from .train import OFFICIAL, sequence_loss
+        from .train import OFFICIAL, sequence_loss, training_convolutions
 
         torch.manual_seed(0)
         precision = {"mixed_precision": self.dtype != torch.float32,
@@ -286,12 +286,13 @@ class ModelCase:
 
         def step():
             network.zero_grad(set_to_none=True)
-            init_disps, iter_preds = network(left, right, iters=self.iters)
-            with record_function("loss"):
-                loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits,
-                                        max_disp)
-            with record_function("backward"):
-                loss.backward()
+            with training_convolutions(torch.device(device).type, precision["precision_dtype"]):
+                init_disps, iter_preds = network(left, right, iters=self.iters)
+                with record_function("loss"):
+                    loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits,
+                                            max_disp)
+                with record_function("backward"):
+                    loss.backward()
             return loss.detach()
         return network, step
 

@@ -15,7 +15,7 @@ The recipe, as the official:
   step; gradient norm clipped to 1.0 after unscaling; BatchNorm2d layers frozen (eval mode).
 - Mixed precision as the official's ``mixed_precision`` / ``precision_dtype`` (the network
   autocasts its convolutional parts; the loss is fp32). A GradScaler runs for float16 only. On the
-  CPU, bfloat16 steps run torch's own convolutions instead of oneDNN's (:func:`_convolution_backend`).
+  CPU, bfloat16 steps run torch's own convolutions instead of oneDNN's (:func:`training_convolutions`).
 - Defaults: batch 8, 200000 steps, 22 iterations, crops 256x768 (IGEV++) / 320x768 (RT-IGEV), seed
   666, weights saved every 10000 steps as ``{step}_{name}.pth`` and at the end as ``{name}.pth``,
   with ``nn.DataParallel``'s ``module.`` prefix as the official (so the official scripts and
@@ -553,7 +553,7 @@ def train(args, stream=None) -> dict:
                 image1, image2, disp_gt, valid = (t.to(device, non_blocking=True)
                                                   for t in (image1, image2, disp_gt, valid))
                 optimizer.zero_grad(set_to_none=True)
-                with _convolution_backend(device, args.precision):
+                with training_convolutions(device.type, args.precision):
                     init_disps, iter_preds = model(image1, image2, iters=args.train_iters)
                     loss, metrics = sequence_loss(init_disps, iter_preds, disp_gt, valid, official["init_weights"],
                                                   *official["gt_limits"][args.gt_limits])
@@ -589,14 +589,15 @@ def train(args, stream=None) -> dict:
             dist.destroy_process_group()
 
 
-def _convolution_backend(device: torch.device, precision: str):
-    """The context a training step runs in: oneDNN off for bfloat16 on the CPU.
+def training_convolutions(device_type: str, precision: str):
+    """The context a training step (forward and backward) runs in: oneDNN off for bfloat16 on the CPU.
 
     torch 2.13's oneDNN transposed-convolution backward in bfloat16 corrupts the heap on AVX-512
     CPUs (glibc aborts with "double free or corruption" in ``mkldnn_convolution_transpose_backward``,
     with or without the igev_ext library loaded); torch's own CPU convolutions run those steps instead.
+    ``igev train`` and the benchmarked training steps (:class:`igevpp.bench.ModelCase`) run in it.
     """
-    if device.type == "cpu" and precision == "bfloat16":
+    if device_type == "cpu" and precision == "bfloat16":
         # only the enabled flag: the others' setters warn (TF32) or would change the step's numerics
         return torch.backends.mkldnn.flags(enabled=False, deterministic=None, allow_tf32=None, fp32_precision=None)
     return contextlib.nullcontext()
