@@ -4,29 +4,34 @@
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include "checks.h"
+
 namespace igev_ext {
 
 // Returns the upsampling factor f = up_weights.size(2) / disp_low.size(2) (1 for empty inputs).
 inline int64_t check_context_upsample(const at::Tensor& disp_low, const at::Tensor& up_weights) {
-  TORCH_CHECK(disp_low.dim() == 4 && disp_low.size(1) == 1, "context_upsample: disp_low must be [B, 1, h, w], got ",
-              disp_low.sizes());
-  TORCH_CHECK(up_weights.dim() == 4 && up_weights.size(1) == 9 && up_weights.size(0) == disp_low.size(0),
-              "context_upsample: up_weights must be [B, 9, f*h, f*w] for disp_low ", disp_low.sizes(), ", got ",
-              up_weights.sizes());
-  TORCH_CHECK(at::isFloatingType(disp_low.scalar_type()) && disp_low.scalar_type() == up_weights.scalar_type(),
-              "context_upsample: disp_low and up_weights must share one floating dtype, got ", disp_low.scalar_type(),
-              " and ", up_weights.scalar_type());
-  TORCH_CHECK(disp_low.device() == up_weights.device(), "context_upsample: disp_low is on ", disp_low.device(),
-              ", up_weights on ", up_weights.device());
+  constexpr const char* op = "context_upsample";
+  check_float_dtype(op, "disp_low", disp_low);
+  check_float_dtype(op, "up_weights", up_weights);
+  TORCH_CHECK_VALUE(disp_low.dim() == 4 && disp_low.size(1) == 1, op, ": disp_low must be [B, 1, h, w], got shape ",
+                    py(disp_low));
+  TORCH_CHECK_VALUE(up_weights.dim() == 4 && up_weights.size(1) == 9 && up_weights.size(0) == disp_low.size(0), op,
+                    ": up_weights must be [B, 9, f*h, f*w] for disp_low of shape ", py(disp_low), ", got shape ",
+                    py(up_weights));
+  TORCH_CHECK_TYPE(disp_low.scalar_type() == up_weights.scalar_type(), op,
+                   ": disp_low and up_weights must have the same dtype, got ", py(disp_low.scalar_type()), " and ",
+                   py(up_weights.scalar_type()));
+  TORCH_CHECK_VALUE(disp_low.device() == up_weights.device(), op,
+                    ": disp_low and up_weights must be on one device, got ", disp_low.device(), " and ",
+                    up_weights.device());
   const int64_t h = disp_low.size(2), w = disp_low.size(3), H = up_weights.size(2), W = up_weights.size(3);
   if (h == 0 || w == 0) {
-    TORCH_CHECK(H == 0 && W == 0, "context_upsample: up_weights ", up_weights.sizes(), " for an empty disp_low ",
-                disp_low.sizes());
+    TORCH_CHECK_VALUE(H == 0 && W == 0, op, ": up_weights of shape ", py(up_weights), " for an empty disp_low");
     return 1;
   }
   const int64_t f = H / h;
-  TORCH_CHECK(f >= 1 && H == f * h && W == f * w, "context_upsample: up_weights ", up_weights.sizes(),
-              " must be a whole multiple f >= 1 of disp_low ", disp_low.sizes(), " in both H and W");
+  TORCH_CHECK_VALUE(f >= 1 && H == f * h && W == f * w, op, ": up_weights of shape ", py(up_weights),
+                    " must be a whole multiple f >= 1 of disp_low of shape ", py(disp_low), " in both H and W");
   return f;
 }
 

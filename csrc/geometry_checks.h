@@ -4,7 +4,13 @@
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <array>
+#include <cmath>
+#include <optional>
+#include <string>
 #include <vector>
+
+#include "checks.h"
 
 namespace igev_ext {
 
@@ -14,58 +20,104 @@ inline at::ScalarType lookup_dtype(const at::Tensor& source) {
 }
 
 inline void check_disp(const at::Tensor& disp, const char* op) {
-  TORCH_CHECK(disp.dim() == 4 && disp.size(1) == 1, op, ": disp must be [B, 1, H, W], got shape ", disp.sizes());
-  TORCH_CHECK(at::isFloatingType(disp.scalar_type()), op, ": disp must be floating point, got ", disp.scalar_type());
+  TORCH_CHECK_VALUE(disp.dim() == 4 && disp.size(1) == 1, op, ": disp must be [B, 1, H, W], got shape ", py(disp));
+  check_float_dtype(op, "disp", disp);
+}
+
+// tensor's (B, H, W) = bhw and device against disp [B, 1, H, W].
+inline void check_matches_disp(const char* op, const std::string& name, const at::Tensor& tensor,
+                               std::array<int64_t, 3> bhw, const at::Tensor& disp) {
+  TORCH_CHECK_VALUE(bhw[0] == disp.size(0) && bhw[1] == disp.size(2) && bhw[2] == disp.size(3), op, ": ", name,
+                    " of shape ", py(tensor), " does not match disp of shape ", py(disp), " in B, H, W");
+  TORCH_CHECK_VALUE(tensor.device() == disp.device(), op, ": ", name, " is on ", tensor.device(), ", disp on ",
+                    disp.device());
+}
+
+inline int64_t pixels(const at::Tensor& disp) { return disp.size(0) * disp.size(2) * disp.size(3); }
+
+// A lookup output [B, channels, H, W] (checked as fp64, the widest lookup dtype).
+inline void check_lookup_output(const char* op, const at::Tensor& disp, int64_t channels, int64_t radius) {
+  check_output_size(op, {disp.size(0), channels, disp.size(2), disp.size(3)}, 8,
+                    "radius = " + std::to_string(radius));
 }
 
 inline void check_geo_volumes(at::TensorList volumes, const at::Tensor& disp, at::ArrayRef<double> scales,
-                              at::IntArrayRef levels, int64_t radius) {
-  check_disp(disp, "geo_volume_lookup");
-  TORCH_CHECK(!volumes.empty() && volumes.size() == scales.size() && volumes.size() == levels.size(),
-              "geo_volume_lookup: volumes, scales and levels must be non-empty and of one length, got ",
-              volumes.size(), ", ", scales.size(), " and ", levels.size());
-  TORCH_CHECK(radius >= 0, "geo_volume_lookup: radius must be >= 0, got ", radius);
+                              at::IntArrayRef levels, int64_t radius, const char* op = "geo_volume_lookup") {
+  check_disp(disp, op);
+  TORCH_CHECK_VALUE(!volumes.empty() && volumes.size() == scales.size() && volumes.size() == levels.size(), op,
+                    ": volumes, scales and levels must be non-empty and of one length, got ", volumes.size(), ", ",
+                    scales.size(), " and ", levels.size());
+  check_radius(op, radius);
   for (size_t i = 0; i < volumes.size(); ++i) {
     const auto& v = volumes[i];
-    TORCH_CHECK(v.dim() == 5 && v.size(0) == disp.size(0) && v.size(3) == disp.size(2) && v.size(4) == disp.size(3),
-                "geo_volume_lookup: volumes[", i, "] must be [B, C, D, H, W] matching disp ", disp.sizes(), ", got ",
-                v.sizes());
-    TORCH_CHECK(at::isFloatingType(v.scalar_type()), "geo_volume_lookup: volumes[", i,
-                "] must be floating point, got ", v.scalar_type());
-    TORCH_CHECK(v.device() == disp.device(), "geo_volume_lookup: volumes[", i, "] is on ", v.device(),
-                ", disp on ", disp.device());
-    TORCH_CHECK(levels[i] >= 1, "geo_volume_lookup: levels[", i, "] must be >= 1, got ", levels[i]);
+    const std::string name = "volumes[" + std::to_string(i) + "]";
+    TORCH_CHECK_VALUE(v.dim() == 5, op, ": ", name, " must be [B, C, D, H, W], got shape ", py(v));
+    check_float_dtype(op, name, v);
+    check_matches_disp(op, name, v, {v.size(0), v.size(3), v.size(4)}, disp);
+    TORCH_CHECK_VALUE(std::isfinite(scales[i]), op, ": scales[", i, "] must be finite, got ", scales[i]);
+    const int64_t count =
+        check_levels(op, "levels[" + std::to_string(i) + "]", levels[i], v.size(2), name, pixels(disp));
+    check_lookup_output(op, disp, count * v.size(1) * (2 * radius + 1), radius);
   }
 }
 
-inline void check_corr(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius) {
-  check_disp(disp, "corr_lookup");
-  TORCH_CHECK(corr.dim() == 4 && corr.size(0) == disp.size(0) && corr.size(1) == disp.size(2) &&
-                  corr.size(2) == disp.size(3),
-              "corr_lookup: corr must be [B, H, W, W2] matching disp ", disp.sizes(), ", got ", corr.sizes());
-  TORCH_CHECK(at::isFloatingType(corr.scalar_type()), "corr_lookup: corr must be floating point, got ",
-              corr.scalar_type());
-  TORCH_CHECK(corr.device() == disp.device(), "corr_lookup: corr is on ", corr.device(), ", disp on ", disp.device());
-  TORCH_CHECK(levels >= 1, "corr_lookup: levels must be >= 1, got ", levels);
-  TORCH_CHECK(radius >= 0, "corr_lookup: radius must be >= 0, got ", radius);
+inline void check_corr(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius,
+                       const char* op = "corr_lookup", const char* levels_name = "levels") {
+  check_disp(disp, op);
+  TORCH_CHECK_VALUE(corr.dim() == 4, op, ": corr must be [B, H, W, W2], got shape ", py(corr));
+  check_float_dtype(op, "corr", corr);
+  check_matches_disp(op, "corr", corr, {corr.size(0), corr.size(1), corr.size(2)}, disp);
+  check_levels(op, levels_name, levels, corr.size(3), "corr", pixels(disp));
+  check_radius(op, radius);
+  check_lookup_output(op, disp, levels * (2 * radius + 1), radius);
 }
 
 inline void check_corr_features(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
-                                int64_t levels, int64_t radius) {
-  check_disp(disp, "feature_corr_lookup");
-  TORCH_CHECK(left.dim() == 4 && right.dim() == 4 && left.size(0) == disp.size(0) && left.size(2) == disp.size(2) &&
-                  left.size(3) == disp.size(3) && right.size(0) == left.size(0) && right.size(1) == left.size(1) &&
-                  right.size(2) == left.size(2),
-              "feature_corr_lookup: left [B, C, H, W] and right [B, C, H, W2] must match disp ", disp.sizes(),
-              ", got ", left.sizes(), " and ", right.sizes());
-  TORCH_CHECK(at::isFloatingType(left.scalar_type()) && left.scalar_type() == right.scalar_type(),
-              "feature_corr_lookup: left and right must share one floating dtype, got ", left.scalar_type(), " and ",
-              right.scalar_type());
-  TORCH_CHECK(left.device() == disp.device() && right.device() == disp.device(),
-              "feature_corr_lookup: left, right and disp must share one device, got ", left.device(), ", ",
-              right.device(), " and ", disp.device());
-  TORCH_CHECK(levels >= 1, "feature_corr_lookup: levels must be >= 1, got ", levels);
-  TORCH_CHECK(radius >= 0, "feature_corr_lookup: radius must be >= 0, got ", radius);
+                                int64_t levels, int64_t radius, const char* op = "feature_corr_lookup",
+                                const char* levels_name = "levels") {
+  check_disp(disp, op);
+  for (const auto& [name, tensor] : {std::pair<const char*, const at::Tensor&>{"left", left}, {"right", right}}) {
+    TORCH_CHECK_VALUE(tensor.dim() == 4, op, ": ", name, " must be [B, C, H, W], got shape ", py(tensor));
+    check_float_dtype(op, name, tensor);
+  }
+  TORCH_CHECK_TYPE(left.scalar_type() == right.scalar_type(), op, ": left and right must have the same dtype, got ",
+                   py(left.scalar_type()), " and ", py(right.scalar_type()));
+  TORCH_CHECK_VALUE(left.size(0) == right.size(0) && left.size(1) == right.size(1) && left.size(2) == right.size(2),
+                    op, ": left ", py(left), " and right ", py(right), " must agree in B, C, H");
+  check_matches_disp(op, "left", left, {left.size(0), left.size(2), left.size(3)}, disp);
+  check_matches_disp(op, "right", right, {right.size(0), right.size(2), left.size(3)}, disp);
+  check_levels(op, levels_name, levels, right.size(3), "right", pixels(disp));
+  check_radius(op, radius);
+  check_lookup_output(op, disp, levels * (2 * radius + 1), radius);
+}
+
+// geometry_lookup: the volumes (may be none), then one correlation source (corr, or left and right) or none.
+inline void check_geometry_lookup(at::TensorList volumes, const at::Tensor& disp, at::ArrayRef<double> scales,
+                                  at::IntArrayRef levels, int64_t radius, const std::optional<at::Tensor>& corr,
+                                  const std::optional<at::Tensor>& left, const std::optional<at::Tensor>& right,
+                                  int64_t corr_levels) {
+  constexpr const char* op = "geometry_lookup";
+  TORCH_CHECK_VALUE(!(corr.has_value() && (left.has_value() || right.has_value())), op,
+                    ": give one correlation source, corr or left and right, not both");
+  TORCH_CHECK_VALUE(left.has_value() == right.has_value(), op,
+                    ": the on-the-fly correlation needs both left and right, got ",
+                    left.has_value() ? "left without right" : "right without left");
+  TORCH_CHECK_VALUE(!volumes.empty() || corr.has_value() || left.has_value(), op,
+                    ": nothing to look up: no volumes and no correlation source");
+  if (!volumes.empty()) {
+    check_geo_volumes(volumes, disp, scales, levels, radius, op);
+  } else {
+    TORCH_CHECK_VALUE(scales.empty() && levels.empty(), op,
+                      ": volumes, scales and levels must be of one length, got 0, ", scales.size(), " and ",
+                      levels.size());
+  }
+  if (corr.has_value()) {
+    check_corr(*corr, disp, corr_levels, radius, op, "corr_levels");
+  } else if (left.has_value()) {
+    check_corr_features(*left, *right, disp, corr_levels, radius, op, "corr_levels");
+  } else {
+    check_int(op, "corr_levels", corr_levels, 1, 63);
+  }
 }
 
 // A backward's output gradient must have the forward output's shape `expected`.

@@ -39,9 +39,9 @@ enum class Source { kNone, kStored, kFeatures };
 Source correlation_source(const c10::optional<at::Tensor>& corr, const c10::optional<at::Tensor>& left,
                           const c10::optional<at::Tensor>& right) {
   if (corr.has_value()) return Source::kStored;
-  TORCH_CHECK(left.has_value() == right.has_value(),
-              "geometry_lookup: the on-the-fly correlation needs both left and right, got only ",
-              left.has_value() ? "left" : "right");
+  TORCH_CHECK_VALUE(left.has_value() == right.has_value(),
+                    "geometry_lookup: the on-the-fly correlation needs both left and right, got ",
+                    left.has_value() ? "left without right" : "right without left");
   return left.has_value() ? Source::kFeatures : Source::kNone;
 }
 
@@ -49,9 +49,8 @@ std::vector<at::Tensor> geometry_lookup(at::TensorList volumes, const at::Tensor
                                         at::IntArrayRef levels, int64_t radius, const c10::optional<at::Tensor>& corr,
                                         const c10::optional<at::Tensor>& left, const c10::optional<at::Tensor>& right,
                                         int64_t corr_levels) {
+  check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels);
   const Source source = correlation_source(corr, left, right);
-  TORCH_CHECK(!volumes.empty() || source != Source::kNone,
-              "geometry_lookup: nothing to look up: no volumes and no correlation source");
   const at::AutoDispatchBelowADInplaceOrView below_autograd;  // the components' kernels, not their autograd
   std::vector<at::Tensor> outputs;
   if (!volumes.empty()) {

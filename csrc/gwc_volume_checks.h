@@ -1,40 +1,57 @@
-// Preconditions of the gwc_volume ops, shared by the CPU and CUDA entries so
-// both devices reject bad input with the same message.
+// Preconditions of the gwc_volume ops, shared by the CPU and CUDA entries (and the patch volumes'): the
+// checks of igev_ext/_checks.py with its messages.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <string>
+#include <vector>
+
+#include "checks.h"
+
 namespace igev_ext {
 
-inline void check_gwc_volume_inputs(
-    const at::Tensor& left, const at::Tensor& right, int64_t max_disp, int64_t num_groups) {
-  TORCH_CHECK(left.dim() == 4, "gwc_volume: left must be [B, C, H, W], got shape ", left.sizes());
-  TORCH_CHECK(right.dim() == 4, "gwc_volume: right must be [B, C, H, W], got shape ", right.sizes());
-  TORCH_CHECK(left.sizes() == right.sizes(), "gwc_volume: left and right must have the same shape, got ",
-              left.sizes(), " and ", right.sizes());
-  TORCH_CHECK(left.scalar_type() == right.scalar_type(), "gwc_volume: left and right must have the same dtype, got ",
-              left.scalar_type(), " and ", right.scalar_type());
-  TORCH_CHECK(left.device() == right.device(), "gwc_volume: left and right must be on the same device, got ",
-              left.device(), " and ", right.device());
-  TORCH_CHECK(at::isFloatingType(left.scalar_type()),
-              "gwc_volume: left and right must be floating point, got ", left.scalar_type());
-  TORCH_CHECK(max_disp >= 1, "gwc_volume: max_disp must be >= 1, got ", max_disp);
-  TORCH_CHECK(num_groups >= 1, "gwc_volume: num_groups must be >= 1, got ", num_groups);
-  TORCH_CHECK(left.size(1) >= 1 && left.size(1) % num_groups == 0, "gwc_volume: channels C = ", left.size(1),
-              " must be a positive multiple of num_groups = ", num_groups, " (left shape ", left.sizes(), ")");
+// left / right: floating-point [B, C, H, W] tensors of one shape, dtype and device.
+inline void check_feature_pair(const char* op, const at::Tensor& left, const at::Tensor& right) {
+  for (const auto& [name, tensor] : {std::pair<const char*, const at::Tensor&>{"left", left}, {"right", right}}) {
+    TORCH_CHECK_VALUE(tensor.dim() == 4, op, ": ", name, " must be [B, C, H, W], got shape ", py(tensor));
+    check_float_dtype(op, name, tensor);
+  }
+  TORCH_CHECK_VALUE(left.sizes() == right.sizes(), op, ": left and right must have the same shape, got ", py(left),
+                    " and ", py(right));
+  TORCH_CHECK_TYPE(left.scalar_type() == right.scalar_type(), op, ": left and right must have the same dtype, got ",
+                   py(left.scalar_type()), " and ", py(right.scalar_type()));
+  TORCH_CHECK_VALUE(left.device() == right.device(), op, ": left and right must be on the same device, got ",
+                    left.device(), " and ", right.device());
+}
+
+inline void check_groups(const char* op, const at::Tensor& left, int64_t num_groups) {
+  check_int(op, "num_groups", num_groups, 1);
+  TORCH_CHECK_VALUE(left.size(1) >= 1 && left.size(1) % num_groups == 0, op, ": channels C = ", left.size(1),
+                    " must be a positive multiple of num_groups = ", num_groups, " (left shape ", py(left), ")");
+}
+
+inline void check_gwc_volume_inputs(const at::Tensor& left, const at::Tensor& right, int64_t max_disp,
+                                    int64_t num_groups) {
+  constexpr const char* op = "gwc_volume";
+  check_feature_pair(op, left, right);
+  check_int(op, "max_disp", max_disp, 1);
+  check_groups(op, left, num_groups);
+  check_output_size(op, {left.size(0), num_groups, max_disp, left.size(2), left.size(3)}, left.element_size(),
+                    "max_disp = " + std::to_string(max_disp));
 }
 
 inline void check_gwc_volume_grad(
     const at::Tensor& grad_volume, const at::Tensor& left, int64_t max_disp, int64_t num_groups) {
   const std::vector<int64_t> expected{left.size(0), num_groups, max_disp, left.size(2), left.size(3)};
-  TORCH_CHECK(grad_volume.sizes() == at::IntArrayRef(expected), "gwc_volume_backward: grad_volume must have shape ",
-              at::IntArrayRef(expected), ", got ", grad_volume.sizes());
-  TORCH_CHECK(grad_volume.scalar_type() == left.scalar_type(),
-              "gwc_volume_backward: grad_volume must have the features' dtype ", left.scalar_type(), ", got ",
-              grad_volume.scalar_type());
-  TORCH_CHECK(grad_volume.device() == left.device(), "gwc_volume_backward: grad_volume must be on ", left.device(),
-              ", got ", grad_volume.device());
+  TORCH_CHECK_VALUE(grad_volume.sizes() == at::IntArrayRef(expected),
+                    "gwc_volume_backward: grad_volume must have shape ", py(expected), ", got ", py(grad_volume));
+  TORCH_CHECK_TYPE(grad_volume.scalar_type() == left.scalar_type(),
+                   "gwc_volume_backward: grad_volume must have the features' dtype ", py(left.scalar_type()),
+                   ", got ", py(grad_volume.scalar_type()));
+  TORCH_CHECK_VALUE(grad_volume.device() == left.device(), "gwc_volume_backward: grad_volume must be on ",
+                    left.device(), ", got ", grad_volume.device());
 }
 
 }  // namespace igev_ext

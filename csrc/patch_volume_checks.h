@@ -5,16 +5,16 @@
 #include <ATen/core/List.h>
 
 #include <optional>
+#include <sstream>
+#include <string>
 #include <vector>
 
 #include "gwc_volume_checks.h"
 
 namespace igev_ext {
 
-// The patch weight as [O, G, k]: accepts the nn.Conv3d layout [O, G, k, 1, 1] too.
+// The patch weight as [O, G, k]: accepts the nn.Conv3d layout [O, G, k, 1, 1] too (checked by check_patch_weight).
 inline at::Tensor patch_weight_3d(const at::Tensor& weight) {
-  TORCH_CHECK(weight.dim() == 3 || (weight.dim() == 5 && weight.size(3) == 1 && weight.size(4) == 1),
-              "patch_volume: weight must be [O, G, k] or [O, G, k, 1, 1], got shape ", weight.sizes());
   return weight.dim() == 3 ? weight : weight.flatten(2);
 }
 
@@ -31,18 +31,32 @@ std::vector<at::Tensor> accumulation_weights(at::TensorList weights) {
   return out;
 }
 
+// A patch weight [O, G, k] or [O, G, k, 1, 1] with G = num_groups (and k = patch_size where given).
+inline void check_patch_weight(const std::string& op, const std::string& name, const at::Tensor& weight,
+                               const at::Tensor& features, int64_t num_groups, int64_t patch_size = 0) {
+  const char* o = op.c_str();
+  TORCH_CHECK_VALUE(weight.dim() == 3 || (weight.dim() == 5 && weight.size(3) == 1 && weight.size(4) == 1), o, ": ",
+                    name, " must be [O, G, k] or [O, G, k, 1, 1], got shape ", py(weight));
+  check_float_dtype(o, name, weight);
+  TORCH_CHECK_VALUE(weight.device() == features.device(), o, ": ", name, " must be on the features' device ",
+                    features.device(), ", got ", weight.device());
+  TORCH_CHECK_VALUE(weight.size(0) >= 1 && weight.size(1) == num_groups && weight.size(2) >= 1, o, ": ", name,
+                    " must be [O, num_groups = ", num_groups, ", k], got shape ", py(weight));
+  TORCH_CHECK_VALUE(patch_size == 0 || weight.size(2) == patch_size, o, ": ", name, " of shape ", py(weight),
+                    " has patch size ", weight.size(2), ", its range needs ", patch_size);
+}
+
 inline void check_patch_volume_inputs(const at::Tensor& left, const at::Tensor& right, const at::Tensor& weight,
                                       int64_t max_disp, int64_t num_groups) {
-  check_gwc_volume_inputs(left, right, max_disp, num_groups);
-  const auto w = patch_weight_3d(weight);
-  TORCH_CHECK(at::isFloatingType(w.scalar_type()), "patch_volume: weight must be floating point, got ",
-              w.scalar_type());
-  TORCH_CHECK(w.device() == left.device(), "patch_volume: weight must be on the features' device ", left.device(),
-              ", got ", w.device());
-  TORCH_CHECK(w.size(0) >= 1 && w.size(1) == num_groups && w.size(2) >= 1,
-              "patch_volume: weight must be [O, num_groups = ", num_groups, ", k], got shape ", weight.sizes());
-  TORCH_CHECK(max_disp % w.size(2) == 0, "patch_volume: max_disp = ", max_disp,
-              " must be a multiple of the patch size k = ", w.size(2), " (weight shape ", weight.sizes(), ")");
+  constexpr const char* op = "patch_volume";
+  check_feature_pair(op, left, right);
+  check_int(op, "max_disp", max_disp, 1);
+  check_groups(op, left, num_groups);
+  check_patch_weight(op, "weight", weight, left, num_groups);
+  TORCH_CHECK_VALUE(max_disp % weight.size(2) == 0, op, ": max_disp = ", max_disp,
+                    " must be a multiple of the patch size k = ", weight.size(2), " (weight shape ", py(weight), ")");
+  check_output_size(op, {left.size(0), weight.size(0), max_disp / weight.size(2), left.size(2), left.size(3)},
+                    left.element_size(), "max_disp = " + std::to_string(max_disp));
 }
 
 inline void check_patch_volume_grad(const at::Tensor& grad, const at::Tensor& left, const at::Tensor& weight,
@@ -61,22 +75,30 @@ inline void check_patch_volume_grad(const at::Tensor& grad, const at::Tensor& le
 // output); the first is the plain slice, every later one takes a weight [O, G, k] (or [O, G, k, 1, 1]).
 inline void check_multi_range_inputs(const at::Tensor& left, const at::Tensor& right, at::TensorList weights,
                                      at::IntArrayRef ranges, int64_t num_groups) {
-  TORCH_CHECK(!ranges.empty(), "multi_range_volumes: ranges must not be empty");
-  check_gwc_volume_inputs(left, right, ranges.back(), num_groups);
-  TORCH_CHECK(ranges[0] >= 1, "multi_range_volumes: ranges must be positive, got ", ranges);
-  for (size_t i = 1; i < ranges.size(); ++i) {
-    TORCH_CHECK(ranges[i] > ranges[i - 1], "multi_range_volumes: ranges must be strictly increasing, got ", ranges);
-    TORCH_CHECK(ranges[i] % ranges[0] == 0, "multi_range_volumes: range ", ranges[i],
-                " is not a whole multiple of the smallest range ", ranges[0], " (ranges ", ranges, ")");
+  constexpr const char* op = "multi_range_volumes";
+  check_feature_pair(op, left, right);
+  check_groups(op, left, num_groups);
+  TORCH_CHECK_VALUE(!ranges.empty(), op, ": ranges must not be empty");
+  for (size_t i = 0; i < ranges.size(); ++i) check_int(op, "ranges[" + std::to_string(i) + "]", ranges[i], 1);
+  for (size_t i = 1; i < ranges.size(); ++i)
+    TORCH_CHECK_VALUE(ranges[i] > ranges[i - 1], op, ": ranges must be strictly increasing, got ", py(ranges));
+  const int64_t bins = ranges[0];
+  for (const int64_t value : ranges) {
+    std::ostringstream size;  // Python's f"{value / bins:g}"
+    size << static_cast<double>(value) / static_cast<double>(bins);
+    TORCH_CHECK_VALUE(value % bins == 0, op, ": range ", value, " is not a whole multiple of the smallest range ",
+                      bins, " (ranges ", py(ranges), "): its patch size would be ", size.str());
   }
-  TORCH_CHECK(weights.size() + 1 == ranges.size(), "multi_range_volumes: expected one weight per range after the ",
-              "first (", ranges.size() - 1, " for ranges ", ranges, "), got ", weights.size());
+  TORCH_CHECK_VALUE(weights.size() + 1 == ranges.size(), op, ": expected one weight per range after the first (",
+                    ranges.size() - 1, " for ranges ", py(ranges), "), got ", weights.size());
+  const int64_t B = left.size(0), H = left.size(2), W = left.size(3);
   for (size_t i = 0; i < weights.size(); ++i) {
-    check_patch_volume_inputs(left, right, weights[i], ranges[i + 1], num_groups);
-    TORCH_CHECK(patch_weight_3d(weights[i]).size(2) == ranges[i + 1] / ranges[0], "multi_range_volumes: the weight ",
-                "of range ", ranges[i + 1], " must have patch size k = ", ranges[i + 1] / ranges[0], ", got shape ",
-                weights[i].sizes());
+    check_patch_weight(std::string(op) + " (range " + std::to_string(ranges[i + 1]) + ")",
+                       "weights[" + std::to_string(i) + "]", weights[i], left, num_groups, ranges[i + 1] / bins);
+    check_output_size(op, {B, weights[i].size(0), bins, H, W}, left.element_size(),
+                      "ranges[0] = " + std::to_string(bins));
   }
+  check_output_size(op, {B, num_groups, bins, H, W}, left.element_size(), "ranges[0] = " + std::to_string(bins));
 }
 
 // The outputs' gradients (undefined: none reached that output), each checked against its output's shape.

@@ -68,7 +68,10 @@ def test_non_contiguous_and_mixed_dtype_inputs(device, generator):
     channels_last = up_weights.to(memory_format=torch.channels_last)
     torch.testing.assert_close(igev_ext.context_upsample(strided, channels_last),
                                reference.context_upsample(disp_low, up_weights))
-    mixed = igev_ext.context_upsample(disp_low.half(), up_weights)  # promoted, as the official product
+    with pytest.raises(TypeError, match="disp_low and up_weights must have the same dtype, got torch.float16 and "
+                                        "torch.float32"):
+        igev_ext.context_upsample(disp_low.half(), up_weights)
+    mixed = igev_ext.compat.context_upsample(disp_low.half(), up_weights)  # promoted, as the official product
     assert mixed.dtype == torch.float32
     torch.testing.assert_close(mixed, reference.context_upsample(disp_low.half().float(), up_weights))
 
@@ -133,5 +136,5 @@ def test_bad_inputs_raise(case):
 
 
 def test_native_op_checks_too():
-    with pytest.raises(RuntimeError, match="must be a whole multiple f >= 1"):
+    with pytest.raises(ValueError, match="must be a whole multiple f >= 1"):
         torch.ops.igev_ext.context_upsample(torch.zeros(1, 1, 3, 4), torch.zeros(1, 9, 12, 15))

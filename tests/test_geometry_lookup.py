@@ -154,9 +154,9 @@ BAD = [
     ("volume B/H/W", lambda v, d: igev_ext.geo_volume_lookup([v[..., :4]], d, (1.0,), (2,), 4), ValueError,
      "does not match disp of shape (2, 1, 3, 5) in B, H, W"),
     ("radius", lambda v, d: igev_ext.geo_volume_lookup([v], d, (1.0,), (2,), -1), ValueError,
-     "radius must be an int >= 0, got -1"),
+     "radius must be an int in [0, 16777216], got -1"),
     ("levels", lambda v, d: igev_ext.geo_volume_lookup([v], d, (1.0,), (0,), 4), ValueError,
-     "levels[0] must be an int >= 1, got 0"),
+     "levels[0] must be a positive int, got 0"),
     ("lengths", lambda v, d: igev_ext.geo_volume_lookup([v, v], d, (1.0,), (2,), 4), ValueError,
      "must be non-empty and of one length, got 2, 1 and 1"),
     ("volume rank", lambda v, d: igev_ext.geo_volume_lookup([v[0]], d, (1.0,), (2,), 4), ValueError,
@@ -164,7 +164,7 @@ BAD = [
     ("corr shape", lambda v, d: igev_ext.corr_lookup(torch.ones(2, 3, 4, 5), d, 2, 4), ValueError,
      "corr of shape (2, 3, 4, 5) does not match disp of shape (2, 1, 3, 5)"),
     ("corr levels", lambda v, d: igev_ext.corr_lookup(torch.ones(2, 3, 5, 5), d, 0, 4), ValueError,
-     "levels must be an int >= 1, got 0"),
+     "levels must be a positive int, got 0"),
 ]
 
 
@@ -176,9 +176,10 @@ def test_bad_inputs_raise(case):
 
 
 def test_native_lookup_checks_too():
-    with pytest.raises(RuntimeError, match="geo_volume_lookup: volumes\\[0\\] must be \\[B, C, D, H, W\\] matching"):
+    with pytest.raises(ValueError, match=re.escape("geo_volume_lookup: volumes[0] of shape (2, 8, 12, 3, 4) does not "
+                                                   "match disp of shape (2, 1, 3, 5) in B, H, W")):
         torch.ops.igev_ext.geo_volume_lookup([torch.ones(2, 8, 12, 3, 4)], torch.ones(2, 1, 3, 5), [1.0], [2], 4)
-    with pytest.raises(RuntimeError, match="corr_lookup: radius must be >= 0"):
+    with pytest.raises(ValueError, match=re.escape("corr_lookup: radius must be an int in [0, 16777216], got -1")):
         torch.ops.igev_ext.corr_lookup(torch.ones(2, 3, 5, 5), torch.ones(2, 1, 3, 5), 2, -1)
 
 
@@ -232,7 +233,7 @@ def test_feature_mode_bad_inputs():
         igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 6), torch.ones(2, 8, 3, 6), disp)
     with pytest.raises(TypeError, match="left and right must have the same dtype"):
         igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5).double(), disp)
-    with pytest.raises(RuntimeError, match="feature_corr_lookup: levels must be >= 1"):
+    with pytest.raises(ValueError, match="feature_corr_lookup: levels must be a positive int, got 0"):
         torch.ops.igev_ext.feature_corr_lookup(torch.ones(2, 8, 3, 5), torch.ones(2, 8, 3, 5), disp, 0, 4)
 
 

@@ -1,5 +1,7 @@
 """gwc_volume: the native kernels against the reference and float64 math (SPEC.md §1)."""
 
+import re
+
 import pytest
 import torch
 
@@ -186,7 +188,7 @@ BAD_INPUTS = [
     ("groups do not divide", (1, 6, 4, 6), (1, 6, 4, 6), torch.float32, 4, 4, ValueError, "C = 6 must be a positive multiple of num_groups = 4"),
     ("max_disp 0", (1, 8, 4, 6), (1, 8, 4, 6), torch.float32, 0, 2, ValueError, "max_disp must be a positive int, got 0"),
     ("num_groups 0", (1, 8, 4, 6), (1, 8, 4, 6), torch.float32, 4, 0, ValueError, "num_groups must be a positive int, got 0"),
-    ("integer dtype", (1, 8, 4, 6), (1, 8, 4, 6), torch.int32, 4, 2, TypeError, "must be a floating-point tensor, got dtype torch.int32"),
+    ("integer dtype", (1, 8, 4, 6), (1, 8, 4, 6), torch.int32, 4, 2, TypeError, "must be a floating-point tensor (float16, bfloat16, float32 or float64), got dtype torch.int32"),
 ]
 
 
@@ -208,11 +210,11 @@ def test_mismatched_dtype_and_device_raise():
         igev_ext.gwc_volume(left, left.to("meta"), 4, 2)
 
 
-@pytest.mark.parametrize("case", BAD_INPUTS[:4], ids=[c[0] for c in BAD_INPUTS[:4]])
+@pytest.mark.parametrize("case", BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
 def test_native_op_checks_too(case):
-    """Callers of torch.ops.igev_ext directly (C++ users, too) get the kernel's own TORCH_CHECK."""
-    _, left_shape, right_shape, dtype, max_disp, num_groups, _, _ = case
-    with pytest.raises(RuntimeError, match="gwc_volume"):
+    """Callers of torch.ops.igev_ext directly (C++ users, too) get the public op's error and message."""
+    _, left_shape, right_shape, dtype, max_disp, num_groups, error, message = case
+    with pytest.raises(error, match=re.escape(message)):
         torch.ops.igev_ext.gwc_volume(torch.ones(left_shape, dtype=dtype), torch.ones(right_shape, dtype=dtype),
                                       max_disp, num_groups)
 

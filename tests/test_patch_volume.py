@@ -234,9 +234,9 @@ def test_cuda_never_allocates_the_full_volume(generator):
 
 BAD = [
     ("weight rank", dict(weights=[torch.ones(8, 8)], ranges=(4, 8)), ValueError,
-     "weight must be [O, G, k] or [O, G, k, 1, 1], got shape (8, 8)"),
+     "weights[0] must be [O, G, k] or [O, G, k, 1, 1], got shape (8, 8)"),
     ("weight groups", dict(weights=[torch.ones(8, 4, 2)], ranges=(4, 8)), ValueError,
-     "weight must be [O, num_groups = 8, k], got shape (8, 4, 2)"),
+     "weights[0] must be [O, num_groups = 8, k], got shape (8, 4, 2)"),
     ("weight patch size", dict(weights=[torch.ones(8, 8, 3)], ranges=(4, 8)), ValueError,
      "has patch size 3, its range needs 2"),
     ("range not divisible", dict(weights=[torch.ones(8, 8, 2)], ranges=(4, 10)), ValueError,
@@ -245,7 +245,7 @@ BAD = [
      "ranges must be strictly increasing, got (8, 8)"),
     ("weight count", dict(weights=[], ranges=(4, 8)), ValueError, "expected one weight per range after the first"),
     ("integer weight", dict(weights=[torch.ones(8, 8, 2, dtype=torch.int64)], ranges=(4, 8)), TypeError,
-     "weight must be a floating-point tensor"),
+     "weights[0] must be a floating-point tensor"),
     ("groups do not divide", dict(weights=[torch.ones(8, 8, 2)], ranges=(4, 8), channels=12), ValueError,
      "C = 12 must be a positive multiple of num_groups = 8"),
 ]
@@ -261,16 +261,18 @@ def test_bad_inputs_raise(case):
 
 
 def test_multi_range_op_checks():
-    """The dispatcher ops check their arguments themselves (for callers of torch.ops.igev_ext)."""
+    """The dispatcher ops check their arguments themselves (for callers of torch.ops.igev_ext), with the public
+    op's errors and messages; the backward's gradient checks are the kernels' own."""
     left = torch.ones(1, 16, 2, 9)
     op = torch.ops.igev_ext.multi_range_volumes
-    with pytest.raises(RuntimeError, match=re.escape("ranges must be strictly increasing, got [4, 4]")):
+    with pytest.raises(ValueError, match=re.escape("ranges must be strictly increasing, got (4, 4)")):
         op(left, left, [torch.ones(8, 8, 1)], [4, 4], 8)
-    with pytest.raises(RuntimeError, match=re.escape("range 10 is not a whole multiple of the smallest range 4")):
+    with pytest.raises(ValueError, match=re.escape("range 10 is not a whole multiple of the smallest range 4")):
         op(left, left, [torch.ones(8, 8, 2)], [4, 10], 8)
-    with pytest.raises(RuntimeError, match=re.escape("expected one weight per range after the first (1 for ranges")):
+    with pytest.raises(ValueError, match=re.escape("expected one weight per range after the first (1 for ranges")):
         op(left, left, [], [4, 8], 8)
-    with pytest.raises(RuntimeError, match=re.escape("the weight of range 8 must have patch size k = 2, got shape")):
+    with pytest.raises(ValueError, match=re.escape("multi_range_volumes (range 8): weights[0] of shape (8, 8, 4) has "
+                                                   "patch size 4, its range needs 2")):
         op(left, left, [torch.ones(8, 8, 4)], [4, 8], 8)
     backward = torch.ops.igev_ext.multi_range_volumes_backward
     with pytest.raises(RuntimeError, match=re.escape("grads[1] must have shape [1, 8, 4, 2, 9], got [1, 8, 5, 2, 9]")):
@@ -283,7 +285,7 @@ def test_patch_volume_checks():
     left = torch.ones(1, 16, 2, 9)
     with pytest.raises(ValueError, match=re.escape("max_disp = 10 must be a multiple of the patch size k = 4")):
         igev_ext.patch_volume(left, left, torch.ones(8, 8, 4), 10, 8)
-    with pytest.raises(RuntimeError, match="patch_volume: max_disp = 10 must be a multiple"):
+    with pytest.raises(ValueError, match="patch_volume: max_disp = 10 must be a multiple"):
         torch.ops.igev_ext.patch_volume(left, left, torch.ones(8, 8, 4), 10, 8)
     with pytest.raises(ValueError, match="weight must be on the features' device cpu, got meta"):
         igev_ext.patch_volume(left, left, torch.ones(8, 8, 4, device="meta"), 8, 8)

@@ -14,16 +14,16 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
 
     Args:
         disp_low (Tensor[B, 1, h, w]): Coarse disparity.
-        up_weights (Tensor[B, 9, f*h, f*w]): Per-pixel weights of the 3x3 coarse neighbourhood.
+        up_weights (Tensor[B, 9, f*h, f*w]): Per-pixel weights of the 3x3 coarse neighbourhood, in
+            ``disp_low``'s dtype (:func:`igev_ext.compat.context_upsample` promotes mixed dtypes, as the
+            official does).
 
     Returns:
-        Tensor[B, 1, f*h, f*w]: In the promoted dtype of the inputs (fp32 accumulation).
+        Tensor[B, 1, f*h, f*w]: In the inputs' dtype (fp32 accumulation).
 
     Raises:
         ValueError, TypeError: On a wrong rank or channel count, sizes that are not a whole multiple,
-            different devices or a non-float dtype.
+            different devices, different dtypes or a non-float dtype.
     """
     check_context_upsample_args(disp_low, up_weights)
-    dtype = torch.promote_types(disp_low.dtype, up_weights.dtype)
-    return _backend.implementation("context_upsample", disp_low.device).context_upsample(disp_low.to(dtype),
-                                                                                         up_weights.to(dtype))
+    return _backend.implementation("context_upsample", disp_low.device).context_upsample(disp_low, up_weights)

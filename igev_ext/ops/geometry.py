@@ -4,7 +4,8 @@ import torch
 
 from .. import _backend, reference
 from .accumulated_lookup import AccumulatedLookup, source_tensors
-from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
+from .._checks import (check_corr_args, check_feature_corr_args, check_geometry_args, check_geometry_lookup_args,
+                       check_int, check_radius, check_sequence)
 
 
 def _disp(disp: torch.Tensor, disp_grad: bool) -> torch.Tensor:
@@ -37,10 +38,9 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
         list of Tensor[B, levels_v * C_v * (2r+1), H, W]: fp32 (fp64 for fp64 volumes); channel
         ``(l*C_v + c)*(2r+1) + t + r``.
     """
-    check_geometry_args(volumes, disp, scales, levels, radius)
+    volumes, scales, levels, radius = check_geometry_args(volumes, disp, scales, levels, radius)
     impl = _backend.implementation("geo_volume_lookup", disp.device)
-    return impl.geo_volume_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
-                                  radius)
+    return impl.geo_volume_lookup(list(volumes), _disp(disp, disp_grad), list(scales), list(levels), radius)
 
 
 def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius: int = 4,
@@ -60,7 +60,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius:
     Returns:
         Tensor[B, levels * (2r+1), H, W]: fp32; channel ``l*(2r+1) + t + r``.
     """
-    check_corr_args(corr, disp, levels, radius)
+    levels, radius = check_corr_args(corr, disp, levels, radius)
     impl = _backend.implementation("corr_lookup", disp.device)
     return impl.corr_lookup(corr, _disp(disp, disp_grad), levels, radius)
 
@@ -85,7 +85,7 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
     Returns:
         Tensor[B, levels * (2r+1), H, W]: fp32 (fp64 for fp64 features).
     """
-    check_feature_corr_args(left, right, disp, levels, radius)
+    levels, radius = check_feature_corr_args(left, right, disp, levels, radius)
     impl = _backend.implementation("feature_corr_lookup", disp.device)
     return impl.feature_corr_lookup(left, right, _disp(disp, disp_grad), levels, radius)
 
@@ -114,21 +114,15 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
     Returns:
         list of Tensor: one per volume, then one for the correlation if a source was given.
     """
-    impl = _check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
-    return impl.geometry_lookup(list(volumes), _disp(disp, disp_grad), [float(s) for s in scales], list(levels),
-                                radius, corr, left, right, corr_levels)
+    volumes, _, scales, levels, radius, corr, left, right, corr_levels = check_geometry_lookup_args(
+        volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
+    impl = _implementation(volumes, disp, corr, left)
+    return impl.geometry_lookup(list(volumes), _disp(disp, disp_grad), list(scales), list(levels), radius, corr, left,
+                                right, corr_levels)
 
 
-def _check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels):
-    """Checks :func:`geometry_lookup`'s arguments; returns the namespace that runs it (native or reference)."""
-    if volumes:
-        check_geometry_args(volumes, disp, scales, levels, radius)
-    if corr is not None:
-        check_corr_args(corr, disp, corr_levels, radius)
-    elif left is not None or right is not None:
-        check_feature_corr_args(left, right, disp, corr_levels, radius)
-    elif not volumes:
-        raise ValueError("geometry_lookup: nothing to look up: no volumes and no correlation source")
+def _implementation(volumes, disp, corr, left):
+    """The namespace that runs :func:`geometry_lookup` (native where every component op has a kernel)."""
     needed = (["geo_volume_lookup"] if volumes else []) + (
         ["corr_lookup"] if corr is not None else ["feature_corr_lookup"] if left is not None else [])
     native = all(_backend.implementation(op, disp.device) is torch.ops.igev_ext for op in needed)
@@ -145,7 +139,7 @@ class _SourceLookup:
     """
 
     def __init__(self, volumes, scales, levels, radius, corr, features, corr_levels):
-        self.volumes, self.scales, self.levels = list(volumes), [float(s) for s in scales], list(levels)
+        self.volumes, self.scales, self.levels = list(volumes), list(scales), list(levels)
         self.radius, self.corr, self.corr_levels = radius, corr, corr_levels
         self.left, self.right = features if features is not None else (None, None)
         self._checked, self._impl, self._accumulated = None, None, None
@@ -153,8 +147,11 @@ class _SourceLookup:
     def __call__(self, disp: torch.Tensor) -> List[torch.Tensor]:
         signature = (disp.shape, disp.dtype, disp.device) if isinstance(disp, torch.Tensor) else None
         if signature is None or signature != self._checked:
-            self._impl = _check_geometry_lookup(self.volumes, disp, self.scales, self.levels, self.radius, self.corr,
-                                                self.left, self.right, self.corr_levels)
+            (self.volumes, _, self.scales, self.levels, self.radius, self.corr, self.left, self.right,
+             self.corr_levels) = check_geometry_lookup_args(self.volumes, disp, self.scales, self.levels, self.radius,
+                                                            self.corr, self.left, self.right, self.corr_levels)
+            self.volumes, self.scales, self.levels = list(self.volumes), list(self.scales), list(self.levels)
+            self._impl = _implementation(self.volumes, disp, self.corr, self.left)
             self._checked = signature
         if self._accumulates():
             if self._accumulated is None:
@@ -207,10 +204,11 @@ class CombinedGeoEncoding:
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
                  num_levels: int = 2, corr_mode: str = "stored"):
+        volumes = check_sequence("CombinedGeoEncoding", "volumes", volumes)
         if len(volumes) != 3:
             raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
-        self.volumes = tuple(volumes)
-        self.radius, self.num_levels = radius, num_levels
+        self.volumes = volumes
+        self.radius, self.num_levels = _check_encoding_ints("CombinedGeoEncoding", radius, num_levels)
         self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
         self._lookup = _SourceLookup(self.volumes, (1.0, 0.5, 0.25), (num_levels, 1, 1), radius, self.corr,
                                      self.features, num_levels)
@@ -218,6 +216,12 @@ class CombinedGeoEncoding:
     def __call__(self, disp: torch.Tensor):
         geo_feat0, geo_feat1, geo_feat2, init_corr = self._lookup(disp)
         return geo_feat0, geo_feat1, geo_feat2, init_corr
+
+
+def _check_encoding_ints(owner: str, radius, num_levels) -> tuple:
+    """An encoding's ``radius`` and ``num_levels``, checked at construction (the levels against the volumes'
+    bins at the first call)."""
+    return check_radius(owner, radius), check_int(owner, "num_levels", num_levels, 1, 63)
 
 
 def _correlation_source(left, right, corr_mode: str, owner: str):
@@ -239,7 +243,8 @@ class GeoEncoding:
     """
 
     def __init__(self, volume: torch.Tensor, num_levels: int = 2, radius: int = 4):
-        self.volume, self.num_levels, self.radius = volume, num_levels, radius
+        self.radius, self.num_levels = _check_encoding_ints("GeoEncoding", radius, num_levels)
+        self.volume = volume
         self._lookup = _SourceLookup((volume,), (1.0,), (num_levels,), radius, None, None, num_levels)
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
@@ -262,7 +267,8 @@ class StereoGeoEncoding:
 
     def __init__(self, volume: torch.Tensor, left: torch.Tensor, right: torch.Tensor, radius: int = 4,
                  num_levels: int = 2, corr_mode: str = "stored"):
-        self.volume, self.radius, self.num_levels = volume, radius, num_levels
+        self.radius, self.num_levels = _check_encoding_ints("StereoGeoEncoding", radius, num_levels)
+        self.volume = volume
         self.corr, self.features = _correlation_source(left, right, corr_mode, "StereoGeoEncoding")
         self._lookup = _SourceLookup((volume,), (1.0,), (num_levels,), radius, self.corr, self.features, num_levels)
 

@@ -24,5 +24,5 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
         ValueError, TypeError: On a wrong rank, mismatched shapes/dtypes/devices, a
             non-float dtype, ``C % num_groups != 0`` or a non-positive ``max_disp``/``num_groups``.
     """
-    check_gwc_volume_args(left, right, max_disp, num_groups)
+    max_disp, num_groups = check_gwc_volume_args(left, right, max_disp, num_groups)
     return _backend.implementation("gwc_volume", left.device).gwc_volume(left, right, max_disp, num_groups)

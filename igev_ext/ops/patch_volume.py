@@ -28,7 +28,7 @@ def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, 
     Returns:
         Tensor[B, O, max_disp // k, H, W]: In the features' dtype, contiguous.
     """
-    check_patch_volume_args(left, right, weight, max_disp, num_groups)
+    max_disp, num_groups = check_patch_volume_args(left, right, weight, max_disp, num_groups)
     return _backend.implementation("patch_volume", left.device).patch_volume(left, right, weight, max_disp, num_groups)
 
 
@@ -57,6 +57,6 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
     Returns:
         tuple of Tensor[B, O, J, H, W]: One volume per range (``O = G`` for the slice).
     """
-    check_multi_range_args(left, right, weights, ranges, num_groups)
+    weights, ranges, num_groups = check_multi_range_args(left, right, weights, ranges, num_groups)
     return tuple(_backend.implementation("multi_range_volumes", left.device).multi_range_volumes(
         left, right, list(weights), list(ranges), num_groups))

@@ -17,7 +17,7 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
         up_weights: ``[B, 9, f*h, f*w]``.
 
     Returns:
-        ``[B, 1, f*h, f*w]`` in the promoted dtype of the inputs.
+        ``[B, 1, f*h, f*w]`` in the inputs' dtype.
     """
     factor = check_context_upsample_args(disp_low, up_weights)
     batch, _, height, width = disp_low.shape

@@ -13,7 +13,7 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args
+from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args, check_geometry_lookup_args
 
 
 def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
@@ -42,7 +42,7 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
                       levels: Sequence[int], radius: int = 4) -> list:
     """Per volume ``[B, C, D, H, W]``: its ``levels`` pyramid (avg-pool 2 along D) sampled at
     ``disp * scale / 2**l + t``, ``t = -radius..radius``; ``[B, levels*C*(2r+1), H, W]`` fp32 each."""
-    check_geometry_args(volumes, disp, scales, levels, radius)
+    volumes, scales, levels, radius = check_geometry_args(volumes, disp, scales, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
@@ -71,7 +71,7 @@ def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tens
 def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int = 4) -> torch.Tensor:
     """All-pairs correlation ``[B, H, W, W2]`` and its pyramid (avg-pool 2 along W2) sampled at
     ``w / 2**l - disp / 2**l + t``; ``[B, levels*(2r+1), H, W]`` fp32."""
-    check_corr_args(corr, disp, levels, radius)
+    levels, radius = check_corr_args(corr, disp, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
@@ -90,7 +90,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
 def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int,
                         radius: int = 4) -> torch.Tensor:
     """:func:`corr_lookup` of the stored ``all_pairs_correlation(left, right)``: what the on-the-fly mode equals."""
-    check_feature_corr_args(left, right, disp, levels, radius)
+    levels, radius = check_feature_corr_args(left, right, disp, levels, radius)
     return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)
 
 
@@ -98,8 +98,8 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
                     levels: Sequence[int], radius: int = 4, corr=None, left=None, right=None,
                     corr_levels: int = 2) -> list:
     """Every volume lookup, then the correlation lookup (of ``corr``, else of ``left``/``right``)."""
-    return compose_geometry_lookup((geo_volume_lookup, corr_lookup, feature_corr_lookup), volumes, disp, scales,
-                                   levels, radius, corr, left, right, corr_levels)
+    args = check_geometry_lookup_args(volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
+    return compose_geometry_lookup((geo_volume_lookup, corr_lookup, feature_corr_lookup), *args)
 
 
 def compose_geometry_lookup(parts, volumes, disp, scales, levels, radius, corr, left, right, corr_levels) -> list:

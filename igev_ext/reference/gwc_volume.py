@@ -23,7 +23,7 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
     Returns:
         ``[B, G, D, H, W]`` in the input dtype; slice ``d`` is zero for ``w < d``.
     """
-    check_gwc_volume_args(left, right, max_disp, num_groups)
+    max_disp, num_groups = check_gwc_volume_args(left, right, max_disp, num_groups)
     batch, _, height, width = left.shape
     volume = left.new_zeros((batch, num_groups, max_disp, height, width))
     volume[:, :, 0] = _groupwise_correlation(left, right, num_groups)

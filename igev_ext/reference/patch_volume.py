@@ -19,14 +19,14 @@ def _patch(volume: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
 def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, max_disp: int,
                  num_groups: int) -> torch.Tensor:
     """``conv3d(gwc_volume(left, right, max_disp, G), weight, stride=(k, 1, 1))``, building the volume."""
-    check_patch_volume_args(left, right, weight, max_disp, num_groups)
+    max_disp, num_groups = check_patch_volume_args(left, right, weight, max_disp, num_groups)
     return _patch(gwc_volume(left, right, max_disp, num_groups), weight)
 
 
 def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequence[torch.Tensor],
                         ranges: Sequence[int] = (48, 96, 192), num_groups: int = 8) -> Tuple[torch.Tensor, ...]:
     """IGEV++'s ``V[:, :, :48]``, ``patch0(V[:, :, :96])``, ``patch1(V)`` from one ``max(ranges)``-bin volume."""
-    check_multi_range_args(left, right, weights, ranges, num_groups)
+    weights, ranges, num_groups = check_multi_range_args(left, right, weights, ranges, num_groups)
     volume = gwc_volume(left, right, ranges[-1], num_groups)
     outputs = [volume[:, :, : ranges[0]]]
     for value, weight in zip(ranges[1:], weights):
