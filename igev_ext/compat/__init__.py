@@ -34,8 +34,12 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
         up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
 
     Returns:
-        Tensor[B, 1, 4*h, 4*w]: The upsampled disparity.
+        Tensor[B, 1, 4*h, 4*w]: The upsampled disparity, in the inputs' promoted dtype as the official's
+        products give it (:func:`igev_ext.context_upsample` itself takes one dtype).
     """
+    if all(isinstance(t, torch.Tensor) and t.is_floating_point() for t in (disp_low, up_weights)):
+        dtype = torch.promote_types(disp_low.dtype, up_weights.dtype)
+        disp_low, up_weights = disp_low.to(dtype), up_weights.to(dtype)
     return _context_upsample(disp_low, up_weights)
 
 
@@ -86,8 +90,9 @@ def _patch_weight(patch, name: str) -> torch.Tensor:
 class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
     """IGEV++'s ``core/geometry.py: Combined_Geo_Encoding_Volume``, backed by the lookup ops.
 
-    Same constructor and call, same outputs (``geo_feat0, geo_feat1, geo_feat2, init_corr``, fp32),
-    without the permuted fp32 copies of the volumes, the stored pyramid or the host-syncing assert.
+    Same constructor and call, same outputs (``geo_feat0, geo_feat1, geo_feat2, init_corr``, float32 for
+    every input dtype as the official's ``.float()``), without the permuted fp32 copies of the volumes,
+    the stored pyramid or the host-syncing assert.
     ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV++ passes them); the lookup
     uses each pixel's own column, so its values are not read.
     """
@@ -98,17 +103,18 @@ class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
 
     def __call__(self, disp, coords):
         check_coords("Combined_Geo_Encoding_Volume", coords, disp)
-        return self._encoding(disp)
+        return tuple(feature.float() for feature in self._encoding(disp))
 
 
 class Geo_Encoding_Volume:  # noqa: N801  (the official name)
-    """RT-IGEV's ``core_rt/geometry.py: Geo_Encoding_Volume``, backed by the lookup op."""
+    """RT-IGEV's ``core_rt/geometry.py: Geo_Encoding_Volume``, backed by the lookup op (float32 outputs for
+    every input dtype, as the official's ``.float()``)."""
 
     def __init__(self, geo_volume, num_levels=2, radius=4):
         self._encoding = GeoEncoding(geo_volume, num_levels=num_levels, radius=radius)
 
     def __call__(self, disp):
-        return self._encoding(disp)
+        return self._encoding(disp).float()
 
 
 __all__ = ["Combined_Geo_Encoding_Volume", "Geo_Encoding_Volume", "build_gwc_volume", "build_multi_range_volumes"]

@@ -7,7 +7,8 @@ from . import build_gwc_volume, check_coords
 class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
     """IGEV-Stereo's ``core/geometry.py: Combined_Geo_Encoding_Volume``: one volume plus the correlation.
 
-    Called as ``(disp, coords)``, it returns ``[B, num_levels * (C*(2r+1) + (2r+1)), H, W]`` fp32 (162
+    Called as ``(disp, coords)``, it returns ``[B, num_levels * (C*(2r+1) + (2r+1)), H, W]`` float32 for every
+    input dtype as the official's ``.float()`` (162
     channels for the model's 8-channel volume), ordered per level ``[volume, correlation]``.
     ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV-Stereo passes them).
     """
@@ -17,7 +18,7 @@ class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
 
     def __call__(self, disp, coords):
         check_coords("Combined_Geo_Encoding_Volume", coords, disp)
-        return self._encoding(disp)
+        return self._encoding(disp).float()
 
 
 __all__ = ["Combined_Geo_Encoding_Volume", "build_gwc_volume"]

@@ -9,11 +9,20 @@ For fp32 sources the values are autograd's: the same additions in the order auto
 (latest iteration first). Half-precision sources are summed in fp32 (autograd would sum in their
 dtype) and cast once. Eager only: under ``torch.compile`` the functional op runs (its graph must not
 mutate state across backward nodes).
+
+The buffers are never observable: an iteration adds to them only in a backward pass that will run the
+sink (one asking only for the features' gradients does not: ``torch._C._will_engine_execute_node``, what
+``torch.autograd.graph.register_multi_grad_hook`` asks too), and the sink takes them. A backward that builds
+a graph (``create_graph=True``) differentiates the reference lookup instead and the sink sums those
+gradients, so second-order gradients are exact.
 """
 
 from typing import List, Optional
 
 import torch
+
+from .. import reference
+from .._second_order import differentiable_gradients
 
 
 def source_tensors(volumes, corr) -> List[torch.Tensor]:
@@ -28,6 +37,7 @@ class SourceGradients:
         self.volumes, self.scales, self.levels, self.radius = volumes, scales, levels, radius
         self.corr, self.corr_levels = corr, corr_levels
         self.buffers: Optional[List[torch.Tensor]] = None
+        self.graphs: List[List[Optional[torch.Tensor]]] = []  # per iteration, create_graph=True only
 
     def sources(self) -> List[torch.Tensor]:
         return source_tensors(self.volumes, self.corr)
@@ -50,6 +60,10 @@ class SourceGradients:
         """The sums in the sources' dtypes (None each if no iteration added), and a fresh start for the
         next backward pass (``retain_graph``)."""
         buffers, self.buffers = self.buffers, None
+        graphs, self.graphs = self.graphs, []
+        if graphs:
+            return [None if all(g is None for g in column) else sum(g for g in column if g is not None)
+                    for column in zip(*graphs)]
         if buffers is None:
             return [None] * len(self.sources())
         return [b if b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(buffers, self.sources())]
@@ -75,7 +89,7 @@ class _AccumulatedLookup(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, token, gradients: SourceGradients, disp, left, right):
-        ctx.gradients, ctx.token_like = gradients, token
+        ctx.gradients, ctx.token_like, ctx.sink = gradients, token, token.grad_fn
         ctx.save_for_backward(disp, left, right)
         g = gradients
         return tuple(torch.ops.igev_ext.geometry_lookup(g.volumes, disp, g.scales, g.levels, g.radius, g.corr, left,
@@ -85,12 +99,28 @@ class _AccumulatedLookup(torch.autograd.Function):
     def backward(ctx, *grads):
         disp, left, right = ctx.saved_tensors
         g = ctx.gradients
-        g.add(grads, disp)
+        if torch.is_grad_enabled():
+            return _AccumulatedLookup._differentiable_backward(ctx, grads, disp, left, right)
+        if torch._C._will_engine_execute_node(ctx.sink):
+            g.add(grads, disp)
         grad_left = grad_right = None
         if left is not None and grads[-1] is not None and any(ctx.needs_input_grad[3:5]):
             grad_left, grad_right = torch.ops.igev_ext.feature_corr_lookup_backward(grads[-1], left, right, disp,
                                                                                     g.corr_levels, g.radius)
         return torch.zeros_like(ctx.token_like), None, None, grad_left, grad_right
+
+    @staticmethod
+    def _differentiable_backward(ctx, grads, disp, left, right):
+        """``create_graph=True``: the reference lookup's gradients as a graph; the sources' go to the sink."""
+        g = ctx.gradients
+        sources = g.sources()
+        volumes, corr = sources[:len(g.volumes)], sources[-1] if g.corr is not None else None
+        inputs = (volumes, disp, g.scales, g.levels, g.radius, corr, left, right, g.corr_levels)
+        needs = ([v.requires_grad for v in volumes], False, False, False, False,
+                 corr is not None and corr.requires_grad, *ctx.needs_input_grad[3:5], False)
+        found = differentiable_gradients(reference.geometry_lookup, inputs, grads, needs)
+        g.graphs.append([*found[0], *([found[5]] if corr is not None else [])])
+        return torch.zeros_like(ctx.token_like), None, None, found[6], found[7]
 
 
 class AccumulatedLookup:
