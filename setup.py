@@ -53,7 +53,7 @@ setup(
     cmdclass={"build_ext": BuildExtension},
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
-    extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark"],
+    extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark", "hypothesis"],
                     "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )

@@ -13,7 +13,7 @@ fi
 missing=$("$PY" - <<'PYEOF'
 import importlib.util
 wanted = {"numpy": "numpy", "ninja": "ninja", "setuptools": "setuptools", "pytest": "pytest",
-          "pytest_benchmark": "pytest-benchmark"}
+          "pytest_benchmark": "pytest-benchmark", "hypothesis": "hypothesis"}
 print(" ".join(pkg for mod, pkg in wanted.items() if importlib.util.find_spec(mod) is None))
 PYEOF
 )
