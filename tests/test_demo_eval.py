@@ -186,7 +186,7 @@ def test_eval_cli_end_to_end(tmp_path, capsys, dataset):
 
 def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):
     assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2
-    assert "no kitti samples found (expected training/" in capsys.readouterr().err
+    assert "no kitti2015 samples found (expected training/" in capsys.readouterr().err
     make_kitti(tmp_path, n=1)
     os.remove(tmp_path / "training" / "image_3" / "000000_10.png")
     assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2

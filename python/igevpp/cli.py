@@ -63,23 +63,32 @@ def _eval(args) -> int:
     from . import evaluate
 
     return _run_tool("eval", evaluate.main, args,
-                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose") + _MODEL_KEYS)
+                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose", "submit") + _MODEL_KEYS)
 
 
 def _add_eval(commands) -> None:
-    evaluate = commands.add_parser("eval", help="score a network on Middlebury, Scene Flow or KITTI 2015",
+    evaluate = commands.add_parser("eval", help="score a network on Middlebury, Scene Flow, KITTI or ETH3D, or write "
+                                                "a KITTI submission",
                                    description="Evaluates a network on a dataset folder in its standard layout, "
                                                "with the official scripts' masks and averaging, and prints the "
-                                               "metrics the paper reports (then all of them).")
-    evaluate.add_argument("--dataset", choices=["middlebury", "sceneflow", "kitti"], required=True)
+                                               "metrics the paper reports (then all of them); with --submit, writes "
+                                               "the KITTI benchmark files of the testing split instead.")
+    evaluate.add_argument("--dataset", choices=["middlebury", "sceneflow", "kitti", "kitti2012", "eth3d"],
+                          required=True, help="kitti is KITTI 2015")
     evaluate.add_argument("--root", metavar="PATH", required=True,
                           help="middlebury: MiddEval3 (or its parent); sceneflow: the folder with frames_finalpass/ "
-                               "and disparity/; kitti: the KITTI 2015 folder with training/")
+                               "and disparity/; kitti, kitti2012: the KITTI 2015 / 2012 folder with training/ (and "
+                               "testing/); eth3d: the folder with two_view_training/ and two_view_training_gt/")
     evaluate.add_argument("--limit", type=int, metavar="N", help="only the first N pairs")
     evaluate.add_argument("--resolution", choices=["F", "H", "Q"], default="F", help="MiddEval3 resolution (default F)")
     evaluate.add_argument("--max-disp", type=float, default=None,
                           help="count only |gt| < this (default: the official script's bound for the dataset and "
-                               "model: 192, or 768 for igev++ on sceneflow, none for igev++ on middlebury)")
+                               "model: 192 for kitti and rt-igev's sceneflow and middlebury, 768 for igev++ on "
+                               "sceneflow, none otherwise)")
+    evaluate.add_argument("--submit", metavar="DIR",
+                          help="kitti, kitti2012: predict the testing split and write the benchmark's 16-bit PNGs "
+                               "(disparity x 256) to DIR/disp_0/<id>_10.png (KITTI 2015) or DIR/<id>_10.png "
+                               "(KITTI 2012), ready to zip; no metrics")
     evaluate.add_argument("--verbose", action="store_true", help="print every pair's metrics")
     _add_model_arguments(evaluate, "GRU iterations (default 32 for igev++, 8 for rt-igev, as the official scripts)")
     evaluate.set_defaults(run=_eval)

@@ -1,124 +1,90 @@
-"""``igev eval``: scores a network on Middlebury (MiddEval3), Scene Flow (FlyingThings3D TEST) or KITTI
-2015 (training), as the official ``evaluate_stereo.py`` / ``evaluate_stereo_rt.py``.
+"""``igev eval``: scores a network on Middlebury (MiddEval3), Scene Flow (FlyingThings3D TEST), KITTI
+2015 or 2012 (training) or ETH3D (two-view training), as the official ``evaluate_stereo.py`` /
+``evaluate_stereo_rt.py`` (KITTI 2012, which they do not evaluate, as the KITTI 2012 devkit), or
+writes KITTI benchmark submissions (``--submit``).
 
-Layouts (``--root``):
+Layouts (``--root``; :mod:`igevpp.datasets.layouts` finds them):
 
 - ``middlebury``: ``MiddEval3/training{F,H,Q}/<scene>/{im0.png, im1.png, disp0GT.pfm, mask0nocc.png}``
   (``--root`` is ``MiddEval3`` or the folder holding it).
 - ``sceneflow``: ``frames_finalpass/TEST/{A,B,C}/<seq>/{left,right}/<frame>.png`` and
   ``disparity/TEST/{A,B,C}/<seq>/left/<frame>.pfm``.
 - ``kitti``: ``training/{image_2, image_3, disp_occ_0}/<id>_10.png`` (KITTI 2015).
+- ``kitti2012``: ``training/{colored_0, colored_1, disp_occ, disp_noc}/<id>_10.png``.
+- ``eth3d``: ``two_view_training/<scene>/{im0.png, im1.png}`` and
+  ``two_view_training_gt/<scene>/{disp0GT.pfm, mask0nocc.png}``.
 
 What is counted and averaged follows the official scripts (see :mod:`igevpp.metrics`): the masks of
 :data:`OFFICIAL_MAX_DISP` and the loaders' valid pixels; EPE as the mean of per-image EPEs; rates
-pooled over all pixels for KITTI and Scene Flow, per-image means for Middlebury. One difference: the
-official Scene Flow loop averages EPE over batches of 8, here over single images. The official
-scripts call ">3 px" (KITTI, Scene Flow) and ">2 px" (Middlebury) "D1"; here those are Bad-3 and
-Bad-2, and D1 is KITTI's ">3 px and >5 %".
+pooled over all pixels for KITTI 2015 and Scene Flow, per-image means for Middlebury, ETH3D
+(``mask0nocc == 255`` and ``gt < 1024``) and KITTI 2012 (the devkit's per-image rates of errors
+``> 1..5`` px and mean errors, over all ground truth, ``disp_occ``, and the non-occluded,
+``disp_noc``, without a disparity bound). One difference: the official Scene Flow loop averages EPE
+over batches of 8, here over single images. The official scripts call ">3 px" (KITTI, Scene Flow),
+">2 px" (Middlebury) and ">1 px" (ETH3D) "D1"; here those are Bad-3, Bad-2 and Bad-1, and D1 is
+KITTI 2015's ">3 px and >5 %". KITTI 2012's Out-Noc / Out-All at ``t`` px are Bad-t noc / all here,
+its Avg-Noc / Avg-All EPE noc / all.
 """
 
-import dataclasses
-import glob
+
 import os
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from . import io, metrics
+from .datasets import layouts
+from .datasets.layouts import StereoPair as Sample
 from .demo import UsageError, build_model, predict, resolve_device
 
-DATASETS = ("middlebury", "sceneflow", "kitti")
+DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
 EVAL_ITERS = {"igev++": 32, "rt-igev": 8}  # official valid_iters
 OFFICIAL_MAX_DISP = {  # |gt| < bound counts; None: no bound
     "middlebury": {"igev++": None, "rt-igev": 192},
     "sceneflow": {"igev++": 768, "rt-igev": 192},
     "kitti": {"igev++": 192, "rt-igev": 192},
+    "kitti2012": {"igev++": None, "rt-igev": None},
+    "eth3d": {"igev++": None, "rt-igev": None},
 }
-POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True}
+DENSE_VALID_BOUND = 1024  # the official loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D)
+POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True, "kitti2012": False, "eth3d": False}
+THRESHOLDS = {"kitti2012": (1.0, 2.0, 3.0, 4.0, 5.0)}  # the devkit's; the others metrics.BAD_THRESHOLDS
+REGIONS = {"kitti2012": ("noc", "all")}  # scored separately, their keys suffixed "-noc", "-all"; others one, ""
 HEADLINE = {  # the metrics the paper reports, first
     "middlebury": ("epe", "bad2"),
     "sceneflow": ("epe", "bad1", "bad3"),
     "kitti": ("epe", "d1", "bad3"),
+    "kitti2012": ("bad2-noc", "bad2-all", "bad3-noc", "bad3-all", "epe-noc", "epe-all"),
+    "eth3d": ("epe", "bad1"),
 }
-_LABELS = {"epe": "EPE", "d1": "D1", "bad0.5": "Bad-0.5", "bad1": "Bad-1", "bad2": "Bad-2", "bad3": "Bad-3",
-           "bad4": "Bad-4"}
+SUBMISSION_FOLDERS = {"kitti": "disp_0", "kitti2012": ""}  # below --submit, as each benchmark's zip wants them
 
 
-@dataclasses.dataclass
-class Sample:
-    """One stereo pair with ground truth.
-
-    Attributes:
-        name: Shown in the log (the path below the dataset root).
-        left, right: The images.
-        disparity: The ground truth (``.pfm`` or KITTI ``.png``).
-        nonocc: Middlebury's ``mask0nocc.png`` (255 = non-occluded with ground truth), else ``None``.
-    """
-
-    name: str
-    left: str
-    right: str
-    disparity: str
-    nonocc: Optional[str] = None
+def _key(metric: str, region: str) -> str:
+    return f"{metric}-{region}" if region else metric
 
 
-def _require(paths: Sequence[str], dataset: str) -> None:
-    for path in paths:
-        if not os.path.isfile(path):
-            raise UsageError(f"{dataset}: missing {path}")
+def _label(key: str) -> str:
+    """``epe`` -> ``EPE``, ``bad0.5`` -> ``Bad-0.5``, ``d1`` -> ``D1``; a region suffix follows: ``Bad-2 noc``."""
+    metric, _, region = key.partition("-")
+    name = {"epe": "EPE", "d1": "D1"}.get(metric) or f"Bad-{metric[3:]}"
+    return f"{name} {region}" if region else name
 
 
-def middlebury_samples(root: str, resolution: str = "F") -> List[Sample]:
-    """The MiddEval3 training scenes at ``resolution`` (``F``, ``H`` or ``Q``), sorted by name."""
-    if resolution not in ("F", "H", "Q"):
-        raise UsageError(f"--resolution must be F, H or Q, got {resolution!r}")
-    base = os.path.join(root, "MiddEval3") if os.path.isdir(os.path.join(root, "MiddEval3")) else root
-    samples = []
-    for left in sorted(glob.glob(os.path.join(base, f"training{resolution}", "*", "im0.png"))):
-        scene = os.path.dirname(left)
-        sample = Sample(os.path.relpath(scene, base), left, os.path.join(scene, "im1.png"),
-                        os.path.join(scene, "disp0GT.pfm"), os.path.join(scene, "mask0nocc.png"))
-        _require((sample.right, sample.disparity, sample.nonocc), "middlebury")
-        samples.append(sample)
-    return samples
+def _metric_keys(dataset: str) -> List[str]:
+    thresholds = THRESHOLDS.get(dataset, metrics.BAD_THRESHOLDS)
+    return [_key(metric, region) for region in REGIONS.get(dataset, ("",))
+            for metric in ["epe"] + [f"bad{t:g}" for t in thresholds] + ["d1"]]
 
 
-def sceneflow_samples(root: str) -> List[Sample]:
-    """The FlyingThings3D TEST frames (finalpass), sorted by path."""
-    samples = []
-    pattern = os.path.join(root, "frames_finalpass", "TEST", "*", "*", "left", "*.png")
-    for left in sorted(glob.glob(pattern)):
-        sequence_dir, frame = os.path.split(os.path.dirname(left))[0], os.path.basename(left)
-        rel = os.path.relpath(sequence_dir, os.path.join(root, "frames_finalpass"))  # TEST/<A|B|C>/<seq>
-        sample = Sample(os.path.join(rel, frame), left, os.path.join(sequence_dir, "right", frame),
-                        os.path.join(root, "disparity", rel, "left", os.path.splitext(frame)[0] + ".pfm"))
-        _require((sample.right, sample.disparity), "sceneflow")
-        samples.append(sample)
-    return samples
+def find_samples(dataset: str, root: str, resolution: str = "F", split: str = "training") -> List[Sample]:
+    """The samples of ``dataset`` under ``root``, sorted by path.
 
-
-def kitti_samples(root: str) -> List[Sample]:
-    """The KITTI 2015 training pairs with ground truth (``*_10.png``), sorted by name."""
-    training = os.path.join(root, "training")
-    samples = []
-    for left in sorted(glob.glob(os.path.join(training, "image_2", "*_10.png"))):
-        name = os.path.basename(left)
-        sample = Sample(name, left, os.path.join(training, "image_3", name),
-                        os.path.join(training, "disp_occ_0", name))
-        _require((sample.right, sample.disparity), "kitti")
-        samples.append(sample)
-    return samples
-
-
-_LAYOUTS = {
-    "middlebury": "MiddEval3/training<F|H|Q>/<scene>/{im0.png,im1.png,disp0GT.pfm,mask0nocc.png}",
-    "sceneflow": "frames_finalpass/TEST/<A|B|C>/<seq>/{left,right}/<frame>.png + disparity/TEST/.../left/<frame>.pfm",
-    "kitti": "training/{image_2,image_3,disp_occ_0}/<id>_10.png",
-}
-
-
-def find_samples(dataset: str, root: str, resolution: str = "F") -> List[Sample]:
-    """The samples of ``dataset`` under ``root``.
+    Args:
+        dataset: One of :data:`DATASETS`.
+        root: The dataset's folder (see the module docstring).
+        resolution: MiddEval3's ``F``, ``H`` or ``Q``.
+        split: ``"training"``, or ``"testing"`` (KITTI's, without ground truth, for ``--submit``).
 
     Raises:
         UsageError: Unknown ``dataset``, no such ``root``, no sample found, or a sample missing a file.
@@ -127,34 +93,43 @@ def find_samples(dataset: str, root: str, resolution: str = "F") -> List[Sample]
         raise UsageError(f"--dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
     if not os.path.isdir(root):
         raise UsageError(f"--root {root} is not a directory")
-    if dataset == "middlebury":
-        samples = middlebury_samples(root, resolution)
-    elif dataset == "sceneflow":
-        samples = sceneflow_samples(root)
-    else:
-        samples = kitti_samples(root)
-    if not samples:
-        raise UsageError(f"--root {root}: no {dataset} samples found (expected {_LAYOUTS[dataset]})")
-    return samples
+    if resolution not in layouts.MIDDLEBURY_RESOLUTIONS:
+        raise UsageError(f"--resolution must be F, H or Q, got {resolution!r}")
+    try:
+        if dataset == "middlebury":
+            return layouts.middeval3(root, resolution)
+        if dataset == "sceneflow":
+            return layouts.sceneflow(root, "TEST", "finalpass")
+        if dataset == "eth3d":
+            return layouts.eth3d(root)
+        year = 2012 if dataset == "kitti2012" else 2015
+        return layouts.kitti(root, year, split, with_noc=dataset == "kitti2012" and split == "training")
+    except layouts.DatasetNotFoundError as error:
+        raise UsageError(str(error)) from None
 
 
-def load_ground_truth(dataset: str, sample: Sample) -> Tuple[np.ndarray, np.ndarray]:
-    """A sample's ground truth as the official loaders give it.
+def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+    """A sample's ground truth as the official loaders give it, per scored region.
 
     Returns:
-        tuple: ``float32`` ``[H, W]`` disparity and ``bool`` ``[H, W]`` valid mask: Middlebury
-        ``mask0nocc == 255``; Scene Flow ``|gt| < 1024`` (dense); KITTI ``gt > 0``.
+        dict: region (:data:`REGIONS`; ``""`` for a dataset scored once) to ``float32`` ``[H, W]``
+        disparity and ``bool`` ``[H, W]`` valid mask: Middlebury ``mask0nocc == 255``; ETH3D also
+        ``gt < 1024``; Scene Flow ``|gt| < 1024`` (dense); KITTI ``gt > 0`` (KITTI 2012: ``noc`` from
+        ``disp_noc``, ``all`` from ``disp_occ``).
     """
     disp, finite = io.read_disparity(sample.disparity)
-    if dataset == "middlebury":
+    if dataset in ("middlebury", "eth3d"):
         mask = io.read_png(sample.nonocc)
         mask = mask[..., 0] if mask.ndim == 3 else mask
         if mask.shape != disp.shape:
-            raise UsageError(f"middlebury: {sample.nonocc} is {mask.shape}, {sample.disparity} {disp.shape}")
-        return disp, finite & (mask == 255)
+            raise UsageError(f"{dataset}: {sample.nonocc} is {mask.shape}, {sample.disparity} {disp.shape}")
+        valid = finite & (mask == 255)
+        return {"": (disp, valid & (disp < DENSE_VALID_BOUND) if dataset == "eth3d" else valid)}
     if dataset == "sceneflow":
-        return disp, finite & (np.abs(disp) < 1024)
-    return disp, finite
+        return {"": (disp, finite & (np.abs(disp) < DENSE_VALID_BOUND))}
+    if dataset == "kitti2012":
+        return {"noc": io.read_disparity(sample.disparity_noc), "all": (disp, finite)}
+    return {"": (disp, finite)}
 
 
 def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
@@ -162,7 +137,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
     """Scores ``predict_fn`` on ``samples``.
 
     Args:
-        dataset: ``"middlebury"``, ``"sceneflow"`` or ``"kitti"`` (ground truth and averaging).
+        dataset: One of :data:`DATASETS` (ground truth and averaging).
         samples: From :func:`find_samples`.
         predict_fn: ``(left, right) -> disparity``: ``uint8`` ``[H, W, 3]`` images to ``[H, W]``.
         max_disp: Only ``|gt| < max_disp`` counts (``None``: no bound).
@@ -170,45 +145,92 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         verbose: Log every image (else about ten progress lines).
 
     Returns:
-        dict: :meth:`igevpp.metrics.MetricAccumulator.summary`.
+        dict: :meth:`igevpp.metrics.MetricAccumulator.summary` per region of :data:`REGIONS`, its keys
+        suffixed ``-<region>`` (e.g. ``bad2-noc``; unsuffixed for a dataset scored once).
 
     Raises:
         UsageError: A prediction or a ground truth has the wrong shape.
     """
-    accumulator = metrics.MetricAccumulator(pool_pixels=POOL_PIXELS[dataset])
+    thresholds = THRESHOLDS.get(dataset, metrics.BAD_THRESHOLDS)
+    accumulators = {region: metrics.MetricAccumulator(pool_pixels=POOL_PIXELS[dataset], thresholds=thresholds)
+                    for region in REGIONS.get(dataset, ("",))}
+
+    def summary() -> Dict[str, float]:
+        return {_key(k, region): v for region, a in accumulators.items() for k, v in a.summary().items()}
+
     every = max(1, len(samples) // 10)
     for i, sample in enumerate(samples, 1):
         left, right = io.read_image(sample.left), io.read_image(sample.right)
-        gt, valid = load_ground_truth(dataset, sample)
-        if gt.shape != left.shape[:2]:
-            raise UsageError(f"{dataset}: {sample.disparity} is {gt.shape}, {sample.left} {left.shape[:2]}")
+        truths = load_ground_truth(dataset, sample)
+        for gt, _ in truths.values():
+            if gt.shape != left.shape[:2]:
+                raise UsageError(f"{dataset}: {sample.disparity} is {gt.shape}, {sample.left} {left.shape[:2]}")
         disp = np.asarray(predict_fn(left, right))
-        if disp.shape != gt.shape:
-            raise UsageError(f"{dataset}: the prediction for {sample.name} is {disp.shape}, expected {gt.shape}")
-        scores = accumulator.update(disp, gt, metrics.valid_mask(gt, valid, max_disp))
+        if disp.shape != left.shape[:2]:
+            raise UsageError(f"{dataset}: the prediction for {sample.name} is {disp.shape}, expected {left.shape[:2]}")
+        scores = {}
+        for region, (gt, valid) in truths.items():
+            image = accumulators[region].update(disp, gt, metrics.valid_mask(gt, valid, max_disp))
+            scores.update({_key(k, region): v for k, v in image.items()})
         if verbose:
-            line = ", ".join(f"{_LABELS[k]} {scores[k]:.4f}" for k in HEADLINE[dataset])
+            line = ", ".join(f"{_label(k)} {scores[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] {sample.name}: {line}")
         elif i % every == 0 or i == len(samples):
-            running = accumulator.summary()
-            line = ", ".join(f"{_LABELS[k]} {running[k]:.4f}" for k in HEADLINE[dataset])
+            running = summary()
+            line = ", ".join(f"{_label(k)} {running[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] so far: {line}")
-    return accumulator.summary()
+    return summary()
 
 
 def format_summary(dataset: str, summary: Dict[str, float]) -> str:
     """The result lines: the paper's metrics first, then all of them."""
-    head = ", ".join(f"{_LABELS[k]} {summary[k]:.4f}" for k in HEADLINE[dataset])
-    rest = "  ".join(f"{_LABELS[k]} {summary[k]:.4f}" for k in _LABELS)
-    skipped = f", {summary['skipped']} skipped (no pixel counted)" if summary["skipped"] else ""
-    return (f"{dataset}: {head}  ({summary['images']} images, {summary['pixels']} pixels{skipped}; EPE in px, "
-            f"rates in %)\n  all: {rest}")
+    head = ", ".join(f"{_label(k)} {summary[k]:.4f}" for k in HEADLINE[dataset])
+    counts = []
+    for region in REGIONS.get(dataset, ("",)):
+        skipped = summary[_key("skipped", region)]
+        counts.append(f"{region + ': ' if region else ''}{summary[_key('images', region)]} images, "
+                      f"{summary[_key('pixels', region)]} pixels"
+                      + (f", {skipped} skipped (no pixel counted)" if skipped else ""))
+    rest = "  ".join(f"{_label(k)} {summary[k]:.4f}" for k in _metric_keys(dataset))
+    return f"{dataset}: {head}  ({'; '.join(counts)}; EPE in px, rates in %)\n  all: {rest}"
+
+
+def write_submission(dataset: str, samples: Sequence[Sample],
+                     predict_fn: Callable[[np.ndarray, np.ndarray], np.ndarray], out_dir: str) -> List[str]:
+    """Writes a KITTI benchmark submission: each left image's predicted disparity as a 16-bit PNG
+    (``round(disp * 256)``, 0 = none; :func:`igevpp.io.write_kitti_disparity`) under its image's
+    name, in ``out_dir/disp_0/`` (KITTI 2015) or ``out_dir/`` (KITTI 2012), the folders each
+    benchmark's zip must hold.
+
+    Args:
+        dataset: ``"kitti"`` or ``"kitti2012"``.
+        samples: The testing pairs (:func:`find_samples` with ``split="testing"``).
+        predict_fn: As :func:`evaluate`'s.
+        out_dir: Where the zip's contents go (created).
+
+    Returns:
+        list: The written paths, in ``samples``' order.
+
+    Raises:
+        UsageError: A prediction has the wrong shape.
+    """
+    folder = os.path.join(out_dir, SUBMISSION_FOLDERS[dataset])
+    os.makedirs(folder, exist_ok=True)
+    paths = []
+    for sample in samples:
+        left, right = io.read_image(sample.left), io.read_image(sample.right)
+        disp = np.asarray(predict_fn(left, right))
+        if disp.shape != left.shape[:2]:
+            raise UsageError(f"{dataset}: the prediction for {sample.name} is {disp.shape}, expected {left.shape[:2]}")
+        paths.append(os.path.join(folder, sample.name))
+        io.write_kitti_disparity(paths[-1], disp)
+    return paths
 
 
 def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str = "igev++",
          iters: Optional[int] = None, backend: str = "native", device: str = "auto", limit: Optional[int] = None,
          resolution: str = "F", max_disp: Optional[float] = None, precision: str = "float32",
-         verbose: bool = False) -> int:
+         verbose: bool = False, submit: Optional[str] = None) -> int:
     """``igev eval``: see ``igev eval --help``. Returns the exit status.
 
     Raises:
@@ -222,13 +244,19 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
         raise UsageError(f"--iters must be >= 1, got {iters}")
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
-    samples = find_samples(dataset, root, resolution)[:limit]
+    if submit is not None and dataset not in SUBMISSION_FOLDERS:
+        raise UsageError(f"--submit writes KITTI benchmark files: --dataset must be kitti or kitti2012, got "
+                         f"{dataset!r}")
+    samples = find_samples(dataset, root, resolution, "training" if submit is None else "testing")[:limit]
     if max_disp is None:
         max_disp = OFFICIAL_MAX_DISP[dataset][model]
     torch_device = resolve_device(device)
-    bound = f"|gt| < {max_disp:g}" if max_disp is not None else "no disparity bound"
-    print(f"igev eval: {dataset} ({len(samples)} pairs, {bound}), {model}, backend {backend}, device {torch_device}, "
-          f"iters {iters}, {precision}")
+    if submit is None:
+        what = f"{len(samples)} pairs, " + (f"|gt| < {max_disp:g}" if max_disp is not None else "no disparity bound")
+    else:
+        what = f"{len(samples)} testing pairs, submission to {submit}"
+    print(f"igev eval: {dataset} ({what}), {model}, backend {backend}, device {torch_device}, iters {iters}, "
+          f"{precision}")
     net = build_model(model, backend, checkpoint, torch_device, precision, log=lambda line: print("  " + line))
     seconds = []
 
@@ -237,8 +265,11 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
         seconds.append(elapsed)
         return disp
 
-    summary = evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose)
-    print(format_summary(dataset, summary))
+    if submit is None:
+        print(format_summary(dataset, evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose)))
+    else:
+        paths = write_submission(dataset, samples, predict_fn, submit)
+        print(f"  wrote {len(paths)} disparity PNGs (16-bit, disparity x 256) to {os.path.dirname(paths[0])}")
     timed = seconds[1:] or seconds  # the first forward includes the warm-up
     note = "the first left out as warm-up" if len(seconds) > 1 else "one pair, includes warm-up"
     print(f"  runtime: {1e3 * sum(timed) / len(timed):.1f} ms per pair (forward, mean of {len(timed)}; {note})")
