@@ -55,6 +55,10 @@ setup(
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark"],
-                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
+                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"],
+                    # igevpp.datasets: images through Pillow, the colour augmentation through kornia
+                    # (torchvision-compatible formulas in a pure-Python wheel; torchvision's wheels must match the
+                    # torch build, and the registry's CUDA one does not import on a CPU torch)
+                    "datasets": ["pillow", "kornia>=0.7"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )

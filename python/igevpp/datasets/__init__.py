@@ -1,8 +1,25 @@
-"""The public stereo datasets in their published layouts.
+"""The official training datasets in their published layouts, with the official augmentation.
 
-- :mod:`~igevpp.datasets.layouts`: where each dataset keeps its files (used by ``igev eval``).
+The trainer calls one function::
+
+    from igevpp.datasets import build_training_set
+    dataset = build_training_set("kitti", "/data/StereoDatasets/kitti", (256, 768), model="igev++", seed=666)
+    print(dataset.describe())
+    for epoch in ...:
+        dataset.set_epoch(epoch)
+        for left, right, disp, valid in DataLoader(dataset, ...): ...
+
+- :mod:`~igevpp.datasets.layouts`: where each dataset keeps its files (also used by ``igev eval``).
+- :mod:`~igevpp.datasets.augment`: the official ``FlowAugmentor`` / ``SparseFlowAugmentor``.
+- :mod:`~igevpp.datasets.training`: :func:`build_training_set`, the stage mixtures, the valid rules.
+
+Needs Pillow and kornia (``pip install 'igev_ext[datasets]'``); the error names the extra when one
+is missing.
 """
 
+from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor, resize_sparse
 from .layouts import DatasetNotFoundError, StereoPair
+from .training import MIX_STAGES, RECIPES, TRAINING_SETS, TrainingSet, build_training_set
 
-__all__ = ["DatasetNotFoundError", "StereoPair"]
+__all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "RECIPES", "SparseAugmentor",
+           "StereoPair", "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]
