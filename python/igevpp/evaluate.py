@@ -26,7 +26,6 @@ KITTI 2015's ">3 px and >5 %". KITTI 2012's Out-Noc / Out-All at ``t`` px are Ba
 its Avg-Noc / Avg-All EPE noc / all.
 """
 
-
 import os
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
