@@ -47,13 +47,18 @@ setup(
     name="igev_ext",
     version="0.1.0",
     description="C++/CUDA kernels for the IGEV++ family of stereo networks",
-    packages=["igev_ext", "igev_ext.compat", "igev_ext.ops", "igev_ext.reference", "igevpp", "igevpp.models"],
+    packages=["igev_ext", "igev_ext.compat", "igev_ext.ops", "igev_ext.reference", "igevpp", "igevpp.datasets",
+              "igevpp.models"],
     package_dir={"igev_ext": "igev_ext", "igevpp": "python/igevpp"},
     ext_modules=[extension()],
     cmdclass={"build_ext": BuildExtension},
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark", "hypothesis"],
-                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
+                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"],
+                    # igevpp.datasets: images through Pillow, the colour augmentation through kornia
+                    # (torchvision-compatible formulas in a pure-Python wheel; torchvision's wheels must match the
+                    # torch build, and the registry's CUDA one does not import on a CPU torch)
+                    "datasets": ["pillow", "kornia>=0.7"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )
