@@ -1,5 +1,5 @@
-"""What both networks share: argument handling, autocast, input normalisation, the feature prologue and
-the final upsampling (:class:`StereoNetwork`)."""
+"""What the networks share: argument handling, autocast, input normalisation, the feature prologue, the
+multi-level GRU context and the final upsampling (:class:`StereoNetwork`)."""
 
 import argparse
 import contextlib
@@ -11,7 +11,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from .layers import lean_training, upcast
+from .extractor import Feature
+from .layers import BasicConv, Conv2x, conv_block, disparity_regression, lean_training, upcast
 from .volumes import context_upsample
 
 PRECISIONS = ("float16", "bfloat16", "float32")
@@ -72,6 +73,27 @@ def kwargs_from_args(cls, args, **overrides) -> dict:
     return kwargs
 
 
+def check_multi_level(name: str, hidden_dims, n_gru_layers: int) -> list:
+    """The three-level GRU arguments of IGEV++ and IGEV-Stereo; returns ``hidden_dims`` as a list."""
+    hidden_dims = list(hidden_dims)
+    if len(hidden_dims) != 3:
+        raise ValueError(f"{name}: hidden_dims must have three entries (1/16, 1/8, 1/4), got {hidden_dims}")
+    if n_gru_layers not in (1, 2, 3):
+        raise ValueError(f"{name}: n_gru_layers must be 1, 2 or 3, got {n_gru_layers}")
+    return hidden_dims
+
+
+def multi_level_context(model, image1: torch.Tensor, lean: bool):
+    """IGEV++'s and IGEV-Stereo's GRU start (run inside their autocast): the hidden states
+    ``tanh(cnet)`` and the context inputs ``context_zqr_convs(relu(cnet))`` split into their z, r, q
+    parts, one per GRU level in use, 1/4 first. ``lean``: the context trunk's lean layering (same values)."""
+    cnet_list = model.cnet(image1, num_layers=model.n_gru_layers, lean=lean)
+    net_list = [torch.tanh(x[0]) for x in cnet_list]
+    inp_list = [torch.relu(x[1]) for x in cnet_list]
+    inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1)) for i, conv in zip(inp_list, model.context_zqr_convs)]
+    return net_list, inp_list
+
+
 def matching_features(model, image1: torch.Tensor, image2: torch.Tensor):
     """The prologue both official forwards share (run inside their autocast): backbone features of
     both images with the 1/4 stem concatenated to level 0, and the matching descriptors.
@@ -92,13 +114,35 @@ def matching_features(model, image1: torch.Tensor, image2: torch.Tensor):
 
 
 class StereoNetwork(nn.Module):
-    """The methods IGEV++ and RT-IGEV share. Subclasses hold the official modules ``spx_2_gru`` and
-    ``spx_gru`` and the attributes ``backend``, ``mixed_precision`` and ``precision_dtype``."""
+    """The methods the networks share. Subclasses declare their image modules with
+    :meth:`add_image_modules` and hold the attributes ``backend``, ``mixed_precision`` and ``precision_dtype``."""
+
+    def add_image_modules(self, spx_channels: int, mask_channels: int, mask_norm: str) -> None:
+        """The official image-side modules, in the order all three networks declare them: ``feature``,
+        the stems, the initial upsampling weights (``spx_4`` to ``spx_channels``, ``spx_2``, ``spx``), the
+        GRU upsampling weights (``spx_2_gru`` from the ``mask_channels`` of ``mask_feat_4``, normalised by
+        ``mask_norm``; ``spx_gru``) and the matching descriptors (``conv``, ``desc``)."""
+        self.feature = Feature()
+        self.stem_2 = conv_block(3, 32, stride=2)
+        self.stem_4 = conv_block(32, 48, stride=2)
+        self.spx = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
+        self.spx_2 = Conv2x(spx_channels, 32, True)
+        self.spx_4 = conv_block(96, spx_channels)
+        self.spx_2_gru = Conv2x(mask_channels, 32, True, norm=mask_norm)
+        self.spx_gru = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
+        self.conv = BasicConv(96, 96, kernel_size=3, padding=1, stride=1)
+        self.desc = nn.Conv2d(96, 96, kernel_size=1, padding=0, stride=1)
 
     @classmethod
     def from_args(cls, args, **overrides):
         """Builds the model from the official scripts' ``argparse.Namespace`` (other fields are ignored)."""
         return cls(**kwargs_from_args(cls, args, **overrides))
+
+    def regress(self, geo_volume: torch.Tensor, disp_range: int, interval: int) -> torch.Tensor:
+        """The initial disparity ``[B, 1, H, W]`` (fp32) of a geometry volume: soft-argmin over
+        ``disp_range // interval`` bins of the softmax of ``classifier(geo_volume)``."""
+        prob = F.softmax(upcast(self.classifier(geo_volume).squeeze(1)), dim=1)  # fp32, as autocast's softmax
+        return disparity_regression(prob, disp_range, interval)
 
     def freeze_bn(self) -> None:
         """Puts every ``BatchNorm2d`` in eval mode (the official fine-tuning recipe)."""

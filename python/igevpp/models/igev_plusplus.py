@@ -6,10 +6,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .common import StereoNetwork, autocast, check_images, matching_features, normalize, precision
-from .extractor import Feature, MultiBasicEncoder
+from .common import (StereoNetwork, autocast, check_images, check_multi_level, matching_features, multi_level_context,
+                     normalize, precision)
+from .extractor import MultiBasicEncoder
 from .hourglass import Hourglass
-from .layers import BasicConv, Conv2x, conv_block, disparity_regression, lean_inference, upcast
+from .layers import BasicConv, lean_inference, upcast
 from .update import MultiUpdateBlock
 from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
 
@@ -52,11 +53,7 @@ class IGEVPlusPlus(StereoNetwork):
                  precision_dtype: Union[str, torch.dtype] = "float32", backend: str = "native",
                  corr_mode: str = "stored"):
         super().__init__()
-        hidden_dims = list(hidden_dims)
-        if len(hidden_dims) != 3:
-            raise ValueError(f"IGEVPlusPlus: hidden_dims must have three entries (1/16, 1/8, 1/4), got {hidden_dims}")
-        if n_gru_layers not in (1, 2, 3):
-            raise ValueError(f"IGEVPlusPlus: n_gru_layers must be 1, 2 or 3, got {n_gru_layers}")
+        hidden_dims = check_multi_level("IGEVPlusPlus", hidden_dims, n_gru_layers)
         if corr_levels != 2:
             raise ValueError(f"IGEVPlusPlus: corr_levels must be 2 (the update block is built for two levels), "
                              f"got {corr_levels}")
@@ -82,16 +79,7 @@ class IGEVPlusPlus(StereoNetwork):
         self.update_block = MultiUpdateBlock(hidden_dims, n_gru_layers, corr_radius)
         self.context_zqr_convs = nn.ModuleList(
             nn.Conv2d(context_dims[i], hidden_dims[i] * 3, 3, padding=1) for i in range(n_gru_layers))
-        self.feature = Feature()
-        self.stem_2 = conv_block(3, 32, stride=2)
-        self.stem_4 = conv_block(32, 48, stride=2)
-        self.spx = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
-        self.spx_2 = Conv2x(64, 32, True)
-        self.spx_4 = conv_block(96, 64)
-        self.spx_2_gru = Conv2x(64, 32, True)
-        self.spx_gru = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
-        self.conv = BasicConv(96, 96, kernel_size=3, padding=1, stride=1)
-        self.desc = nn.Conv2d(96, 96, kernel_size=1, padding=0, stride=1)
+        self.add_image_modules(spx_channels=64, mask_channels=64, mask_norm="instance")
         self.patch0 = nn.Conv3d(8, 8, kernel_size=(2, 1, 1), stride=(2, 1, 1), bias=False)
         self.patch1 = nn.Conv3d(8, 8, kernel_size=(4, 1, 1), stride=(4, 1, 1), bias=False)
         self.cost_agg0 = Hourglass(8)
@@ -103,19 +91,6 @@ class IGEVPlusPlus(StereoNetwork):
         self.selective_conv = nn.Sequential(BasicConv(96 + 64, 128, kernel_size=1, stride=1, padding=0),
                                             BasicConv(128, 128, kernel_size=3, stride=1, padding=1),
                                             nn.Conv2d(128, 3, 3, 1, 1, bias=False))
-
-    def _regress(self, geo_volume: torch.Tensor, disp_range: int, interval: int) -> torch.Tensor:
-        prob = F.softmax(upcast(self.classifier(geo_volume).squeeze(1)), dim=1)  # fp32, as autocast's softmax
-        return disparity_regression(prob, disp_range, interval)
-
-    def _context(self, image1: torch.Tensor, lean: bool):
-        """The GRUs' initial hidden states and their context inputs (split into z, r, q parts)."""
-        cnet_list = self.cnet(image1, num_layers=self.n_gru_layers, lean=lean)
-        net_list = [torch.tanh(x[0]) for x in cnet_list]
-        inp_list = [torch.relu(x[1]) for x in cnet_list]
-        inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1))
-                    for i, conv in zip(inp_list, self.context_zqr_convs)]
-        return net_list, inp_list
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, iters: int = 12, test_mode: bool = False):
         """Disparity of ``image1`` (left) against ``image2`` (right), both ``[B, 3, H, W]`` in ``[0, 255]``
@@ -138,7 +113,7 @@ class IGEVPlusPlus(StereoNetwork):
         lean = lean_inference(native and test_mode)
         with autocast(self, image1.device):
             if native:
-                net_list, inp_list = self._context(image1, lean=True)
+                net_list, inp_list = multi_level_context(self, image1, lean=True)
             features_left, stem_2x, match_left, match_right = matching_features(self, image1, image2)
             if lean:
                 image2 = stem_2x = None
@@ -148,14 +123,14 @@ class IGEVPlusPlus(StereoNetwork):
             for index, cost_agg in enumerate((self.cost_agg0, self.cost_agg1, self.cost_agg2)):
                 geo_volumes.append(cost_agg(volumes[index], features_left))
                 volumes[index] = None  # without autograd, each input volume is freed once aggregated
-            agg_disps = [self._regress(geo_volumes[0], self.s_disp_range, self.s_disp_interval),
-                         self._regress(geo_volumes[1], self.m_disp_range, self.m_disp_interval),
-                         self._regress(geo_volumes[2], self.l_disp_range, self.l_disp_interval)]
+            agg_disps = [self.regress(geo_volumes[0], self.s_disp_range, self.s_disp_interval),
+                         self.regress(geo_volumes[1], self.m_disp_range, self.m_disp_interval),
+                         self.regress(geo_volumes[2], self.l_disp_range, self.l_disp_interval)]
 
             disp_feature = self.disp_conv(torch.cat(agg_disps, dim=1))
             selective_weights = torch.sigmoid(self.selective_conv(torch.cat([features_left[0], disp_feature], dim=1)))
             if not native:
-                net_list, inp_list = self._context(image1, lean=False)
+                net_list, inp_list = multi_level_context(self, image1, lean=False)
 
         geometry = CombinedGeometry(geo_volumes, match_left, match_right, self.corr_radius, self.backend,
                                     self.corr_mode)

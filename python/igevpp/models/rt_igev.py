@@ -7,9 +7,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from .common import StereoNetwork, autocast, check_images, matching_features, normalize, precision
-from .extractor import Feature
 from .hourglass import Hourglass
-from .layers import BasicConv, Conv2x, conv_block, disparity_regression, upcast
+from .layers import BasicConv, upcast
 from .update import UpdateBlock
 from .volumes import Geometry, check_backend, context_upsample, gwc_volume
 
@@ -56,16 +55,7 @@ class RTIGEV(StereoNetwork):
                                   nn.Conv2d(hidden_dim, hidden_dim, 3, 1, 1, bias=False))
         self.cnet = BasicConv(96, context_dim, norm="batch", kernel_size=3, stride=1, padding=1)
         self.context_zqr_conv = nn.Conv2d(context_dim, context_dim * 3, 3, padding=1)
-        self.feature = Feature()
-        self.stem_2 = conv_block(3, 32, stride=2)
-        self.stem_4 = conv_block(32, 48, stride=2)
-        self.spx = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
-        self.spx_2 = Conv2x(24, 32, True)
-        self.spx_4 = conv_block(96, 24)
-        self.spx_2_gru = Conv2x(32, 32, True, norm="batch")
-        self.spx_gru = nn.Sequential(nn.ConvTranspose2d(2 * 32, 9, kernel_size=4, stride=2, padding=1))
-        self.conv = BasicConv(96, 96, kernel_size=3, padding=1, stride=1)
-        self.desc = nn.Conv2d(96, 96, kernel_size=1, padding=0, stride=1)
+        self.add_image_modules(spx_channels=24, mask_channels=32, mask_norm="batch")
         self.cost_agg = Hourglass(8, widths=(2, 4, 6), norm="batch", first_conv=False, out_channels=8)
         self.classifier = nn.Conv3d(8, 1, 3, 1, 1, bias=False)
 
@@ -87,9 +77,7 @@ class RTIGEV(StereoNetwork):
             volume = gwc_volume(match_left, match_right, self.max_disp // 4, 8, self.backend)
             geo_volume = self.cost_agg(volume, features_left)
             del volume
-            prob = F.softmax(upcast(self.classifier(geo_volume).squeeze(1)), dim=1)  # fp32, as autocast's softmax
-            init_disp = disparity_regression(prob, self.max_disp // 4, 1)
-            del prob
+            init_disp = self.regress(geo_volume, self.max_disp // 4, 1)
 
             if not test_mode:
                 spx_pred = F.softmax(upcast(self.spx(self.spx_2(self.spx_4(features_left[0]), stem_2x))), 1)

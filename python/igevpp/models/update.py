@@ -5,12 +5,13 @@ hidden state(s) with convolutional GRUs and predicts a disparity increment and t
 convex-upsampling mask.
 
 IGEV++ (:class:`MultiUpdateBlock`, officially ``BasicMultiUpdateBlock``): three GRUs at 1/16, 1/8
-and 1/4 exchanging state by pooling and interpolation; the three geometry features (small, medium,
-large range) are each encoded to 96 channels and blended by the per-pixel ``selective_weights``.
-RT-IGEV (:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one GRU at 1/4.
+and 1/4 exchanging state by pooling and interpolation (:class:`MultiLevelUpdate`); the three
+geometry features (small, medium, large range) are each encoded to 96 channels and blended by the
+per-pixel ``selective_weights``. RT-IGEV (:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one
+GRU at 1/4.
 """
 
-from typing import List, Sequence
+from typing import Callable, List, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -98,7 +99,7 @@ class GeoEncoder(nn.Module):
 class MotionEncoder(nn.Module):
     """Geometry features and disparity -> ``out_dim`` channels, the last one the disparity itself.
 
-    IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out) and
+    IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out),
     RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out).
     """
 
@@ -129,8 +130,52 @@ def interp(x: torch.Tensor, dest: torch.Tensor) -> torch.Tensor:
     return out.to(x.dtype)
 
 
-class MultiUpdateBlock(nn.Module):
-    """IGEV++'s update block (``BasicMultiUpdateBlock``).
+class MultiLevelUpdate(nn.Module):
+    """The three ConvGRUs at 1/16, 1/8 and 1/4 of IGEV++ (officially in ``BasicMultiUpdateBlock``),
+    exchanging state by pooling and interpolation, and their heads.
+
+    Subclasses register their encoders first, then call :meth:`add_grus` (the official state-dict
+    order), and run an iteration with :meth:`update`.
+    """
+
+    def add_grus(self, hidden_dims: Sequence[int], n_gru_layers: int, mask_channels: int,
+                 encoder_output_dim: int = 128) -> None:
+        """``gru04``, ``gru08``, ``gru16`` (all three built, as officially), ``disp_head`` and
+        ``mask_feat_4`` (``mask_channels`` out)."""
+        self.n_gru_layers = n_gru_layers
+        self.gru04 = ConvGRU(hidden_dims[2], encoder_output_dim + hidden_dims[1] * (n_gru_layers > 1))
+        self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
+        self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
+        self.disp_head = DispHead(hidden_dims[2], hidden_dim=256, output_dim=1)
+        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], mask_channels, 3, padding=1), nn.ReLU(inplace=True))
+
+    def update(self, net: List[torch.Tensor], inp, encode: Callable[[], torch.Tensor], iter04: bool, iter08: bool,
+               iter16: bool, update: bool, lean: bool):
+        """Updates ``net`` (the hidden states, 1/4 first) in place; ``encode()`` gives the 1/4 GRU's
+        encoded geometry and disparity (called only for ``iter04``). Returns ``net, mask_feat_4,
+        delta_disp`` (only ``net`` when ``update`` is off). ``lean``: the GRUs' lean sequence (same values)."""
+        if iter16:
+            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]), lean=lean)
+        if iter08:
+            if self.n_gru_layers > 2:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]), lean=lean)
+            else:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), lean=lean)
+        if iter04:
+            inputs = [encode()]
+            if self.n_gru_layers > 1:
+                inputs.append(interp(net[1], net[0]))
+            # Lean: the GRU takes the only references to its inputs, freed once concatenated.
+            net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
+                net[0], inp[0], *inputs, lean=lean)
+        if not update:
+            return net
+        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+
+
+class MultiUpdateBlock(MultiLevelUpdate):
+    """IGEV++'s update block (``core/update.py: BasicMultiUpdateBlock``): the three range features
+    encoded and blended by ``selective_weights``, with the correlation, feed the 1/4 GRU.
 
     Args:
         hidden_dims (three int): Hidden channels at 1/16, 1/8, 1/4.
@@ -142,45 +187,23 @@ class MultiUpdateBlock(nn.Module):
     def __init__(self, hidden_dims: Sequence[int], n_gru_layers: int = 3, corr_radius: int = 4,
                  volume_channels: int = 8):
         super().__init__()
-        self.n_gru_layers = n_gru_layers
         taps = 2 * corr_radius + 1
         self.geo_encoder0 = GeoEncoder(geo_planes=2 * taps * volume_channels)
         self.geo_encoder1 = GeoEncoder(geo_planes=taps * volume_channels)
         self.geo_encoder2 = GeoEncoder(geo_planes=taps * volume_channels)
         self.encoder = MotionEncoder(taps * 2 + 96, (128, 96), 32, 128)
-        encoder_output_dim = 128
-        self.gru04 = ConvGRU(hidden_dims[2], encoder_output_dim + hidden_dims[1] * (n_gru_layers > 1))
-        self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
-        self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
-        self.disp_head = DispHead(hidden_dims[2], hidden_dim=256, output_dim=1)
-        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], 64, 3, padding=1), nn.ReLU(inplace=True))
+        self.add_grus(hidden_dims, n_gru_layers, mask_channels=64)
 
     def forward(self, net: List[torch.Tensor], inp, geo_feat0, geo_feat1, geo_feat2, init_corr, selective_weights,
                 disp, iter04: bool = True, iter08: bool = True, iter16: bool = True, update: bool = True,
                 lean: bool = False):
-        """Updates ``net`` (the hidden states, 1/4 first) in place; returns ``net, mask_feat_4, delta_disp``
-        (only ``net`` when ``update`` is off). ``lean``: the GRUs' lean sequence (same values)."""
-        if iter16:
-            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]), lean=lean)
-        if iter08:
-            if self.n_gru_layers > 2:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]), lean=lean)
-            else:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), lean=lean)
-        if iter04:
+        """See :meth:`MultiLevelUpdate.update`."""
+        def encode():
             geo_feat = (selective_weights[:, 0:1] * self.geo_encoder0(geo_feat0)
                         + selective_weights[:, 1:2] * self.geo_encoder1(geo_feat1)
                         + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
-            inputs = [self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))]
-            del geo_feat
-            if self.n_gru_layers > 1:
-                inputs.append(interp(net[1], net[0]))
-            # Lean: the GRU takes the only references to its inputs, freed once concatenated.
-            net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
-                net[0], inp[0], *inputs, lean=lean)
-        if not update:
-            return net
-        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+            return self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
+        return self.update(net, inp, encode, iter04, iter08, iter16, update, lean)
 
 
 class UpdateBlock(nn.Module):

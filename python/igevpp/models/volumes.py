@@ -104,6 +104,33 @@ class CombinedGeometry:
                                                corr=self.corr, corr_levels=2))
 
 
+def _lines(tensor: torch.Tensor, channels: int, length: int) -> torch.Tensor:
+    """``tensor`` (``[B, C, D, H, W]`` volume or ``[B, H, W, W2]`` correlation) as the official
+    ``[B*H*W, C, 1, D]`` lines, in the lookups' dtype."""
+    if tensor.dim() == 5:
+        tensor = tensor.permute(0, 3, 4, 1, 2)
+    return tensor.to(_lookup_dtype(tensor)).reshape(-1, channels, 1, length)
+
+
+def _pyramid(line: torch.Tensor, num_levels: int) -> list:
+    """``line`` and its ``num_levels - 1`` halvings along the last axis (the official avg-pool pyramids)."""
+    pyramid = [line]
+    for _ in range(num_levels - 1):
+        pyramid.append(F.avg_pool2d(pyramid[-1], [1, 2], stride=[1, 2]))
+    return pyramid
+
+
+def _sample(line: torch.Tensor, x: torch.Tensor, shape) -> torch.Tensor:
+    """The official ``bilinear_sampler`` of ``line [B*H*W, C, 1, D]`` at positions ``x [B*H*W, 1, T, 1]``,
+    viewed as ``[B, H, W, C*T]``."""
+    return bilinear_sampler(line, torch.cat([x, torch.zeros_like(x)], dim=-1)).view(*shape, -1)
+
+
+def _taps(radius: int, like: torch.Tensor) -> torch.Tensor:
+    """The official ``linspace(-r, r, 2r+1)`` offsets ``[1, 1, 2r+1, 1]`` in ``like``'s dtype."""
+    return torch.linspace(-radius, radius, 2 * radius + 1, device=like.device).view(1, 1, -1, 1).to(like.dtype)
+
+
 class Geometry:
     """RT-IGEV's per-iteration lookup (official ``Geo_Encoding_Volume``):
     ``(disp) -> [B, levels * C * (2r+1), H, W]`` fp32.
@@ -118,23 +145,14 @@ class Geometry:
         if self.native:
             self._lookup = igev_ext.GeoEncoding(volume, num_levels=num_levels, radius=radius)
             return
-        batch, channels, bins, height, width = volume.shape
-        line = volume.to(_lookup_dtype(volume)).permute(0, 3, 4, 1, 2).reshape(batch * height * width, channels, 1,
-                                                                               bins)
-        self.pyramid = [line]
-        for _ in range(num_levels - 1):
-            self.pyramid.append(F.avg_pool2d(self.pyramid[-1], [1, 2], stride=[1, 2]))
+        self.pyramid = _pyramid(_lines(volume, volume.shape[1], volume.shape[2]), num_levels)
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
         disp = disp.detach()
         if self.native:
             return self._lookup(disp)
         batch, _, height, width = disp.shape
-        r = self.radius
-        taps = torch.linspace(-r, r, 2 * r + 1, device=disp.device).view(1, 1, 2 * r + 1, 1)
-        out = []
-        for level, line in enumerate(self.pyramid):
-            x = taps.to(line.dtype) + disp.reshape(batch * height * width, 1, 1, 1).to(line.dtype) / 2**level
-            coords = torch.cat([x, torch.zeros_like(x)], dim=-1)
-            out.append(bilinear_sampler(line, coords).view(batch, height, width, -1))
+        taps = _taps(self.radius, self.pyramid[0])
+        d = disp.reshape(batch * height * width, 1, 1, 1).to(taps.dtype)
+        out = [_sample(line, taps + d / 2**level, (batch, height, width)) for level, line in enumerate(self.pyramid)]
         return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()
