@@ -23,7 +23,7 @@ from igevpp.bench import ModelCase
 MODULE_FAMILIES = {
     "features (backbone, stems, descriptors)": ["feature", "stem_2", "stem_4", "conv", "desc"],
     "context network": ["cnet", "hnet", "context_zqr_convs", "context_zqr_conv"],
-    "3D hourglasses": ["cost_agg", "cost_agg0", "cost_agg1", "cost_agg2"],
+    "3D hourglasses": ["corr_stem", "corr_feature_att", "cost_agg", "cost_agg0", "cost_agg1", "cost_agg2"],
     "regression and selective weights": ["classifier", "disp_conv", "selective_conv"],
     "GRU update block": ["update_block"],
     "upsampling weights (spx convs)": ["spx", "spx_2", "spx_4", "spx_2_gru", "spx_gru"],

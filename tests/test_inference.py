@@ -5,10 +5,11 @@ import pytest
 import torch
 
 import igevpp
-from igevpp.models import IGEVPlusPlus, RTIGEV
+from igevpp.models import RTIGEV
+from igevpp.registry import MODELS as REGISTRY
 
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
-MODELS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
+MODELS = {name: spec.cls for name, spec in REGISTRY.items()}
 
 
 def images(shape, seed=0, device="cpu"):
@@ -71,7 +72,7 @@ def test_test_mode_forward_has_no_host_syncs(eval_model, corr_mode):
     if isinstance(eval_model, RTIGEV) and corr_mode == "features":
         pytest.skip("RT-IGEV has no all-pairs correlation")
     model = eval_model.cuda()
-    if isinstance(model, IGEVPlusPlus):
+    if hasattr(model, "corr_mode"):  # IGEV++, IGEV-Stereo
         model.corr_mode = corr_mode
     image1, image2 = images((1, 3, 64, 96), device="cuda")
     with torch.no_grad():

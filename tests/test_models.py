@@ -3,7 +3,9 @@
 ``tests/data/official_state_dict_keys.json`` lists the official models' state-dict entries (name,
 shape, dtype when not fp32) and ``tests/data/official_outputs.pt`` holds the official models' outputs
 on two small images with every state-dict tensor set by :func:`deterministic_state`; both were made
-from gangweix/IGEV-plusplus (see the fixture's ``about``). The official code is not needed here.
+from gangweix/IGEV-plusplus (see the fixture's ``about``). ``tests/data/official_outputs_igev_stereo.pt``
+holds IGEV-Stereo's (gangweix/IGEV, made the same way on the same images; its ``about``). The
+official code is not needed here.
 """
 
 import argparse
@@ -19,12 +21,13 @@ from torch import nn
 
 import igevpp
 from igevpp import CheckpointMismatchError, load_checkpoint
-from igevpp.models import IGEVPlusPlus, MobileNetV2, RTIGEV
+from igevpp.models import IGEVPlusPlus, IGEVStereo, MobileNetV2, RTIGEV
 from igevpp.models.extractor import MultiBasicEncoder
 from igevpp.models.update import ConvGRU
+from igevpp.registry import MODELS as REGISTRY
 
 DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")
-MODELS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
+MODELS = {name: spec.cls for name, spec in REGISTRY.items()}
 
 
 def deterministic_state(state):
@@ -64,7 +67,11 @@ def max_rel(actual, expected):
 
 @pytest.fixture(scope="module")
 def official():
-    return torch.load(os.path.join(DATA, "official_outputs.pt"), weights_only=True)
+    outputs = torch.load(os.path.join(DATA, "official_outputs.pt"), weights_only=True)
+    stereo = torch.load(os.path.join(DATA, "official_outputs_igev_stereo.pt"), weights_only=True)
+    assert stereo["iters"] == outputs["iters"]  # and the same images (its "about")
+    outputs["igev-stereo"] = stereo["igev-stereo"]
+    return outputs
 
 
 @pytest.fixture(scope="module", params=sorted(MODELS))
@@ -203,8 +210,9 @@ def test_output_structure(named_model):
     assert torch.equal(final, preds[-1])
 
 
-def test_igevpp_corr_from_features_equals_stored():
-    model = IGEVPlusPlus().eval()
+@pytest.mark.parametrize("cls", [IGEVPlusPlus, IGEVStereo])
+def test_corr_from_features_equals_stored(cls):
+    model = cls().eval()
     image1, image2 = images(seed=3)
     with torch.no_grad():
         stored = model(image1, image2, iters=2, test_mode=True)
@@ -213,17 +221,34 @@ def test_igevpp_corr_from_features_equals_stored():
     assert max_rel(on_the_fly, stored) < 1e-5
 
 
+def assert_backends_agree(model, image1, image2, iters):
+    """Eval-mode outputs of ``model`` with the native ops and with their references, within 1e-5 relative."""
+    outputs = {}
+    with torch.no_grad():
+        for backend in ("native", "reference"):
+            model.backend = backend
+            outputs[backend] = flatten(model(image1, image2, iters=iters))
+    for a, b in zip(outputs["native"], outputs["reference"]):
+        assert max_rel(a, b) < 1e-5
+
+
 def test_igevpp_unfused_ranges_agree_across_backends():
     """Ranges the fused op does not cover (m != 2 s) build the full volume and run the patch convs."""
     model = IGEVPlusPlus(s_disp_range=24, max_disp=384, m_disp_range=64, l_disp_range=96).eval()
-    image1, image2 = images(seed=4)
-    with torch.no_grad():
-        outputs = {}
-        for backend in ("native", "reference"):
-            model.backend = backend
-            outputs[backend] = flatten(model(image1, image2, iters=1))
-    for a, b in zip(outputs["native"], outputs["reference"]):
-        assert max_rel(a, b) < 1e-5
+    assert_backends_agree(model, *images(seed=4), iters=1)
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_gru_layers=1), dict(n_gru_layers=2, corr_levels=3, corr_radius=2)])
+def test_igev_stereo_other_configurations_agree_across_backends(kwargs):
+    """Fewer GRU levels, another pyramid and radius: the state dict follows the official construction
+    (context convs per GRU level, the motion encoder's input channels) and both backends agree."""
+    torch.manual_seed(0)
+    model = IGEVStereo(**kwargs).eval()
+    state = model.state_dict()
+    assert len(model.context_zqr_convs) == kwargs["n_gru_layers"]
+    taps = 2 * kwargs.get("corr_radius", 4) + 1
+    assert state["update_block.encoder.convc1.weight"].shape[1] == kwargs.get("corr_levels", 2) * taps * 9
+    assert_backends_agree(model, *images(seed=6), iters=2)
 
 
 def test_mixed_precision_runs_and_returns_fp32():
@@ -253,6 +278,18 @@ def test_constructor_arguments():
         RTIGEV(precision_dtype=torch.int8)
     with pytest.raises(ValueError, match="multiples of 32"):
         RTIGEV()(torch.zeros(1, 3, 40, 64), torch.zeros(1, 3, 40, 64))
+    # IGEV-Stereo's train_stereo.py arguments (other fields ignored)
+    namespace = argparse.Namespace(hidden_dims=[128] * 3, n_gru_layers=2, corr_levels=2, corr_radius=4, n_downsample=2,
+                                   max_disp=192, mixed_precision=True, precision_dtype="float16", train_iters=22,
+                                   image_size=[320, 736])
+    model = IGEVStereo.from_args(namespace, backend="reference")
+    assert model.n_gru_layers == 2 and model.max_disp == 192 and model.mixed_precision and model.backend == "reference"
+    with pytest.raises(ValueError, match="IGEVStereo: corr_levels must be an int >= 1, got 0"):
+        IGEVStereo(corr_levels=0)
+    with pytest.raises(ValueError, match=r"IGEVStereo: hidden_dims must have three entries .* got \[128\]"):
+        IGEVStereo(hidden_dims=[128])
+    with pytest.raises(ValueError, match="IGEVStereo: corr_mode"):
+        IGEVStereo(corr_mode="lazy")
 
 
 def test_mobilenetv2_is_timm_shaped():
@@ -264,6 +301,26 @@ def test_mobilenetv2_is_timm_shaped():
         features = net(torch.zeros(1, 3, 64, 64))
     assert [f.shape[1] for f in features] == [16, 24, 32, 64, 96, 160, 320]
     assert [f.shape[-1] for f in features] == [32, 16, 8, 4, 4, 2, 2]
+
+
+def test_official_format_checkpoint_round_trip(named_model, tmp_path):
+    """A checkpoint as the official training saves it (``nn.DataParallel``'s ``module.`` names, the
+    official key list) loads strictly into a fresh network and gives the saving network's outputs."""
+    name, model = named_model
+    model.backend = "native"
+    state = deterministic_state(model.state_dict())
+    with open(os.path.join(DATA, "official_state_dict_keys.json")) as f:
+        assert [key for key, *_ in json.load(f)[name]] == list(state)
+    path = tmp_path / f"{name}.pth"
+    torch.save(OrderedDict(("module." + k, v) for k, v in state.items()), path)
+    fresh = MODELS[name]()
+    report = load_checkpoint(fresh, str(path))
+    assert report.ok and report.loaded == len(state) and report.stripped_prefix == "module."
+    assert load_checkpoint(model, state).ok
+    image1, image2 = images(seed=7)
+    with torch.no_grad():
+        expected = model.eval()(image1, image2, iters=1, test_mode=True)
+        assert torch.equal(fresh.eval()(image1, image2, iters=1, test_mode=True), expected)
 
 
 def test_load_checkpoint_strips_dataparallel_prefix(tmp_path):

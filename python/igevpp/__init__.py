@@ -1,7 +1,7 @@
 """igevpp: the IGEV++ family of stereo networks and their tools, built on the igev_ext ops.
 
-The networks are :class:`igevpp.models.IGEVPlusPlus` and :class:`igevpp.models.RTIGEV` (also
-importable from here); :func:`load_checkpoint` loads official checkpoints into them. The console
+The networks are :class:`igevpp.models.IGEVPlusPlus`, :class:`igevpp.models.RTIGEV` and
+:class:`igevpp.models.IGEVStereo` (also importable from here; :mod:`igevpp.registry` names them); :func:`load_checkpoint` loads official checkpoints into them. The console
 command ``igev`` (:mod:`igevpp.cli`) runs the tools; ``igev bench`` compares every op's native
 kernels with its pure-torch reference. :func:`compile_for_inference` records a fixed-size inference
 as one CUDA graph.
@@ -11,12 +11,12 @@ from .checkpoint import CheckpointMismatchError, LoadReport, load_checkpoint
 from .inference import CapturedInference, compile_for_inference
 
 __version__ = "0.1.0"
-__all__ = ["CapturedInference", "CheckpointMismatchError", "IGEVPlusPlus", "LoadReport", "RTIGEV", "compile_for_inference",
-           "load_checkpoint", "models"]
+__all__ = ["CapturedInference", "CheckpointMismatchError", "IGEVPlusPlus", "IGEVStereo", "LoadReport", "RTIGEV",
+           "compile_for_inference", "load_checkpoint", "models"]
 
 
 def __getattr__(name):  # the networks import igev_ext: only when asked for
-    if name in ("IGEVPlusPlus", "RTIGEV", "models"):
+    if name in ("IGEVPlusPlus", "IGEVStereo", "RTIGEV", "models"):
         import importlib
         models = importlib.import_module(".models", __name__)
         return models if name == "models" else getattr(models, name)

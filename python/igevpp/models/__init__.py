@@ -2,6 +2,10 @@
 
 - :class:`IGEVPlusPlus`: IGEV++ (gangweix/IGEV-plusplus ``core/igev_stereo.py``).
 - :class:`RTIGEV`: RT-IGEV (``core_rt/rt_igev_stereo.py``).
+- :class:`IGEVStereo`: IGEV-Stereo (gangweix/IGEV ``IGEV-Stereo/core/igev_stereo.py``).
+
+:mod:`.registry` names them (``"igev++"``, ``"rt-igev"``, ``"igev-stereo"``) with the official
+scripts' per-model settings, for the command-line tools.
 
 Submodules: :mod:`.backbone` (MobileNetV2 with timm's names), :mod:`.extractor` (feature and context
 encoders), :mod:`.layers` (conv blocks, soft-argmin, convex upsampling), :mod:`.hourglass` (3-D cost
@@ -19,6 +23,7 @@ fp32. Outputs are fp32.
 
 from .backbone import MobileNetV2
 from .igev_plusplus import IGEVPlusPlus
+from .igev_stereo import IGEVStereo
 from .rt_igev import RTIGEV
 
-__all__ = ["IGEVPlusPlus", "MobileNetV2", "RTIGEV"]
+__all__ = ["IGEVPlusPlus", "IGEVStereo", "MobileNetV2", "RTIGEV"]

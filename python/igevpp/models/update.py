@@ -1,4 +1,4 @@
-"""The recurrent update blocks (the official ``update.py`` of IGEV++ and RT-IGEV).
+"""The recurrent update blocks (the official ``update.py`` of IGEV++, RT-IGEV and IGEV-Stereo).
 
 Each GRU iteration encodes the looked-up geometry features and the current disparity, updates the
 hidden state(s) with convolutional GRUs and predicts a disparity increment and the features of the
@@ -7,8 +7,9 @@ convex-upsampling mask.
 IGEV++ (:class:`MultiUpdateBlock`, officially ``BasicMultiUpdateBlock``): three GRUs at 1/16, 1/8
 and 1/4 exchanging state by pooling and interpolation (:class:`MultiLevelUpdate`); the three
 geometry features (small, medium, large range) are each encoded to 96 channels and blended by the
-per-pixel ``selective_weights``. RT-IGEV (:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one
-GRU at 1/4.
+per-pixel ``selective_weights``. IGEV-Stereo (:class:`StereoUpdateBlock`, also ``BasicMultiUpdateBlock``
+officially): the same GRUs fed by one motion encoder of the combined geometry. RT-IGEV
+(:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one GRU at 1/4.
 """
 
 from typing import Callable, List, Sequence
@@ -100,7 +101,8 @@ class MotionEncoder(nn.Module):
     """Geometry features and disparity -> ``out_dim`` channels, the last one the disparity itself.
 
     IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out),
-    RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out).
+    RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out) and
+    IGEV-Stereo's (``geo_planes = levels*(2r+1)*(8+1)``, widths 64/64 and 64, 128 out).
     """
 
     def __init__(self, geo_planes: int, corr_dims: Sequence[int], disp_dim: int, out_dim: int):
@@ -131,8 +133,8 @@ def interp(x: torch.Tensor, dest: torch.Tensor) -> torch.Tensor:
 
 
 class MultiLevelUpdate(nn.Module):
-    """The three ConvGRUs at 1/16, 1/8 and 1/4 of IGEV++ (officially in ``BasicMultiUpdateBlock``),
-    exchanging state by pooling and interpolation, and their heads.
+    """The three ConvGRUs at 1/16, 1/8 and 1/4 of IGEV++ and IGEV-Stereo (both officially
+    ``BasicMultiUpdateBlock``), exchanging state by pooling and interpolation, and their heads.
 
     Subclasses register their encoders first, then call :meth:`add_grus` (the official state-dict
     order), and run an iteration with :meth:`update`.
@@ -204,6 +206,31 @@ class MultiUpdateBlock(MultiLevelUpdate):
                         + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
             return self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
         return self.update(net, inp, encode, iter04, iter08, iter16, update, lean)
+
+
+class StereoUpdateBlock(MultiLevelUpdate):
+    """IGEV-Stereo's update block (gangweix/IGEV ``IGEV-Stereo/core/update.py: BasicMultiUpdateBlock``):
+    the looked-up geometry (``corr_levels * (C+1) * (2r+1)`` channels: volume and correlation) and the
+    disparity feed the 1/4 GRU through RT-IGEV's kind of motion encoder (widths 64, 128 out).
+
+    Args:
+        hidden_dims (three int): Hidden channels at 1/16, 1/8, 1/4.
+        n_gru_layers (int): 1, 2 or 3 GRUs in use (all three are built, as officially).
+        corr_levels, corr_radius (int): Shape of the looked-up features.
+        volume_channels (int): Channels of the geometry volume (8).
+    """
+
+    def __init__(self, hidden_dims: Sequence[int], n_gru_layers: int = 3, corr_levels: int = 2, corr_radius: int = 4,
+                 volume_channels: int = 8):
+        super().__init__()
+        self.encoder = MotionEncoder(corr_levels * (2 * corr_radius + 1) * (volume_channels + 1), (64, 64), 64, 128)
+        self.add_grus(hidden_dims, n_gru_layers, mask_channels=32)
+
+    def forward(self, net: List[torch.Tensor], inp, corr: torch.Tensor, disp: torch.Tensor, iter04: bool = True,
+                iter08: bool = True, iter16: bool = True, update: bool = True, lean: bool = False):
+        """``corr``: the looked-up geometry ``[B, corr_levels*(C+1)*(2r+1), H/4, W/4]``; see
+        :meth:`MultiLevelUpdate.update`."""
+        return self.update(net, inp, lambda: self.encoder(disp, corr), iter04, iter08, iter16, update, lean)
 
 
 class UpdateBlock(nn.Module):

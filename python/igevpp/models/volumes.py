@@ -156,3 +156,43 @@ class Geometry:
         d = disp.reshape(batch * height * width, 1, 1, 1).to(taps.dtype)
         out = [_sample(line, taps + d / 2**level, (batch, height, width)) for level, line in enumerate(self.pyramid)]
         return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()
+
+
+class StereoGeometry:
+    """IGEV-Stereo's per-iteration lookup (official ``core/geometry.py: Combined_Geo_Encoding_Volume``):
+    ``(disp) -> [B, levels * (C+1) * (2r+1), H, W]`` fp32, per level ``[volume, correlation]`` (162
+    channels for the 8-channel volume, radius 4, 2 levels).
+
+    Native: :class:`igev_ext.StereoGeoEncoding`, reading the volume in place (``corr_mode`` as for
+    :class:`CombinedGeometry`). Reference: the official structure (the volume copied to
+    ``[B*H*W, C, 1, D]`` fp32, the all-pairs correlation ``[B*H*W, 1, 1, W]``, their pyramids built
+    once, ``grid_sample`` per call; always the stored correlation).
+    """
+
+    def __init__(self, volume: torch.Tensor, left: torch.Tensor, right: torch.Tensor, num_levels: int, radius: int,
+                 backend: str, corr_mode: str = "stored"):
+        self.native = check_backend(backend) == "native"
+        self.radius = radius
+        if self.native:
+            self._lookup = igev_ext.StereoGeoEncoding(volume, left, right, radius=radius, num_levels=num_levels,
+                                                      corr_mode=corr_mode)
+            return
+        batch, _, height, width = left.shape
+        self.volume = _pyramid(_lines(volume, volume.shape[1], volume.shape[2]), num_levels)
+        self.corr = _pyramid(_lines(reference.all_pairs_correlation(left, right), 1, right.shape[-1]), num_levels)
+        # The official pixel x-coordinates (``coords``), one per line.
+        self.x = torch.arange(width, device=left.device, dtype=self.volume[0].dtype).view(1, 1, width).expand(
+            batch, height, width).reshape(-1, 1, 1, 1)
+
+    def __call__(self, disp: torch.Tensor) -> torch.Tensor:
+        disp = disp.detach()
+        if self.native:
+            return self._lookup(disp)
+        batch, _, height, width = disp.shape
+        shape = (batch, height, width)
+        taps, d = _taps(self.radius, self.x), disp.reshape(batch * height * width, 1, 1, 1).to(self.x.dtype)
+        out = []
+        for level, (volume, corr) in enumerate(zip(self.volume, self.corr)):
+            out.append(_sample(volume, taps + d / 2**level, shape))
+            out.append(_sample(corr, self.x / 2**level - d / 2**level + taps, shape))
+        return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()

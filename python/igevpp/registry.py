@@ -1,0 +1,87 @@
+"""The networks by name, with what the official scripts do for each: the one table the tools read.
+
+``igev demo``, ``igev eval``, ``igev export``, ``igev bench`` and their command-line choices take the
+model names, classes, iteration counts, evaluation bounds and training recipe from :data:`MODELS`.
+This module imports neither torch nor the networks (the command line builds its parser from it);
+:attr:`ModelSpec.cls` imports the class when asked for.
+
+Sources, per model: the demo iterations of the official ``demo_imgs.py`` (IGEV++, IGEV-Stereo) and
+``save_disp_rt.py`` (RT-IGEV); the evaluation iterations (``--valid_iters``) and the ``|gt| <`` bounds
+of ``evaluate_stereo.py`` / ``evaluate_stereo_rt.py``; the training crop, the experiment name and the
+loss settings of ``train_stereo.py`` / ``train_stereo_rt.py``.
+"""
+
+import dataclasses
+import importlib
+from typing import Mapping, Optional, Tuple
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainDefaults:
+    """The official training script's settings.
+
+    Attributes:
+        name: Its experiment name (``--name``: the checkpoint file names).
+        image_size: Its crop ``(height, width)`` (``--image_size``).
+        init_weights: The smooth-L1 weight of each initial disparity the network returns.
+        gt_limits: Per ground-truth set (``"sceneflow"``, ``"kitti"``): ``(init_max_disps, max_disp)``,
+            the ``|gt| <`` bound of each initial disparity's loss and of the iteration losses.
+    """
+
+    name: str
+    image_size: Tuple[int, int]
+    init_weights: Tuple[float, ...]
+    gt_limits: Mapping[str, Tuple[Tuple[float, ...], float]]
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSpec:
+    """One network and the official scripts' settings for it.
+
+    Attributes:
+        name: The tools' ``--model`` value.
+        class_name: Its class in :mod:`igevpp.models`.
+        official: The official network it rebuilds.
+        demo_iters: GRU iterations of the official demo.
+        eval_iters: GRU iterations of the official evaluation (``--valid_iters``).
+        eval_max_disp: Per dataset (``"middlebury"``, ``"sceneflow"``, ``"kitti"``): the official
+            evaluation counts ``|gt| <`` this (``None``: no bound).
+        train: The official training recipe.
+    """
+
+    name: str
+    class_name: str
+    official: str
+    demo_iters: int
+    eval_iters: int
+    eval_max_disp: Mapping[str, Optional[float]]
+    train: TrainDefaults
+
+    @property
+    def cls(self) -> type:
+        """The network class (imported on first use: it imports igev_ext)."""
+        return getattr(importlib.import_module("igevpp.models"), self.class_name)
+
+
+_SPECS = (
+    ModelSpec("igev++", "IGEVPlusPlus", "gangweix/IGEV-plusplus core/igev_stereo.py", demo_iters=16, eval_iters=32,
+              eval_max_disp={"middlebury": None, "sceneflow": 768, "kitti": 192},
+              train=TrainDefaults("igev-stereo", (256, 768), (1.0, 0.5, 0.2),
+                                  {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)})),
+    ModelSpec("rt-igev", "RTIGEV", "gangweix/IGEV-plusplus core_rt/rt_igev_stereo.py", demo_iters=8, eval_iters=8,
+              eval_max_disp={"middlebury": 192, "sceneflow": 192, "kitti": 192},
+              train=TrainDefaults("rt-igev-stereo", (320, 768), (1.0,),
+                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)})),
+    ModelSpec("igev-stereo", "IGEVStereo", "gangweix/IGEV IGEV-Stereo/core/igev_stereo.py", demo_iters=32,
+              eval_iters=32, eval_max_disp={"middlebury": 192, "sceneflow": 192, "kitti": 192},
+              train=TrainDefaults("igev-stereo", (320, 736), (1.0,),
+                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)})),
+)
+MODELS: Mapping[str, ModelSpec] = {spec.name: spec for spec in _SPECS}
+MODEL_NAMES: Tuple[str, ...] = tuple(MODELS)
+DEFAULT_MODEL = "igev++"
+
+
+def network_classes() -> Tuple[type, ...]:
+    """Every registered network class (imports the networks)."""
+    return tuple(s.cls for s in _SPECS)
