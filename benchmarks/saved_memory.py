@@ -15,6 +15,7 @@ import argparse
 import torch
 
 from igevpp.bench import ModelCase, saved_for_backward
+from igevpp.registry import DEFAULT_MODEL, MODEL_NAMES
 from profile_network import MODULE_FAMILIES
 
 BODY = "network body (volumes, lookups, disparity updates)"
@@ -60,7 +61,7 @@ def format_table(native: dict, reference: dict) -> str:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--model", default="igev++", choices=["igev++", "rt-igev"])
+    parser.add_argument("--model", default=DEFAULT_MODEL, choices=MODEL_NAMES)
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--height", type=int, default=128)
     parser.add_argument("--width", type=int, default=384)

@@ -12,6 +12,7 @@ import torch
 
 from igevpp import cli, evaluate, io
 from igevpp.demo import InputPadder, _output_paths
+from igevpp.registry import MODELS
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HEIGHT, WIDTH = 40, 70  # padded to 64 x 96
@@ -184,6 +185,22 @@ def test_eval_cli_end_to_end(tmp_path, capsys, dataset):
     assert f"{dataset}: EPE" in out and headline in out and "(1 images" in out and "runtime:" in out
 
 
+def test_igev_stereo_demo_and_eval_take_the_official_defaults(tmp_path, capsys):
+    """--model igev-stereo: the official demo_imgs.py's and evaluate_stereo.py's 32 iterations and |gt| < 192."""
+    left, right = stereo_pair(2)
+    io.write_png(tmp_path / "l.png", left)
+    io.write_png(tmp_path / "r.png", right)
+    assert cli.main(["demo", "--left", str(tmp_path / "l.png"), "--right", str(tmp_path / "r.png"), "--model",
+                     "igev-stereo", "--device", "cpu", "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    assert "igev demo: igev-stereo, backend native, device cpu, iters 32" in out and "IGEVStereo" in out
+    assert io.read_pfm(str(tmp_path / "o.pfm")).shape == (HEIGHT, WIDTH)
+    make_kitti(tmp_path, n=1)
+    assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--model", "igev-stereo", "--device",
+                     "cpu", "--iters", "1"]) == 0
+    assert "igev eval: kitti (1 pairs, |gt| < 192), igev-stereo" in capsys.readouterr().out
+
+
 def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):
     assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2
     assert "no kitti samples found (expected training/" in capsys.readouterr().err
@@ -195,13 +212,14 @@ def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):
 
 @pytest.mark.parametrize("dataset,model,max_disp", [("middlebury", "igev++", None), ("middlebury", "rt-igev", 192),
                                                     ("sceneflow", "igev++", 768), ("sceneflow", "rt-igev", 192),
-                                                    ("kitti", "igev++", 192)])
+                                                    ("kitti", "igev++", 192), ("middlebury", "igev-stereo", 192),
+                                                    ("sceneflow", "igev-stereo", 192)])
 def test_evaluate_masks_and_averaging_with_an_oracle(tmp_path, dataset, model, max_disp):
     root = tmp_path / "MiddEval3" if dataset == "middlebury" else tmp_path  # either root works for MiddEval3
     truths = MAKERS[dataset](tmp_path, n=3)
     samples = evaluate.find_samples(dataset, str(root), resolution="Q")
     assert [s.left for s in samples] == sorted(s.left for s in samples) and len(samples) == 3
-    assert evaluate.OFFICIAL_MAX_DISP[dataset][model] == max_disp
+    assert MODELS[model].eval_max_disp[dataset] == max_disp  # the official evaluate_stereo*.py bound
     error = np.tile(np.array([0.0, 0.75, 1.5, 2.5, 3.5, 5.0]), HEIGHT * WIDTH // 6 + 1)[:HEIGHT * WIDTH]
     error = error.reshape(HEIGHT, WIDTH)
 

@@ -92,7 +92,7 @@ def test_export_rejects_bad_arguments(tmp_path, change, message):
 def test_export_rejects_mixed_precision_and_other_modules(tmp_path):
     with pytest.raises(ValueError, match="mixed_precision=True"):
         export.export_onnx(RTIGEV(mixed_precision=True), str(tmp_path / "m.onnx"), 64, 128, 1)
-    with pytest.raises(TypeError, match="model must be an igevpp.models.IGEVPlusPlus or RTIGEV"):
+    with pytest.raises(TypeError, match=r"model must be an igevpp.models network \(IGEVPlusPlus, RTIGEV, IGEVStereo\)"):
         export.export_onnx(torch.nn.Conv2d(3, 3, 1), str(tmp_path / "m.onnx"), 64, 128, 1)
 
 

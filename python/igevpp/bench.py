@@ -238,7 +238,7 @@ class ModelCase:
     """
 
     name: str
-    model: str  # "igev++" or "rt-igev"
+    model: str  # a name of igevpp.registry.MODELS
     batch: int
     height: int
     width: int
@@ -258,13 +258,14 @@ class ModelCase:
     def build(self, implementation: str, device: str):
         """``(network, call)``: the network and the benchmarked call (an inference or a training step,
         its loss and backward in profiler ranges named "loss" and "backward")."""
-        from .models import IGEVPlusPlus, RTIGEV
-        from .train import OFFICIAL, sequence_loss, training_convolutions
+        from .registry import MODELS
+        from .train import sequence_loss, training_convolutions
 
         torch.manual_seed(0)
         precision = {"mixed_precision": self.dtype != torch.float32,
                      "precision_dtype": str(self.dtype).replace("torch.", "")}
-        network = (IGEVPlusPlus if self.model == "igev++" else RTIGEV)(backend=implementation, **precision)
+        spec = MODELS[self.model]
+        network = spec.cls(backend=implementation, **precision)
         network = network.to(device).train(self.train_step)
         generator = torch.Generator().manual_seed(0)
         shape = (self.batch, 3, self.height, self.width)
@@ -281,15 +282,14 @@ class ModelCase:
             return network, infer
         disp_gt = (torch.rand((self.batch, 1, self.height, self.width), generator=generator) * 64).to(device)
         valid = torch.ones_like(disp_gt)
-        settings = OFFICIAL[self.model]
-        limits, max_disp = settings["gt_limits"]["sceneflow"]
+        limits, max_disp = spec.train.gt_limits["sceneflow"]
 
         def step():
             network.zero_grad(set_to_none=True)
             with training_convolutions(torch.device(device).type, precision["precision_dtype"]):
                 init_disps, iter_preds = network(left, right, iters=self.iters)
                 with record_function("loss"):
-                    loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, settings["init_weights"], limits,
+                    loss, _ = sequence_loss(init_disps, iter_preds, disp_gt, valid, spec.train.init_weights, limits,
                                             max_disp)
                 with record_function("backward"):
                     loss.backward()
@@ -319,11 +319,14 @@ def cases(device: str, quick: bool) -> list:
                 LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
                 ContextUpsampleCase("kitti", 1, 96, 312),
                 ModelCase("small", "igev++", 1, 128, 256, 4), ModelCase("small", "rt-igev", 1, 128, 256, 4),
+                ModelCase("small", "igev-stereo", 1, 128, 256, 4),
                 ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True)]
     networks = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
+                ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16, captured=True),
                 ModelCase("kitti", "rt-igev", 1, 384, 1248, 6, captured=True),
+                ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16, captured=True),
                 ModelCase("middlebury-F", "igev++", 1, 1984, 2880, 32)]
     lookups = [LookupCase("train", 8, 64, 192, 22), LookupCase("train", 8, 64, 192, 22, torch.bfloat16),
                LookupCase("kitti", 1, 96, 312, 32, backward=(False,)),

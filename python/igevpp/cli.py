@@ -3,6 +3,8 @@
 import argparse
 import sys
 
+from .registry import DEFAULT_MODEL, MODEL_NAMES, MODELS
+
 
 def _bench(args) -> int:
     from . import bench
@@ -21,9 +23,18 @@ def _run_tool(name: str, run, args, keys) -> int:
         return 2
 
 
+def _add_model_choice(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", choices=MODEL_NAMES, default=DEFAULT_MODEL, help=f"network (default {DEFAULT_MODEL})")
+
+
+def _per_model(field: str) -> str:
+    """``16 for igev++, 8 for rt-igev, ...``: a registry field of every model, for the help texts."""
+    return ", ".join(f"{getattr(spec, field)} for {name}" for name, spec in MODELS.items())
+
+
 def _add_model_arguments(parser: argparse.ArgumentParser, iters_help: str) -> None:
     parser.add_argument("--checkpoint", metavar="PATH", help="official or own .pth (default: random weights, said so)")
-    parser.add_argument("--model", choices=["igev++", "rt-igev"], default="igev++", help="network (default igev++)")
+    _add_model_choice(parser)
     parser.add_argument("--iters", type=int, default=None, help=iters_help)
     parser.add_argument("--backend", choices=["native", "reference"], default="native",
                         help="igev_ext ops or their pure-torch references (default native)")
@@ -43,7 +54,7 @@ def _demo(args) -> int:
 
 def _add_demo(commands) -> None:
     demo = commands.add_parser("demo", help="run a network on one stereo pair, write its disparity (.png, .pfm)",
-                               description="Runs IGEV++ or RT-IGEV on a stereo pair (default: scikit-image's "
+                               description="Runs IGEV++, RT-IGEV or IGEV-Stereo on a stereo pair (default: scikit-image's "
                                            "Middlebury Motorcycle pair, with ground truth, when scikit-image is "
                                            "installed), writes a colourised disparity PNG and a PFM, prints the "
                                            "runtime and, with ground truth, EPE and Bad-2.")
@@ -55,7 +66,7 @@ def _add_demo(commands) -> None:
                            "(<prefix>.png/.pfm); default demo_output/")
     demo.add_argument("--cuda-graph", action="store_true",
                       help="record the forward as one CUDA graph (igevpp.compile_for_inference) and time a replay")
-    _add_model_arguments(demo, "GRU iterations (default 16 for igev++, 8 for rt-igev, as the official demos)")
+    _add_model_arguments(demo, f"GRU iterations (default {_per_model('demo_iters')}, as the official demos)")
     demo.set_defaults(run=_demo)
 
 
@@ -77,11 +88,14 @@ def _add_eval(commands) -> None:
                                "and disparity/; kitti: the KITTI 2015 folder with training/")
     evaluate.add_argument("--limit", type=int, metavar="N", help="only the first N pairs")
     evaluate.add_argument("--resolution", choices=["F", "H", "Q"], default="F", help="MiddEval3 resolution (default F)")
+    bounds = "; ".join(f"{name}: " + ", ".join(f"{dataset} {'none' if bound is None else f'{bound:g}'}"
+                                                for dataset, bound in spec.eval_max_disp.items())
+                       for name, spec in MODELS.items())
     evaluate.add_argument("--max-disp", type=float, default=None,
-                          help="count only |gt| < this (default: the official script's bound for the dataset and "
-                               "model: 192, or 768 for igev++ on sceneflow, none for igev++ on middlebury)")
+                          help=f"count only |gt| < this (default: the official script's bound for the dataset and "
+                               f"model: {bounds})")
     evaluate.add_argument("--verbose", action="store_true", help="print every pair's metrics")
-    _add_model_arguments(evaluate, "GRU iterations (default 32 for igev++, 8 for rt-igev, as the official scripts)")
+    _add_model_arguments(evaluate, f"GRU iterations (default {_per_model('eval_iters')}, as the official scripts)")
     evaluate.set_defaults(run=_eval)
 
 
@@ -126,7 +140,7 @@ def _export(args) -> int:
 
 
 def _add_export(commands) -> None:
-    parser = commands.add_parser("export", help="export IGEV++ / RT-IGEV to ONNX (standard operators), check it "
+    parser = commands.add_parser("export", help="export a network to ONNX (standard operators), check it "
                                                 "with onnxruntime",
                                  description="Exports the inference network (test mode, the GRU iterations "
                                              "unrolled) to one ONNX file of standard operators (no custom ops, no "
@@ -134,13 +148,13 @@ def _add_export(commands) -> None:
                                              "[1, 3, H, W] float32 in [0, 255], output disparity [1, 1, H, W]. "
                                              "Needs onnx and onnxscript (and onnxruntime for --verify): "
                                              "pip install .[export].")
-    parser.add_argument("--model", choices=["igev++", "rt-igev"], default="igev++", help="network (default igev++)")
+    _add_model_choice(parser)
     parser.add_argument("--checkpoint", metavar="PATH", help="official or own .pth (default: random weights, said so)")
     parser.add_argument("--height", type=int, required=True,
                         help="input height, a multiple of 32 (with --dynamic: the height of the trace, >= 64)")
     parser.add_argument("--width", type=int, required=True, help="input width, a multiple of 32 (likewise)")
     parser.add_argument("--iters", type=int, default=None,
-                        help="GRU iterations, unrolled in the graph (default 16 for igev++, 8 for rt-igev)")
+                        help=f"GRU iterations, unrolled in the graph (default {_per_model('demo_iters')})")
     parser.add_argument("--out", default="model.onnx", help="the .onnx file to write (default model.onnx)")
     parser.add_argument("--dynamic", action="store_true",
                         help="dynamic height and width axes (any multiples of 32, >= 64, at run time)")

@@ -1,4 +1,4 @@
-"""``igev demo``: runs IGEV++ or RT-IGEV on one stereo pair, writes the disparity, scores it against
+"""``igev demo``: runs IGEV++, RT-IGEV or IGEV-Stereo on one stereo pair, writes the disparity, scores it against
 ground truth when there is some.
 
 Also the inference helpers ``igev eval`` shares: :class:`InputPadder`, :func:`resolve_device`,
@@ -15,11 +15,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import io, metrics
+from .registry import MODEL_NAMES, MODELS
 
-MODEL_NAMES = ("igev++", "rt-igev")
 BACKENDS = ("native", "reference")
 PRECISIONS = ("float32", "float16", "bfloat16")
-DEMO_ITERS = {"igev++": 16, "rt-igev": 8}  # official demo_imgs.py and save_disp_rt.py
 
 
 class UsageError(ValueError):
@@ -76,8 +75,8 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
     """The network in eval mode on ``device``, with ``checkpoint``'s weights or random ones.
 
     Args:
-        name: ``"igev++"`` (:class:`igevpp.models.IGEVPlusPlus`) or ``"rt-igev"``
-            (:class:`igevpp.models.RTIGEV`), with the official default architecture.
+        name: A model of :data:`igevpp.registry.MODEL_NAMES` (``"igev++"``, ``"rt-igev"``,
+            ``"igev-stereo"``), with the official default architecture.
         backend: ``"native"`` (igev_ext ops) or ``"reference"`` (their pure-torch references).
         checkpoint: An official (or our own) ``.pth``; ``None`` leaves the weights random (seed 0) and
             says so through ``log``.
@@ -90,13 +89,12 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
             or does not match the network.
     """
     from . import load_checkpoint
-    from .models import IGEVPlusPlus, RTIGEV
 
     for label, value, allowed in (("--model", name, MODEL_NAMES), ("--backend", backend, BACKENDS),
                                   ("--precision", precision, PRECISIONS)):
         if value not in allowed:
             raise UsageError(f"{label} must be one of {', '.join(allowed)}, got {value!r}")
-    cls = IGEVPlusPlus if name == "igev++" else RTIGEV
+    cls = MODELS[name].cls
     torch.manual_seed(0)
     model = cls(backend=backend, mixed_precision=precision != "float32", precision_dtype=precision)
     if checkpoint is None:
@@ -198,7 +196,7 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
     if model not in MODEL_NAMES:
         raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
     if iters is None:
-        iters = DEMO_ITERS[model]
+        iters = MODELS[model].demo_iters
     if iters < 1:
         raise UsageError(f"--iters must be >= 1, got {iters}")
     torch_device = resolve_device(device)

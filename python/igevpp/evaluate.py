@@ -1,5 +1,5 @@
 """``igev eval``: scores a network on Middlebury (MiddEval3), Scene Flow (FlyingThings3D TEST) or KITTI
-2015 (training), as the official ``evaluate_stereo.py`` / ``evaluate_stereo_rt.py``.
+2015 (training), as the official ``evaluate_stereo.py`` (IGEV++, IGEV-Stereo) / ``evaluate_stereo_rt.py``.
 
 Layouts (``--root``):
 
@@ -9,8 +9,8 @@ Layouts (``--root``):
   ``disparity/TEST/{A,B,C}/<seq>/left/<frame>.pfm``.
 - ``kitti``: ``training/{image_2, image_3, disp_occ_0}/<id>_10.png`` (KITTI 2015).
 
-What is counted and averaged follows the official scripts (see :mod:`igevpp.metrics`): the masks of
-:data:`OFFICIAL_MAX_DISP` and the loaders' valid pixels; EPE as the mean of per-image EPEs; rates
+What is counted and averaged follows the official scripts (see :mod:`igevpp.metrics`): the bounds of
+:attr:`igevpp.registry.ModelSpec.eval_max_disp` and the loaders' valid pixels; EPE as the mean of per-image EPEs; rates
 pooled over all pixels for KITTI and Scene Flow, per-image means for Middlebury. One difference: the
 official Scene Flow loop averages EPE over batches of 8, here over single images. The official
 scripts call ">3 px" (KITTI, Scene Flow) and ">2 px" (Middlebury) "D1"; here those are Bad-3 and
@@ -26,14 +26,9 @@ import numpy as np
 
 from . import io, metrics
 from .demo import UsageError, build_model, predict, resolve_device
+from .registry import MODEL_NAMES, MODELS
 
 DATASETS = ("middlebury", "sceneflow", "kitti")
-EVAL_ITERS = {"igev++": 32, "rt-igev": 8}  # official valid_iters
-OFFICIAL_MAX_DISP = {  # |gt| < bound counts; None: no bound
-    "middlebury": {"igev++": None, "rt-igev": 192},
-    "sceneflow": {"igev++": 768, "rt-igev": 192},
-    "kitti": {"igev++": 192, "rt-igev": 192},
-}
 POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True}
 HEADLINE = {  # the metrics the paper reports, first
     "middlebury": ("epe", "bad2"),
@@ -214,17 +209,17 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
     Raises:
         UsageError: Bad arguments or dataset files.
     """
-    if model not in EVAL_ITERS:
-        raise UsageError(f"--model must be one of {', '.join(EVAL_ITERS)}, got {model!r}")
+    if model not in MODEL_NAMES:
+        raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
     if iters is None:
-        iters = EVAL_ITERS[model]
+        iters = MODELS[model].eval_iters
     if iters < 1:
         raise UsageError(f"--iters must be >= 1, got {iters}")
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
     samples = find_samples(dataset, root, resolution)[:limit]
     if max_disp is None:
-        max_disp = OFFICIAL_MAX_DISP[dataset][model]
+        max_disp = MODELS[model].eval_max_disp[dataset]
     torch_device = resolve_device(device)
     bound = f"|gt| < {max_disp:g}" if max_disp is not None else "no disparity bound"
     print(f"igev eval: {dataset} ({len(samples)} pairs, {bound}), {model}, backend {backend}, device {torch_device}, "

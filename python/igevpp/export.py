@@ -1,4 +1,5 @@
-"""``igev export``: IGEV++ and RT-IGEV as ONNX graphs of standard operators, checked with onnxruntime.
+"""``igev export``: the networks (IGEV++, RT-IGEV, IGEV-Stereo) as ONNX graphs of standard operators, checked
+with onnxruntime.
 
 The exported graph is the inference network, ``forward(left, right, iters, test_mode=True)``:
 inputs ``left`` and ``right`` ``[1, 3, H, W]`` float32 in ``[0, 255]`` (``H``, ``W`` multiples of
@@ -32,7 +33,8 @@ import torch
 from torch import nn
 
 from . import export_ops
-from .demo import DEMO_ITERS, MODEL_NAMES, InputPadder, UsageError, build_model
+from .demo import InputPadder, UsageError, build_model
+from .registry import MODEL_NAMES, MODELS, network_classes
 
 # torch.onnx (dynamo) translates to opset 18 and version-converts upwards; it cannot go lower (ONNX's
 # converter has no Pad 18 -> 17 adapter; the exporter then keeps 18 without saying so), hence the floor.
@@ -47,7 +49,8 @@ class InferenceNetwork(nn.Module):
     """``(left, right) -> disparity [B, 1, H, W]``: ``network(left, right, iters, test_mode=True)``.
 
     Args:
-        network: An :class:`~igevpp.models.IGEVPlusPlus` or :class:`~igevpp.models.RTIGEV`.
+        network: An :class:`~igevpp.models.IGEVPlusPlus`, :class:`~igevpp.models.RTIGEV` or
+            :class:`~igevpp.models.IGEVStereo`.
         iters: GRU iterations (unrolled in the exported graph).
     """
 
@@ -74,10 +77,10 @@ def _check_size(name: str, value) -> None:
 
 
 def _check_model(model: nn.Module) -> None:
-    from .models import IGEVPlusPlus, RTIGEV
-
-    if not isinstance(model, (IGEVPlusPlus, RTIGEV)):
-        raise TypeError(f"model must be an igevpp.models.IGEVPlusPlus or RTIGEV, got {type(model).__name__}")
+    classes = network_classes()
+    if not isinstance(model, classes):
+        names = ", ".join(cls.__name__ for cls in classes)
+        raise TypeError(f"model must be an igevpp.models network ({names}), got {type(model).__name__}")
     if model.mixed_precision:
         raise ValueError("model has mixed_precision=True: export the float32 network (mixed_precision=False) and "
                          "let the runtime reduce precision (e.g. TensorRT's --fp16)")
@@ -111,8 +114,8 @@ def export_onnx(model: nn.Module, path: str, height: int, width: int, iters: int
     the file itself.
 
     Args:
-        model: An :class:`~igevpp.models.IGEVPlusPlus` or :class:`~igevpp.models.RTIGEV`, float32
-            (``mixed_precision=False``), either backend.
+        model: An :class:`~igevpp.models.IGEVPlusPlus`, :class:`~igevpp.models.RTIGEV` or
+            :class:`~igevpp.models.IGEVStereo`, float32 (``mixed_precision=False``), either backend.
         path: The ``.onnx`` file to write (its directory is created).
         height, width: Input size, multiples of 32: the graph's fixed size, or with ``dynamic`` the
             size it is traced at (at least 64).
@@ -253,9 +256,9 @@ def main(height: int, width: int, model: str = "igev++", checkpoint: Optional[st
 
     Args:
         height, width: Input size (with ``dynamic``, the size of the trace); multiples of 32.
-        model: ``"igev++"`` or ``"rt-igev"`` (the official default architecture).
+        model: A model of :data:`igevpp.registry.MODEL_NAMES` (the official default architecture).
         checkpoint: Weights to load (default: random, said so).
-        iters: GRU iterations (default: the official demos', 16 for igev++, 8 for rt-igev).
+        iters: GRU iterations (default: the official demo's, 16 for igev++, 8 for rt-igev, 32 for igev-stereo).
         out: The ``.onnx`` file.
         dynamic: Dynamic height and width.
         opset: ONNX opset, 18..23.
@@ -268,7 +271,7 @@ def main(height: int, width: int, model: str = "igev++", checkpoint: Optional[st
     """
     if model not in MODEL_NAMES:
         raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
-    iters = DEMO_ITERS[model] if iters is None else iters
+    iters = MODELS[model].demo_iters if iters is None else iters
     try:
         _check_options(height, width, iters, dynamic, opset)
         for module in ("onnx", "onnxscript") + (("onnxruntime",) if verify else ()):
