@@ -1,13 +1,16 @@
 """Drop-in replacements with the official IGEV++ / RT-IGEV names and signatures, backed by the ops.
 
-Swap them into existing code, e.g. ``from igev_ext.compat import build_gwc_volume``. IGEV-Stereo's
-``Combined_Geo_Encoding_Volume`` (same name, another signature) is in :mod:`igev_ext.compat.igev_stereo`.
+Swap them into existing code, e.g. ``from igev_ext.compat import build_gwc_volume``, or all at once
+into a module of the official code with :func:`patch` (:mod:`igev_ext.compat.patching`). IGEV-Stereo's
+``Combined_Geo_Encoding_Volume`` (same name, another signature) and ``context_upsample`` (no channel
+axis) are in :mod:`igev_ext.compat.igev_stereo`.
 """
 
 import torch
 
 from ..ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
 from ..ops import context_upsample as _context_upsample
+from .patching import Patch, patch
 
 
 def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxdisp: int,
@@ -111,4 +114,5 @@ class Geo_Encoding_Volume:  # noqa: N801  (the official name)
         return self._encoding(disp)
 
 
-__all__ = ["Combined_Geo_Encoding_Volume", "Geo_Encoding_Volume", "build_gwc_volume", "build_multi_range_volumes"]
+__all__ = ["Combined_Geo_Encoding_Volume", "Geo_Encoding_Volume", "Patch", "build_gwc_volume",
+           "build_multi_range_volumes", "context_upsample", "patch"]

@@ -1,7 +1,26 @@
 """IGEV-Stereo's drop-ins (``gangweix/IGEV: IGEV-Stereo/core``), backed by the ops."""
 
+import torch
+
 from ..ops import StereoGeoEncoding
+from ..ops import context_upsample as _context_upsample
 from . import build_gwc_volume, check_coords
+
+
+def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
+    """IGEV-Stereo's ``core/submodule.py: context_upsample``, computed by :func:`igev_ext.context_upsample`.
+
+    Unlike IGEV++'s it returns no channel axis (the official sums over the neighbourhood without
+    ``keepdim``; its callers ``unsqueeze(1)``).
+
+    Args:
+        disp_low (Tensor[B, 1, h, w]): Coarse disparity (the model passes ``4 * disp``).
+        up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
+
+    Returns:
+        Tensor[B, 4*h, 4*w]: The upsampled disparity.
+    """
+    return _context_upsample(disp_low, up_weights).squeeze(1)
 
 
 class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
@@ -20,4 +39,4 @@ class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
         return self._encoding(disp)
 
 
-__all__ = ["Combined_Geo_Encoding_Volume", "build_gwc_volume"]
+__all__ = ["Combined_Geo_Encoding_Volume", "build_gwc_volume", "context_upsample"]
