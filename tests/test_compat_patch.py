@@ -183,7 +183,8 @@ def official_checkouts():
         "igev++": [make_module("core.igev_stereo", IGEVPP_NETWORK), make_module("core.submodule", IGEVPP_SUBMODULE),
                    make_module("core.geometry", IGEVPP_GEOMETRY)],
         "rt-igev": [make_module("core_rt.rt_igev_stereo", RTIGEV_NETWORK),
-                    make_module("core_rt.submodule", IGEVPP_SUBMODULE), make_module("core_rt.geometry", RTIGEV_GEOMETRY)],
+                    make_module("core_rt.submodule", IGEVPP_SUBMODULE),
+                    make_module("core_rt.geometry", RTIGEV_GEOMETRY)],
         "igev-stereo": [make_module("igev_stereo", STEREO_NETWORK), make_module("core.submodule", STEREO_SUBMODULE),
                         make_module("core.geometry", STEREO_GEOMETRY)],
     }

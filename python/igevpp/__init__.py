@@ -1,8 +1,9 @@
 """igevpp: the IGEV++ family of stereo networks and their tools, built on the igev_ext ops.
 
 The networks are :class:`igevpp.models.IGEVPlusPlus`, :class:`igevpp.models.RTIGEV` and
-:class:`igevpp.models.IGEVStereo` (also importable from here; :mod:`igevpp.registry` names them); :func:`load_checkpoint` loads official checkpoints into them. The console
-command ``igev`` (:mod:`igevpp.cli`) runs the tools; ``igev bench`` compares every op's native
+:class:`igevpp.models.IGEVStereo` (also importable from here; :mod:`igevpp.registry` names them);
+:func:`load_checkpoint` loads official checkpoints into them. The console command ``igev``
+(:mod:`igevpp.cli`) runs the tools; ``igev bench`` compares every op's native
 kernels with its pure-torch reference. :func:`compile_for_inference` records a fixed-size inference
 as one CUDA graph.
 """

@@ -24,7 +24,8 @@ def _run_tool(name: str, run, args, keys) -> int:
 
 
 def _add_model_choice(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", choices=MODEL_NAMES, default=DEFAULT_MODEL, help=f"network (default {DEFAULT_MODEL})")
+    parser.add_argument("--model", choices=MODEL_NAMES, default=DEFAULT_MODEL,
+                        help=f"network (default {DEFAULT_MODEL})")
 
 
 def _per_model(field: str) -> str:
@@ -54,10 +55,10 @@ def _demo(args) -> int:
 
 def _add_demo(commands) -> None:
     demo = commands.add_parser("demo", help="run a network on one stereo pair, write its disparity (.png, .pfm)",
-                               description="Runs IGEV++, RT-IGEV or IGEV-Stereo on a stereo pair (default: scikit-image's "
-                                           "Middlebury Motorcycle pair, with ground truth, when scikit-image is "
-                                           "installed), writes a colourised disparity PNG and a PFM, prints the "
-                                           "runtime and, with ground truth, EPE and Bad-2.")
+                               description="Runs IGEV++, RT-IGEV or IGEV-Stereo on a stereo pair (default: "
+                                           "scikit-image's Middlebury Motorcycle pair, with ground truth, when "
+                                           "scikit-image is installed), writes a colourised disparity PNG and a "
+                                           "PFM, prints the runtime and, with ground truth, EPE and Bad-2.")
     demo.add_argument("--left", metavar="PATH", help="left image (PNG; other formats need Pillow)")
     demo.add_argument("--right", metavar="PATH", help="right image")
     demo.add_argument("--gt", metavar="PATH", help="ground-truth disparity (.pfm or KITTI 16-bit .png)")

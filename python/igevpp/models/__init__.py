@@ -4,7 +4,7 @@
 - :class:`RTIGEV`: RT-IGEV (``core_rt/rt_igev_stereo.py``).
 - :class:`IGEVStereo`: IGEV-Stereo (gangweix/IGEV ``IGEV-Stereo/core/igev_stereo.py``).
 
-:mod:`.registry` names them (``"igev++"``, ``"rt-igev"``, ``"igev-stereo"``) with the official
+:mod:`igevpp.registry` names them (``"igev++"``, ``"rt-igev"``, ``"igev-stereo"``) with the official
 scripts' per-model settings, for the command-line tools.
 
 Submodules: :mod:`.backbone` (MobileNetV2 with timm's names), :mod:`.extractor` (feature and context

@@ -90,7 +90,8 @@ def multi_level_context(model, image1: torch.Tensor, lean: bool):
     cnet_list = model.cnet(image1, num_layers=model.n_gru_layers, lean=lean)
     net_list = [torch.tanh(x[0]) for x in cnet_list]
     inp_list = [torch.relu(x[1]) for x in cnet_list]
-    inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1)) for i, conv in zip(inp_list, model.context_zqr_convs)]
+    inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1))
+                for i, conv in zip(inp_list, model.context_zqr_convs)]
     return net_list, inp_list
 
 

@@ -2,8 +2,8 @@
 
 :class:`Feature`: the MobileNetV2 backbone (timm names) and a U-Net style decoder giving the left or
 right image features at 1/4, 1/8, 1/16 and 1/32 (48, 64, 192, 160 channels; the networks append the
-48-channel stem to the 1/4 features). :class:`MultiBasicEncoder`: IGEV++'s residual context network,
-hidden state and context at 1/4, 1/8 and 1/16.
+48-channel stem to the 1/4 features). :class:`MultiBasicEncoder`: IGEV++'s (and IGEV-Stereo's) residual
+context network, hidden state and context at 1/4, 1/8 and 1/16.
 """
 
 from typing import List, Sequence
@@ -97,7 +97,8 @@ class ResidualBlock(nn.Module):
 
 
 class MultiBasicEncoder(nn.Module):
-    """IGEV++'s context network: per output, features at 1/4, 1/8 and 1/16 (for ``downsample=2``).
+    """IGEV++'s and IGEV-Stereo's context network: per output, features at 1/4, 1/8 and 1/16 (for
+    ``downsample=2``).
 
     ``forward(x, num_layers)`` returns ``num_layers`` lists (1/4 first), each holding one tensor per
     entry of ``output_dim``; ``output_dim[i]`` gives the channels at 1/16, 1/8, 1/4 (in that order,

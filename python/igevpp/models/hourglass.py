@@ -6,7 +6,8 @@ every stage the volume is gated by the left image features of the same scale (:c
 
 IGEV++ (``core/igev_stereo.py: hourglass``): instance norm, widths ``C*(2, 4, 8)``, a first 3x3x3 conv
 ``conv0`` gated by the 1/4-scale features, output ``C`` channels. RT-IGEV
-(``core_rt/rt_igev_stereo.py: hourglass``): batch norm, widths ``C*(2, 4, 6)``, no ``conv0``, output 8.
+(``core_rt/rt_igev_stereo.py: hourglass``) and IGEV-Stereo (its ``core/igev_stereo.py: hourglass``, the
+same): batch norm, widths ``C*(2, 4, 6)``, no ``conv0``, output 8.
 """
 
 from typing import Sequence

@@ -1,9 +1,10 @@
-"""Convolution blocks shared by IGEV++ and RT-IGEV (their ``submodule.py``), and a few small functions.
+"""Convolution blocks shared by IGEV++, RT-IGEV and IGEV-Stereo (their ``submodule.py``), and a few small
+functions.
 
 The official code has two flavours of its conv-norm-activation block: IGEV++'s ``BasicConv`` and
-RT-IGEV's ``BasicConv_IN`` normalise with ``InstanceNorm`` (no parameters, attribute ``IN``),
-RT-IGEV's ``BasicConv`` with ``BatchNorm`` (attribute ``bn``, kept in the state dict even where the
-block does not apply it). :class:`BasicConv` is both, chosen by ``norm``.
+RT-IGEV's and IGEV-Stereo's ``BasicConv_IN`` normalise with ``InstanceNorm`` (no parameters, attribute
+``IN``), RT-IGEV's and IGEV-Stereo's ``BasicConv`` with ``BatchNorm`` (attribute ``bn``, kept in the
+state dict even where the block does not apply it). :class:`BasicConv` is both, chosen by ``norm``.
 
 Among the small functions: the predicates of the native networks' memory-lean sequences
 (:func:`lean_inference`, :func:`lean_training`), which several modules consult.
