@@ -138,3 +138,14 @@ def test_rtigev_dynamic_export_command_runs_at_other_sizes(tmp_path, capsys):
         left, right = export.example_pair(height, width, seed=seed)
         result = export.compare(path, model, left, right, iters=2)
         assert result["max_rel"] < RELATIVE, (height, width, result)
+
+
+@needs_onnx
+@needs_native
+def test_igev_stereo_export_command_matches_pytorch(tmp_path, capsys):
+    """--model igev-stereo: a graph of standard operators (its combined volume-and-correlation lookup
+    included) that onnxruntime runs to the PyTorch disparity."""
+    path = str(tmp_path / "igev_stereo.onnx")
+    assert export.main(64, 128, model="igev-stereo", iters=2, out=path, verify=True) == 0
+    assert "igev export: igev-stereo, iters 2" in capsys.readouterr().out
+    assert_standard_graph(path, 64, 128)
