@@ -1,7 +1,7 @@
 """``igev eval``: scores a network on Middlebury (MiddEval3), Scene Flow (FlyingThings3D TEST), KITTI
-2015 or 2012 (training) or ETH3D (two-view training), as the official ``evaluate_stereo.py`` /
-``evaluate_stereo_rt.py`` (KITTI 2012, which they do not evaluate, as the KITTI 2012 devkit), or
-writes KITTI benchmark submissions (``--submit``).
+2015 or 2012 (training) or ETH3D (two-view training), as the official ``evaluate_stereo.py`` (IGEV++,
+IGEV-Stereo) / ``evaluate_stereo_rt.py`` (KITTI 2012, which they do not evaluate, as the KITTI 2012
+devkit), or writes KITTI benchmark submissions (``--submit``).
 
 Layouts (``--root``; :mod:`igevpp.datasets.layouts` finds them):
 
@@ -15,7 +15,7 @@ Layouts (``--root``; :mod:`igevpp.datasets.layouts` finds them):
   ``two_view_training_gt/<scene>/{disp0GT.pfm, mask0nocc.png}``.
 
 What is counted and averaged follows the official scripts (see :mod:`igevpp.metrics`): the masks of
-:data:`OFFICIAL_MAX_DISP` and the loaders' valid pixels; EPE as the mean of per-image EPEs; rates
+:attr:`igevpp.registry.ModelSpec.eval_max_disp` and the loaders' valid pixels; EPE as the mean of per-image EPEs; rates
 pooled over all pixels for KITTI 2015 and Scene Flow, per-image means for Middlebury, ETH3D
 (``mask0nocc == 255`` and ``gt < 1024``) and KITTI 2012 (the devkit's per-image rates of errors
 ``> 1..5`` px and mean errors, over all ground truth, ``disp_occ``, and the non-occluded,
@@ -35,16 +35,9 @@ from . import io, metrics
 from .datasets import layouts
 from .datasets.layouts import StereoPair as Sample
 from .demo import UsageError, build_model, predict, resolve_device
+from .registry import MODEL_NAMES, MODELS
 
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
-EVAL_ITERS = {"igev++": 32, "rt-igev": 8}  # official valid_iters
-OFFICIAL_MAX_DISP = {  # |gt| < bound counts; None: no bound
-    "middlebury": {"igev++": None, "rt-igev": 192},
-    "sceneflow": {"igev++": 768, "rt-igev": 192},
-    "kitti": {"igev++": 192, "rt-igev": 192},
-    "kitti2012": {"igev++": None, "rt-igev": None},
-    "eth3d": {"igev++": None, "rt-igev": None},
-}
 DENSE_VALID_BOUND = 1024  # the official loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D)
 POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True, "kitti2012": False, "eth3d": False}
 THRESHOLDS = {"kitti2012": (1.0, 2.0, 3.0, 4.0, 5.0)}  # the devkit's; the others metrics.BAD_THRESHOLDS
@@ -235,10 +228,10 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
     Raises:
         UsageError: Bad arguments or dataset files.
     """
-    if model not in EVAL_ITERS:
-        raise UsageError(f"--model must be one of {', '.join(EVAL_ITERS)}, got {model!r}")
+    if model not in MODEL_NAMES:
+        raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
     if iters is None:
-        iters = EVAL_ITERS[model]
+        iters = MODELS[model].eval_iters
     if iters < 1:
         raise UsageError(f"--iters must be >= 1, got {iters}")
     if limit is not None and limit < 1:
@@ -248,7 +241,7 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
                          f"{dataset!r}")
     samples = find_samples(dataset, root, resolution, "training" if submit is None else "testing")[:limit]
     if max_disp is None:
-        max_disp = OFFICIAL_MAX_DISP[dataset][model]
+        max_disp = MODELS[model].eval_max_disp[dataset]
     torch_device = resolve_device(device)
     if submit is None:
         what = f"{len(samples)} pairs, " + (f"|gt| < {max_disp:g}" if max_disp is not None else "no disparity bound")

@@ -1,16 +1,18 @@
-"""The recurrent update blocks (the official ``update.py`` of IGEV++ and RT-IGEV).
+"""The recurrent update blocks (the official ``update.py`` of IGEV++, RT-IGEV and IGEV-Stereo).
 
 Each GRU iteration encodes the looked-up geometry features and the current disparity, updates the
 hidden state(s) with convolutional GRUs and predicts a disparity increment and the features of the
 convex-upsampling mask.
 
 IGEV++ (:class:`MultiUpdateBlock`, officially ``BasicMultiUpdateBlock``): three GRUs at 1/16, 1/8
-and 1/4 exchanging state by pooling and interpolation; the three geometry features (small, medium,
-large range) are each encoded to 96 channels and blended by the per-pixel ``selective_weights``.
-RT-IGEV (:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one GRU at 1/4.
+and 1/4 exchanging state by pooling and interpolation (:class:`MultiLevelUpdate`); the three
+geometry features (small, medium, large range) are each encoded to 96 channels and blended by the
+per-pixel ``selective_weights``. IGEV-Stereo (:class:`StereoUpdateBlock`, also ``BasicMultiUpdateBlock``
+officially): the same GRUs fed by one motion encoder of the combined geometry. RT-IGEV
+(:class:`UpdateBlock`, officially ``BasicUpdateBlock``): one GRU at 1/4.
 """
 
-from typing import List, Sequence
+from typing import Callable, List, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -98,8 +100,9 @@ class GeoEncoder(nn.Module):
 class MotionEncoder(nn.Module):
     """Geometry features and disparity -> ``out_dim`` channels, the last one the disparity itself.
 
-    IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out) and
-    RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out).
+    IGEV++'s ``BasicDispEncoder`` (``geo_planes = 96 + 2*(2r+1)``, widths 128/96 and 32, 128 out),
+    RT-IGEV's ``BasicMotionEncoder`` (``geo_planes = levels*(2r+1)*8``, widths 64/64 and 64, 96 out) and
+    IGEV-Stereo's (``geo_planes = levels*(2r+1)*(8+1)``, widths 64/64 and 64, 128 out).
     """
 
     def __init__(self, geo_planes: int, corr_dims: Sequence[int], disp_dim: int, out_dim: int):
@@ -129,8 +132,52 @@ def interp(x: torch.Tensor, dest: torch.Tensor) -> torch.Tensor:
     return out.to(x.dtype)
 
 
-class MultiUpdateBlock(nn.Module):
-    """IGEV++'s update block (``BasicMultiUpdateBlock``).
+class MultiLevelUpdate(nn.Module):
+    """The three ConvGRUs at 1/16, 1/8 and 1/4 of IGEV++ and IGEV-Stereo (both officially
+    ``BasicMultiUpdateBlock``), exchanging state by pooling and interpolation, and their heads.
+
+    Subclasses register their encoders first, then call :meth:`add_grus` (the official state-dict
+    order), and run an iteration with :meth:`update`.
+    """
+
+    def add_grus(self, hidden_dims: Sequence[int], n_gru_layers: int, mask_channels: int,
+                 encoder_output_dim: int = 128) -> None:
+        """``gru04``, ``gru08``, ``gru16`` (all three built, as officially), ``disp_head`` and
+        ``mask_feat_4`` (``mask_channels`` out)."""
+        self.n_gru_layers = n_gru_layers
+        self.gru04 = ConvGRU(hidden_dims[2], encoder_output_dim + hidden_dims[1] * (n_gru_layers > 1))
+        self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
+        self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
+        self.disp_head = DispHead(hidden_dims[2], hidden_dim=256, output_dim=1)
+        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], mask_channels, 3, padding=1), nn.ReLU(inplace=True))
+
+    def update(self, net: List[torch.Tensor], inp, encode: Callable[[], torch.Tensor], iter04: bool, iter08: bool,
+               iter16: bool, update: bool, lean: bool):
+        """Updates ``net`` (the hidden states, 1/4 first) in place; ``encode()`` gives the 1/4 GRU's
+        encoded geometry and disparity (called only for ``iter04``). Returns ``net, mask_feat_4,
+        delta_disp`` (only ``net`` when ``update`` is off). ``lean``: the GRUs' lean sequence (same values)."""
+        if iter16:
+            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]), lean=lean)
+        if iter08:
+            if self.n_gru_layers > 2:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]), lean=lean)
+            else:
+                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), lean=lean)
+        if iter04:
+            inputs = [encode()]
+            if self.n_gru_layers > 1:
+                inputs.append(interp(net[1], net[0]))
+            # Lean: the GRU takes the only references to its inputs, freed once concatenated.
+            net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
+                net[0], inp[0], *inputs, lean=lean)
+        if not update:
+            return net
+        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+
+
+class MultiUpdateBlock(MultiLevelUpdate):
+    """IGEV++'s update block (``core/update.py: BasicMultiUpdateBlock``): the three range features
+    encoded and blended by ``selective_weights``, with the correlation, feed the 1/4 GRU.
 
     Args:
         hidden_dims (three int): Hidden channels at 1/16, 1/8, 1/4.
@@ -142,45 +189,48 @@ class MultiUpdateBlock(nn.Module):
     def __init__(self, hidden_dims: Sequence[int], n_gru_layers: int = 3, corr_radius: int = 4,
                  volume_channels: int = 8):
         super().__init__()
-        self.n_gru_layers = n_gru_layers
         taps = 2 * corr_radius + 1
         self.geo_encoder0 = GeoEncoder(geo_planes=2 * taps * volume_channels)
         self.geo_encoder1 = GeoEncoder(geo_planes=taps * volume_channels)
         self.geo_encoder2 = GeoEncoder(geo_planes=taps * volume_channels)
         self.encoder = MotionEncoder(taps * 2 + 96, (128, 96), 32, 128)
-        encoder_output_dim = 128
-        self.gru04 = ConvGRU(hidden_dims[2], encoder_output_dim + hidden_dims[1] * (n_gru_layers > 1))
-        self.gru08 = ConvGRU(hidden_dims[1], hidden_dims[0] * (n_gru_layers == 3) + hidden_dims[2])
-        self.gru16 = ConvGRU(hidden_dims[0], hidden_dims[1])
-        self.disp_head = DispHead(hidden_dims[2], hidden_dim=256, output_dim=1)
-        self.mask_feat_4 = nn.Sequential(nn.Conv2d(hidden_dims[2], 64, 3, padding=1), nn.ReLU(inplace=True))
+        self.add_grus(hidden_dims, n_gru_layers, mask_channels=64)
 
     def forward(self, net: List[torch.Tensor], inp, geo_feat0, geo_feat1, geo_feat2, init_corr, selective_weights,
                 disp, iter04: bool = True, iter08: bool = True, iter16: bool = True, update: bool = True,
                 lean: bool = False):
-        """Updates ``net`` (the hidden states, 1/4 first) in place; returns ``net, mask_feat_4, delta_disp``
-        (only ``net`` when ``update`` is off). ``lean``: the GRUs' lean sequence (same values)."""
-        if iter16:
-            net[2] = self.gru16(net[2], inp[2], pool2x(net[1]), lean=lean)
-        if iter08:
-            if self.n_gru_layers > 2:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), interp(net[2], net[1]), lean=lean)
-            else:
-                net[1] = self.gru08(net[1], inp[1], pool2x(net[0]), lean=lean)
-        if iter04:
+        """See :meth:`MultiLevelUpdate.update`."""
+        def encode():
             geo_feat = (selective_weights[:, 0:1] * self.geo_encoder0(geo_feat0)
                         + selective_weights[:, 1:2] * self.geo_encoder1(geo_feat1)
                         + selective_weights[:, 2:3] * self.geo_encoder2(geo_feat2))
-            inputs = [self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))]
-            del geo_feat
-            if self.n_gru_layers > 1:
-                inputs.append(interp(net[1], net[0]))
-            # Lean: the GRU takes the only references to its inputs, freed once concatenated.
-            net[0] = self.gru04.lean_step(net[0], inp[0], inputs) if lean_inference(lean) else self.gru04(
-                net[0], inp[0], *inputs, lean=lean)
-        if not update:
-            return net
-        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+            return self.encoder(disp, torch.cat([geo_feat, init_corr], dim=1))
+        return self.update(net, inp, encode, iter04, iter08, iter16, update, lean)
+
+
+class StereoUpdateBlock(MultiLevelUpdate):
+    """IGEV-Stereo's update block (gangweix/IGEV ``IGEV-Stereo/core/update.py: BasicMultiUpdateBlock``):
+    the looked-up geometry (``corr_levels * (C+1) * (2r+1)`` channels: volume and correlation) and the
+    disparity feed the 1/4 GRU through RT-IGEV's kind of motion encoder (widths 64, 128 out).
+
+    Args:
+        hidden_dims (three int): Hidden channels at 1/16, 1/8, 1/4.
+        n_gru_layers (int): 1, 2 or 3 GRUs in use (all three are built, as officially).
+        corr_levels, corr_radius (int): Shape of the looked-up features.
+        volume_channels (int): Channels of the geometry volume (8).
+    """
+
+    def __init__(self, hidden_dims: Sequence[int], n_gru_layers: int = 3, corr_levels: int = 2, corr_radius: int = 4,
+                 volume_channels: int = 8):
+        super().__init__()
+        self.encoder = MotionEncoder(corr_levels * (2 * corr_radius + 1) * (volume_channels + 1), (64, 64), 64, 128)
+        self.add_grus(hidden_dims, n_gru_layers, mask_channels=32)
+
+    def forward(self, net: List[torch.Tensor], inp, corr: torch.Tensor, disp: torch.Tensor, iter04: bool = True,
+                iter08: bool = True, iter16: bool = True, update: bool = True, lean: bool = False):
+        """``corr``: the looked-up geometry ``[B, corr_levels*(C+1)*(2r+1), H/4, W/4]``; see
+        :meth:`MultiLevelUpdate.update`."""
+        return self.update(net, inp, lambda: self.encoder(disp, corr), iter04, iter08, iter16, update, lean)
 
 
 class UpdateBlock(nn.Module):

@@ -104,6 +104,33 @@ class CombinedGeometry:
                                                corr=self.corr, corr_levels=2))
 
 
+def _lines(tensor: torch.Tensor, channels: int, length: int) -> torch.Tensor:
+    """``tensor`` (``[B, C, D, H, W]`` volume or ``[B, H, W, W2]`` correlation) as the official
+    ``[B*H*W, C, 1, D]`` lines, in the lookups' dtype."""
+    if tensor.dim() == 5:
+        tensor = tensor.permute(0, 3, 4, 1, 2)
+    return tensor.to(_lookup_dtype(tensor)).reshape(-1, channels, 1, length)
+
+
+def _pyramid(line: torch.Tensor, num_levels: int) -> list:
+    """``line`` and its ``num_levels - 1`` halvings along the last axis (the official avg-pool pyramids)."""
+    pyramid = [line]
+    for _ in range(num_levels - 1):
+        pyramid.append(F.avg_pool2d(pyramid[-1], [1, 2], stride=[1, 2]))
+    return pyramid
+
+
+def _sample(line: torch.Tensor, x: torch.Tensor, shape) -> torch.Tensor:
+    """The official ``bilinear_sampler`` of ``line [B*H*W, C, 1, D]`` at positions ``x [B*H*W, 1, T, 1]``,
+    viewed as ``[B, H, W, C*T]``."""
+    return bilinear_sampler(line, torch.cat([x, torch.zeros_like(x)], dim=-1)).view(*shape, -1)
+
+
+def _taps(radius: int, like: torch.Tensor) -> torch.Tensor:
+    """The official ``linspace(-r, r, 2r+1)`` offsets ``[1, 1, 2r+1, 1]`` in ``like``'s dtype."""
+    return torch.linspace(-radius, radius, 2 * radius + 1, device=like.device).view(1, 1, -1, 1).to(like.dtype)
+
+
 class Geometry:
     """RT-IGEV's per-iteration lookup (official ``Geo_Encoding_Volume``):
     ``(disp) -> [B, levels * C * (2r+1), H, W]`` fp32.
@@ -118,23 +145,54 @@ class Geometry:
         if self.native:
             self._lookup = igev_ext.GeoEncoding(volume, num_levels=num_levels, radius=radius)
             return
-        batch, channels, bins, height, width = volume.shape
-        line = volume.to(_lookup_dtype(volume)).permute(0, 3, 4, 1, 2).reshape(batch * height * width, channels, 1,
-                                                                               bins)
-        self.pyramid = [line]
-        for _ in range(num_levels - 1):
-            self.pyramid.append(F.avg_pool2d(self.pyramid[-1], [1, 2], stride=[1, 2]))
+        self.pyramid = _pyramid(_lines(volume, volume.shape[1], volume.shape[2]), num_levels)
 
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
         disp = disp.detach()
         if self.native:
             return self._lookup(disp)
         batch, _, height, width = disp.shape
-        r = self.radius
-        taps = torch.linspace(-r, r, 2 * r + 1, device=disp.device).view(1, 1, 2 * r + 1, 1)
+        taps = _taps(self.radius, self.pyramid[0])
+        d = disp.reshape(batch * height * width, 1, 1, 1).to(taps.dtype)
+        out = [_sample(line, taps + d / 2**level, (batch, height, width)) for level, line in enumerate(self.pyramid)]
+        return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()
+
+
+class StereoGeometry:
+    """IGEV-Stereo's per-iteration lookup (official ``core/geometry.py: Combined_Geo_Encoding_Volume``):
+    ``(disp) -> [B, levels * (C+1) * (2r+1), H, W]`` fp32, per level ``[volume, correlation]`` (162
+    channels for the 8-channel volume, radius 4, 2 levels).
+
+    Native: :class:`igev_ext.StereoGeoEncoding`, reading the volume in place (``corr_mode`` as for
+    :class:`CombinedGeometry`). Reference: the official structure (the volume copied to
+    ``[B*H*W, C, 1, D]`` fp32, the all-pairs correlation ``[B*H*W, 1, 1, W]``, their pyramids built
+    once, ``grid_sample`` per call; always the stored correlation).
+    """
+
+    def __init__(self, volume: torch.Tensor, left: torch.Tensor, right: torch.Tensor, num_levels: int, radius: int,
+                 backend: str, corr_mode: str = "stored"):
+        self.native = check_backend(backend) == "native"
+        self.radius = radius
+        if self.native:
+            self._lookup = igev_ext.StereoGeoEncoding(volume, left, right, radius=radius, num_levels=num_levels,
+                                                      corr_mode=corr_mode)
+            return
+        batch, _, height, width = left.shape
+        self.volume = _pyramid(_lines(volume, volume.shape[1], volume.shape[2]), num_levels)
+        self.corr = _pyramid(_lines(reference.all_pairs_correlation(left, right), 1, right.shape[-1]), num_levels)
+        # The official pixel x-coordinates (``coords``), one per line.
+        self.x = torch.arange(width, device=left.device, dtype=self.volume[0].dtype).view(1, 1, width).expand(
+            batch, height, width).reshape(-1, 1, 1, 1)
+
+    def __call__(self, disp: torch.Tensor) -> torch.Tensor:
+        disp = disp.detach()
+        if self.native:
+            return self._lookup(disp)
+        batch, _, height, width = disp.shape
+        shape = (batch, height, width)
+        taps, d = _taps(self.radius, self.x), disp.reshape(batch * height * width, 1, 1, 1).to(self.x.dtype)
         out = []
-        for level, line in enumerate(self.pyramid):
-            x = taps.to(line.dtype) + disp.reshape(batch * height * width, 1, 1, 1).to(line.dtype) / 2**level
-            coords = torch.cat([x, torch.zeros_like(x)], dim=-1)
-            out.append(bilinear_sampler(line, coords).view(batch, height, width, -1))
+        for level, (volume, corr) in enumerate(zip(self.volume, self.corr)):
+            out.append(_sample(volume, taps + d / 2**level, shape))
+            out.append(_sample(corr, self.x / 2**level - d / 2**level + taps, shape))
         return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()
