@@ -40,13 +40,21 @@ class Feature(nn.Module):
         self.deconv8_4 = Conv2x(c8 * 2, c4, deconv=True, concat=True)
         self.conv4 = BasicConv(c4 * 2, c4 * 2, kernel_size=3, stride=1, padding=1)
 
-    def forward(self, x: torch.Tensor) -> List[torch.Tensor]:
+    def backbone(self, x: torch.Tensor) -> List[torch.Tensor]:
+        """The MobileNetV2 part: ``[x2 (16), x4 (24), x8 (32), x16 (96), x32 (160)]`` at 1/2 .. 1/32.
+
+        The first four are timm's ``features_only`` outputs of ``mobilenetv2_100`` (its fifth comes from
+        the seventh stage, which the networks do not build); ``x32`` is the output of timm's ``blocks[5]``.
+        """
         x = self.act1(self.bn1(self.conv_stem(x)))
         x2 = self.block0(x)
         x4 = self.block1(x2)
         x8 = self.block2(x4)
         x16 = self.block3(x8)
-        x32 = self.block4(x16)
+        return [x2, x4, x8, x16, self.block4(x16)]
+
+    def forward(self, x: torch.Tensor) -> List[torch.Tensor]:
+        _, x4, x8, x16, x32 = self.backbone(x)
         x16 = self.deconv32_16(x32, x16)
         x8 = self.deconv16_8(x16, x8)
         x4 = self.conv4(self.deconv8_4(x8, x4))
