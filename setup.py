@@ -54,6 +54,7 @@ setup(
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark"],
-                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
+                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"],
+                    "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )

@@ -59,16 +59,16 @@ class LoadReport:
         return head + ":\n" + "\n".join(lines)
 
 
-def _state_dict_of(obj, source: str) -> Mapping[str, torch.Tensor]:
+def _state_dict_of(obj, source: str, caller: str = "load_checkpoint") -> Mapping[str, torch.Tensor]:
     if isinstance(obj, nn.Module):
         return obj.state_dict()
     if not isinstance(obj, Mapping):
-        raise TypeError(f"load_checkpoint: {source} holds a {type(obj).__name__}, not a state dict")
+        raise TypeError(f"{caller}: {source} holds a {type(obj).__name__}, not a state dict")
     if obj and not any(isinstance(v, torch.Tensor) for v in obj.values()):
         for key in _NESTED_KEYS:
             if isinstance(obj.get(key), Mapping):
                 return obj[key]
-        raise ValueError(f"load_checkpoint: {source} holds no tensors (top-level keys: {sorted(obj)[:_SHOWN]})")
+        raise ValueError(f"{caller}: {source} holds no tensors (top-level keys: {sorted(obj)[:_SHOWN]})")
     return obj
 
 

@@ -5,7 +5,8 @@ features_only=True)`` and keep its stem (``conv_stem``, ``bn1``, ``act1``) and i
 stages. This module rebuilds that network with plain ``torch.nn`` so checkpoints keep their
 names (``conv_stem.weight``, ``blocks.1.0.conv_pw.weight``, ``...bn3.running_var``) and no timm
 or torchvision is needed. It has no pretrained weights: a model starts from the timm-style
-random initialisation (:func:`init_weights`) until a checkpoint is loaded.
+random initialisation (:func:`init_weights`) until a checkpoint or timm's ImageNet weights
+(:func:`igevpp.load_pretrained_backbone`) are loaded.
 
 The architecture (timm's ``ds_r1_k3_s1_c16``, ``ir_r2_k3_s2_e6_c24``, ``ir_r3_k3_s2_e6_c32``,
 ``ir_r4_k3_s2_e6_c64``, ``ir_r3_k3_s1_e6_c96``, ``ir_r3_k3_s2_e6_c160``, ``ir_r1_k3_s1_e6_c320``):
