@@ -180,7 +180,9 @@ class MultiUpdateBlock(nn.Module):
                 net[0], inp[0], *inputs, lean=lean)
         if not update:
             return net
-        return net, self.mask_feat_4(net[0]), self.disp_head(net[0])
+        # disp_head before mask_feat_4, as officially: the backward adds their gradients of net in that order
+        delta_disp = self.disp_head(net[0])
+        return net, self.mask_feat_4(net[0]), delta_disp
 
 
 class UpdateBlock(nn.Module):
@@ -205,4 +207,6 @@ class UpdateBlock(nn.Module):
                 lean: bool = False):
         """``lean``: the GRU's lean sequence (same values)."""
         net = self.gru(net, context, self.encoder(disp, geo), lean=lean)
-        return net, self.mask_feat_4(net), self.disp_head(net)
+        # disp_head before mask_feat_4, as officially: the backward adds their gradients of net in that order
+        delta_disp = self.disp_head(net)
+        return net, self.mask_feat_4(net), delta_disp
