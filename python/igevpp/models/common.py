@@ -82,10 +82,13 @@ def matching_features(model, image1: torch.Tensor, image2: torch.Tensor):
         weights) and the left/right descriptors ``[B, 96, H/4, W/4]``.
     """
     features_left, features_right = model.feature(image1), model.feature(image2)
+    # in the official order, which the order of the backward's gradient sums follows
     stem_2x = model.stem_2(image1)
+    stem_4x = model.stem_4(stem_2x)
     stem_2y = model.stem_2(image2)
-    features_left[0] = torch.cat((features_left[0], model.stem_4(stem_2x)), 1)
-    features_right[0] = torch.cat((features_right[0], model.stem_4(stem_2y)), 1)
+    stem_4y = model.stem_4(stem_2y)
+    features_left[0] = torch.cat((features_left[0], stem_4x), 1)
+    features_right[0] = torch.cat((features_right[0], stem_4y), 1)
     match_left = model.desc(model.conv(features_left[0]))
     match_right = model.desc(model.conv(features_right[0]))
     return features_left, stem_2x, match_left, match_right
