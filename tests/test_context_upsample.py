@@ -27,8 +27,14 @@ def inputs(batch, height, width, factor, dtype, device, generator):
 
 
 def test_reference_equals_the_official_formula(generator):
-    disp_low, up_weights = inputs(2, 5, 7, 4, torch.float32, "cpu", generator)
-    assert torch.equal(reference.context_upsample(disp_low, up_weights), official_context_upsample(disp_low, up_weights))
+    """Values and gradients bitwise (the backward sums each fine block's gradients in the official order)."""
+    disp_low, up_weights = (t.requires_grad_() for t in inputs(2, 5, 7, 4, torch.float32, "cpu", generator))
+    out, expected = reference.context_upsample(disp_low, up_weights), official_context_upsample(disp_low, up_weights)
+    assert torch.equal(out, expected)
+    grad = torch.randn(out.shape, generator=generator)
+    got = torch.autograd.grad(out, (disp_low, up_weights), grad)
+    official = torch.autograd.grad(expected, (disp_low, up_weights), grad)
+    assert all(torch.equal(g, e) for g, e in zip(got, official))
 
 
 def test_hand_computed_case(device):

@@ -9,8 +9,10 @@ from .._checks import check_context_upsample_args
 def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
     """The official ``context_upsample``: the 3x3 unfold of ``disp_low``, nearest-upsampled, weighted and summed.
 
-    The nearest upsampling is written as integer indexing ``y // f``, which equals the official
-    ``F.interpolate(mode='nearest')`` for its factor 4 and stays exact for any whole factor.
+    For a power-of-two factor (the networks' 4) the nearest upsampling is the official
+    ``F.interpolate(mode='nearest')``, exact there (its scale ``1/f`` is), so the backward also sums each
+    fine block's gradients in the official order, bit for bit; other whole factors index ``y // f``,
+    which stays exact where ``1/f`` is not.
 
     Args:
         disp_low: ``[B, 1, h, w]``.
@@ -22,7 +24,10 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
     factor = check_context_upsample_args(disp_low, up_weights)
     batch, _, height, width = disp_low.shape
     unfolded = F.unfold(disp_low, 3, 1, 1).reshape(batch, 9, height, width)
-    rows = torch.arange(up_weights.shape[2], device=disp_low.device) // factor
-    columns = torch.arange(up_weights.shape[3], device=disp_low.device) // factor
-    upsampled = unfolded[:, :, rows][:, :, :, columns]
+    if factor & (factor - 1) == 0:
+        upsampled = F.interpolate(unfolded, (factor * height, factor * width), mode="nearest")
+    else:
+        rows = torch.arange(up_weights.shape[2], device=disp_low.device) // factor
+        columns = torch.arange(up_weights.shape[3], device=disp_low.device) // factor
+        upsampled = unfolded[:, :, rows][:, :, :, columns]
     return (upsampled * up_weights).sum(dim=1, keepdim=True)
