@@ -59,6 +59,6 @@ setup(
                     # igevpp.datasets: images through Pillow, the colour augmentation through kornia
                     # (torchvision-compatible formulas in a pure-Python wheel; torchvision's wheels must match the
                     # torch build, and the registry's CUDA one does not import on a CPU torch)
-                    "datasets": ["pillow", "kornia>=0.7"]},
+                    "datasets": ["pillow", "kornia>=0.7"], "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )
