@@ -1,12 +1,14 @@
 """Shared test helpers: seeded inputs, per-dtype comparisons, the float64 lookup oracle, the build of
-the CUDA-kernel emulation."""
+the CUDA-kernel emulation, tiny ``igev train`` settings."""
 
+import argparse
 import ctypes
 import os
 import shutil
 import subprocess
 from pathlib import Path
 
+import pytest
 import torch
 
 TOLERANCES = {  # max abs error allowed, relative to the expected tensor's largest magnitude
@@ -122,3 +124,25 @@ def compile_emulated_kernels(sources, directory):
     ubsan_log = directory / "ubsan"
     os.environ["UBSAN_OPTIONS"] = f"log_path={ubsan_log}:print_stacktrace=1"
     return EmulatedKernels(ctypes.CDLL(str(library)), ubsan_log)
+
+
+# ``igev train`` at its smallest: RT-IGEV, 32x64 crops, one GRU iteration, synthetic pairs, no workers.
+TINY_TRAIN = ["--model", "rt-igev", "--device", "cpu", "--image-size", "32", "64", "--train-iters", "1",
+              "--workers", "0", "--synthetic-max-disp", "16", "--synthetic-length", "64"]
+
+
+def parse_train(*argv):
+    """``igev train``'s options parsed from ``argv``."""
+    from igevpp.training import add_train_arguments
+
+    return add_train_arguments(argparse.ArgumentParser()).parse_args(list(argv))
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op thread: training steps in tests are tiny, and with two threads on a busy 2-core
+    machine OpenMP's spin-waiting makes them up to 20x slower. Use with ``pytestmark``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -1,0 +1,52 @@
+"""``igev train``: the official IGEV++ / RT-IGEV training recipe (gangweix/IGEV-plusplus
+``train_stereo.py``, ``train_stereo_rt.py``) on the igev_ext networks.
+
+The recipe, as the official:
+
+- Loss (:func:`sequence_loss`): smooth-L1 on the upsampled initial disparities (IGEV++: the small,
+  medium and large range ones weighted 1.0, 0.5, 0.2; RT-IGEV: its one initial disparity, weight 1.0)
+  plus the L1 loss of every iteration's prediction ``i`` of ``n`` weighted
+  ``(gamma ** (15 / (n - 1))) ** (n - i - 1)``, ``gamma = 0.9``. Pixels count where ``valid >= 0.5``
+  and ``|gt|`` is below a limit: IGEV++ 192 / 384 / 700 px for the three initial disparities and
+  700 px for the iterations (``--gt-limits sceneflow``, the official default) or 192 px everywhere
+  (``--gt-limits kitti``, the official for KITTI and ETH3D training); RT-IGEV 192 px everywhere.
+- AdamW (``lr`` 2e-4, ``weight_decay`` 1e-5, ``eps`` 1e-8); OneCycleLR over ``num_steps + 100``
+  steps (``pct_start`` 0.01, linear annealing, no momentum cycling), stepped after every optimizer
+  step; gradient norm clipped to 1.0 after unscaling; BatchNorm2d layers frozen (eval mode).
+- Mixed precision as the official's ``mixed_precision`` / ``precision_dtype`` (the network
+  autocasts its convolutional parts; the loss is fp32). A GradScaler runs for float16 only. On the
+  CPU, bfloat16 steps run torch's own convolutions instead of oneDNN's (:func:`training_convolutions`).
+- Defaults: batch 8, 200000 steps, 22 iterations, crops 256x768 (IGEV++) / 320x768 (RT-IGEV), seed
+  666, weights saved every 10000 steps as ``{step}_{name}.pth`` and at the end as ``{name}.pth``,
+  with ``nn.DataParallel``'s ``module.`` prefix as the official (so the official scripts and
+  :func:`igevpp.load_checkpoint` load them).
+
+Beyond the official script: ``--resume`` (model, optimizer, scheduler, GradScaler and step, saved to
+``{name}_state.pth`` at every checkpoint; the data order continues where it stopped), ``--stop-at``
+(end a run early, resumable), multi-process training through ``torch.distributed`` (launch with
+``torchrun``; DDP, gloo on CPU, nccl on CUDA, a ``DistributedSampler``; ``--batch-size`` is per
+process), a folder dataset (:class:`igevpp.data.FolderStereo`) and a synthetic one
+(:class:`igevpp.data.SyntheticStereo`) for smoke runs. Differences: the official runs
+``num_steps + 1`` steps, this runs ``num_steps``; an empty valid mask makes a loss term 0 instead
+of NaN; a single iteration (``--train-iters 1``) gets weight 1 (the official formula divides by 0).
+
+Modules: :mod:`~igevpp.training.recipe` (per-model settings, network, optimizer),
+:mod:`~igevpp.training.loss`, :mod:`~igevpp.training.data` (dataset, sampler),
+:mod:`~igevpp.training.loop` (:func:`train`), :mod:`~igevpp.training.checkpoint`,
+:mod:`~igevpp.training.distributed`, :mod:`~igevpp.training.logs`, :mod:`~igevpp.training.cli`.
+
+Run it as ``igev train ...``, ``python -m igevpp.train ...`` or
+``torchrun --nproc_per_node N -m igevpp.train ...``.
+"""
+
+from .checkpoint import load_state, save_state, save_weights
+from .cli import add_train_arguments, check_args, main, run_train
+from .data import build_dataset
+from .distributed import Distributed
+from .loop import train
+from .loss import LOSS_GAMMA, iteration_weights, sequence_loss
+from .recipe import OFFICIAL, PRECISIONS, TrainError, build_model, build_optimizer, training_convolutions
+
+__all__ = ["Distributed", "LOSS_GAMMA", "OFFICIAL", "PRECISIONS", "TrainError", "add_train_arguments", "build_dataset",
+           "build_model", "build_optimizer", "check_args", "iteration_weights", "load_state", "main", "run_train",
+           "save_state", "save_weights", "sequence_loss", "train", "training_convolutions"]

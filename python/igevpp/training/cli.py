@@ -1,0 +1,114 @@
+"""``igev train``'s options (also ``python -m igevpp.train``), their checks, and the command itself."""
+
+import argparse
+import sys
+
+from .recipe import OFFICIAL, PRECISIONS, TrainError
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Adds ``igev train``'s options to ``parser`` (the official scripts' names work too, e.g.
+    ``--batch_size``) and returns it."""
+    model = parser.add_argument_group("model")
+    model.add_argument("--model", choices=sorted(OFFICIAL), default="igev++", help="network (default igev++)")
+    model.add_argument("--backend", choices=["native", "reference"], default="native",
+                       help="igev_ext ops or their pure-torch references (default native)")
+    model.add_argument("--max-disp", "--max_disp", type=int, default=None, metavar="D",
+                       help="the network's disparity range (default: the model's, 768 / 192)")
+    model.add_argument("--hidden-dims", "--hidden_dims", "--hidden_dim", type=int, nargs="+", default=None,
+                       metavar="N", help="GRU hidden dims (IGEV++: three, RT-IGEV: one; default: the model's)")
+    model.add_argument("--n-gru-layers", "--n_gru_layers", type=int, default=None, metavar="N",
+                       help="IGEV++ GRU levels (default 3)")
+    model.add_argument("--restore-ckpt", "--restore_ckpt", metavar="PATH",
+                       help="start from these weights (an official .pth or ours; not the optimizer state)")
+
+    data = parser.add_argument_group("data")
+    data.add_argument("--dataset", choices=["synthetic", "folder"], default="synthetic",
+                      help="synthetic: procedural textured layers (smoke runs; the default); folder: --data-root "
+                           "holding left/NAME.png, right/NAME.png and disp/NAME.pfm (or a KITTI disparity .png)")
+    data.add_argument("--data-root", metavar="DIR", help="the folder of --dataset folder")
+    data.add_argument("--image-size", "--image_size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                      help="random crop, multiples of 32 (default: the official 256 768 / 320 768)")
+    data.add_argument("--synthetic-length", type=int, default=10000, metavar="N",
+                      help="synthetic samples per epoch (default %(default)s)")
+    data.add_argument("--synthetic-max-disp", type=float, default=64.0, metavar="D",
+                      help="largest synthetic disparity in pixels (default %(default)s)")
+    data.add_argument("--workers", type=int, default=4, metavar="N",
+                      help="DataLoader worker processes per training process (default %(default)s)")
+
+    optim = parser.add_argument_group("optimisation (defaults: the official)")
+    optim.add_argument("--batch-size", "--batch_size", type=int, default=8, metavar="N",
+                       help="batch per process; the global batch is this times the processes (default %(default)s)")
+    optim.add_argument("--lr", type=float, default=2e-4, help="peak one-cycle learning rate (default %(default)s)")
+    optim.add_argument("--wdecay", type=float, default=1e-5, help="AdamW weight decay (default %(default)s)")
+    optim.add_argument("--num-steps", "--num_steps", type=int, default=200000, metavar="N",
+                       help="length of the schedule (default %(default)s)")
+    optim.add_argument("--train-iters", "--train_iters", type=int, default=22, metavar="N",
+                       help="GRU iterations per forward (default %(default)s)")
+    optim.add_argument("--grad-clip", type=float, default=1.0, metavar="NORM",
+                       help="gradient norm clip (default %(default)s)")
+    optim.add_argument("--gt-limits", choices=["sceneflow", "kitti"], default="sceneflow",
+                       help="the loss's ground-truth bounds: sceneflow (IGEV++ 192/384/700 px; the default) or kitti "
+                            "(192 px, the official for KITTI/ETH3D); RT-IGEV always 192")
+    optim.add_argument("--precision", "--precision_dtype", choices=("auto",) + PRECISIONS, default="auto",
+                       help="autocast dtype (default auto: float16 on CUDA as the official, float32 on CPU)")
+    optim.add_argument("--seed", type=int, default=666, help="seed of the weights and the data order (default 666)")
+
+    run = parser.add_argument_group("run")
+    run.add_argument("--device", default="auto",
+                     help="auto (cuda when available), cpu, cuda (under torchrun: GPU LOCAL_RANK) or cuda:N")
+    run.add_argument("--name", default=None,
+                     help="experiment name, in the file names (default: the official igev-stereo / rt-igev-stereo)")
+    run.add_argument("--logdir", default="./checkpoints", metavar="DIR",
+                     help="folder of the checkpoints (default %(default)s)")
+    run.add_argument("--save-every", type=int, default=10000, metavar="N",
+                     help="save weights and the training state every N steps (default %(default)s)")
+    run.add_argument("--log-every", type=int, default=100, metavar="N",
+                     help="print a progress line every N steps (default %(default)s)")
+    run.add_argument("--resume", nargs="?", const="", default=None, metavar="STATE",
+                     help="continue from a training state (default: LOGDIR/NAME_state.pth)")
+    run.add_argument("--stop-at", type=int, default=None, metavar="STEP",
+                     help="end this run after STEP steps, resumable (for time-limited jobs)")
+    return parser
+
+
+def check_args(args) -> None:
+    """Refuses settings that cannot work, naming the option and what it takes.
+
+    Raises:
+        TrainError: The first such setting.
+    """
+    for name in ("batch_size", "num_steps", "train_iters", "save_every", "log_every", "synthetic_length"):
+        if getattr(args, name) < 1:
+            raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.workers < 0:
+        raise TrainError(f"--workers must be >= 0, got {args.workers}")
+    height, width = args.image_size
+    if height < 32 or width < 32 or height % 32 or width % 32:
+        raise TrainError(f"--image-size must be multiples of 32 (the networks need it), got {height} {width}")
+    if args.stop_at is not None and not 1 <= args.stop_at <= args.num_steps:
+        raise TrainError(f"--stop-at must be in [1, --num-steps={args.num_steps}], got {args.stop_at}")
+    if args.dataset == "folder" and not args.data_root:
+        raise TrainError("--dataset folder needs --data-root DIR")
+    if args.n_gru_layers is not None and args.model != "igev++":
+        raise TrainError("--n-gru-layers is an IGEV++ option (RT-IGEV has one GRU)")
+
+
+def run_train(args) -> int:
+    """``igev train``: trains and returns the exit status (2 for an unusable setting, with the reason
+    on stderr)."""
+    from .loop import train
+
+    try:
+        train(args)
+    except TrainError as error:
+        print(f"igev train: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m igevpp.train`` (and ``torchrun ... -m igevpp.train``)."""
+    parser = argparse.ArgumentParser(prog="python -m igevpp.train",
+                                     description="Train IGEV++ / RT-IGEV with the official recipe.")
+    return run_train(add_train_arguments(parser).parse_args(argv))

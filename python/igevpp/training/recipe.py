@@ -1,0 +1,62 @@
+"""The official recipe's settings and pieces: per-model defaults, the network, AdamW with the one-cycle
+schedule, and the context a training step's convolutions run in."""
+
+import contextlib
+
+import torch
+from torch import nn
+
+PRECISIONS = ("float16", "bfloat16", "float32")
+
+# Per model: the official train script's experiment name, crop size and loss settings.
+OFFICIAL = {
+    "igev++": {"name": "igev-stereo", "image_size": (256, 768), "init_weights": (1.0, 0.5, 0.2),
+               "gt_limits": {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)}},
+    "rt-igev": {"name": "rt-igev-stereo", "image_size": (320, 768), "init_weights": (1.0,),
+                "gt_limits": {"sceneflow": ((192,), 192), "kitti": ((192,), 192)}},
+}
+
+
+class TrainError(ValueError):
+    """A training setting or a checkpoint cannot be used (the message says why)."""
+
+
+def build_model(args) -> nn.Module:
+    """The network of ``args.model`` with ``args``'s architecture and precision settings."""
+    from ..models import IGEVPlusPlus, RTIGEV
+
+    kwargs = {"backend": args.backend, "mixed_precision": args.precision != "float32",
+              "precision_dtype": args.precision}
+    if args.max_disp is not None:
+        kwargs["max_disp"] = args.max_disp
+    if args.model == "igev++":
+        if args.hidden_dims is not None:
+            kwargs["hidden_dims"] = args.hidden_dims
+        if args.n_gru_layers is not None:
+            kwargs["n_gru_layers"] = args.n_gru_layers
+        return IGEVPlusPlus(**kwargs)
+    if args.hidden_dims is not None:
+        kwargs["hidden_dim"] = args.hidden_dims
+    return RTIGEV(**kwargs)
+
+
+def build_optimizer(model: nn.Module, lr: float = 2e-4, wdecay: float = 1e-5, num_steps: int = 200000):
+    """The official ``fetch_optimizer``: AdamW and a linear one-cycle schedule over ``num_steps + 100``."""
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wdecay, eps=1e-8)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, lr, num_steps + 100, pct_start=0.01,
+                                                    cycle_momentum=False, anneal_strategy="linear")
+    return optimizer, scheduler
+
+
+def training_convolutions(device_type: str, precision: str):
+    """The context a training step (forward and backward) runs in: oneDNN off for bfloat16 on the CPU.
+
+    torch 2.13's oneDNN transposed-convolution backward in bfloat16 corrupts the heap on AVX-512
+    CPUs (glibc aborts with "double free or corruption" in ``mkldnn_convolution_transpose_backward``,
+    with or without the igev_ext library loaded); torch's own CPU convolutions run those steps instead.
+    ``igev train`` and the benchmarked training steps (:class:`igevpp.bench.ModelCase`) run in it.
+    """
+    if device_type == "cpu" and precision == "bfloat16":
+        # only the enabled flag: the others' setters warn (TF32) or would change the step's numerics
+        return torch.backends.mkldnn.flags(enabled=False, deterministic=None, allow_tf32=None, fp32_precision=None)
+    return contextlib.nullcontext()
