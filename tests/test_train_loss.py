@@ -1,11 +1,12 @@
 """The training loss (igevpp.training.loss): the official ``sequence_loss`` by hand and against the
-official formula."""
+official formula, masked pixels that contribute nothing (NaN included), and the ground-truth limits
+each training set takes."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
-from igevpp.training import OFFICIAL, iteration_weights, sequence_loss
+from igevpp.training import DATASET_GT_LIMITS, OFFICIAL, TrainError, iteration_weights, loss_limits, sequence_loss
 
 
 def official_loss(init_disps, iter_preds, gt, valid, weights, limits, limit, gamma=0.9):
@@ -66,3 +67,63 @@ def test_loss_and_gradients_equal_the_official_formula(model):
         expected = torch.autograd.grad(theirs, init + preds)
         assert ours.item() == pytest.approx(theirs.item(), rel=1e-5)
         assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-9) for a, b in zip(grads, expected))
+
+
+def test_nan_at_masked_pixels_gives_finite_gradients_and_the_official_loss():
+    """NaN predictions where the official's indexing leaves pixels out (valid < 0.5, |gt| at or above a
+    limit) change neither the loss nor the gradients of the others, and get a gradient of exactly 0."""
+    generator = torch.Generator().manual_seed(3)
+    gt = torch.rand(2, 1, 8, 16, generator=generator, dtype=torch.float64) * 900  # some above 384 and 700
+    valid = (torch.rand(2, 8, 16, generator=generator, dtype=torch.float64) > 0.3).double()
+    gt[0, 0, 0, :4] = float("nan")  # a NaN ground truth where valid is 0, as a loader may leave it
+    valid[0, 0, :4] = 0
+    limits, limit = OFFICIAL["igev++"]["gt_limits"]["sceneflow"]
+    weights = OFFICIAL["igev++"]["init_weights"]
+    finite = [gt.nan_to_num() + torch.randn(gt.shape, generator=generator, dtype=torch.float64) for _ in range(7)]
+    poisoned = []
+    for pred, bound in zip(finite, list(limits) + [limit] * 4):
+        outside = (valid.unsqueeze(1) < 0.5) | ~(gt.abs() < bound)  # what the official's indexing drops
+        assert outside.any() and not outside.all()
+        poisoned.append(torch.where(outside, torch.full_like(pred, float("nan")), pred).requires_grad_())
+    ours, _ = sequence_loss(poisoned[:3], poisoned[3:], gt, valid, weights, limits, limit)
+    grads = torch.autograd.grad(ours, poisoned)
+
+    reference = [p.detach().clone().requires_grad_() for p in finite]
+    theirs = official_loss(reference[:3], reference[3:], gt.nan_to_num(), valid, weights, limits, limit)
+    expected = torch.autograd.grad(theirs, reference)
+    assert torch.isfinite(ours) and ours.item() == pytest.approx(theirs.item(), rel=1e-12)
+    for grad, want, pred in zip(grads, expected, poisoned):
+        assert torch.isfinite(grad).all()
+        assert torch.equal(grad[pred.isnan()], torch.zeros_like(grad[pred.isnan()]))  # exactly nothing
+        assert torch.allclose(grad, want, rtol=1e-12, atol=1e-15)
+
+
+def official_branch(model, dataset):
+    """train_stereo.py's rule, written out: 192 px everywhere when "kitti" or "eth3d" is in the training
+    set's name, else IGEV++'s 192/384/700 (iterations 700); train_stereo_rt.py: 192 px always."""
+    if model == "rt-igev":
+        return (192,), 192
+    if "kitti" in dataset or "eth3d" in dataset:
+        return (192, 192, 192), 192
+    return (192, 384, 700), 700
+
+
+@pytest.mark.parametrize("model", ["igev++", "rt-igev"])
+def test_loss_limits_follow_the_dataset(model):
+    assert {"sceneflow", "kitti", "eth3d", "middlebury", "mix", "synthetic", "folder"} <= set(DATASET_GT_LIMITS)
+    for dataset in DATASET_GT_LIMITS:
+        chosen = loss_limits(model, dataset)
+        assert (chosen.init_max_disps, chosen.max_disp) == official_branch(model, dataset), dataset
+        assert chosen.note is None
+    # --gt-limits overrides, and says so where it changes the limits (RT-IGEV's branches are the same)
+    override = loss_limits(model, "kitti", "sceneflow")
+    assert (override.init_max_disps, override.max_disp) == official_branch(model, "sceneflow")
+    if model == "igev++":
+        assert "--gt-limits sceneflow" in override.note and "--dataset kitti" in override.note
+        assert "192/192/192" in override.note and "192/384/700" in override.note
+    else:
+        assert override.note is None
+    assert loss_limits(model, "sceneflow", "sceneflow").note is None
+    with pytest.raises(TrainError, match="--gt-limits"):
+        loss_limits(model, "vkitti2-like-new-set")
+    assert loss_limits(model, "vkitti2-like-new-set", "kitti").max_disp == 192

@@ -7,9 +7,10 @@ The recipe, as the official:
   medium and large range ones weighted 1.0, 0.5, 0.2; RT-IGEV: its one initial disparity, weight 1.0)
   plus the L1 loss of every iteration's prediction ``i`` of ``n`` weighted
   ``(gamma ** (15 / (n - 1))) ** (n - i - 1)``, ``gamma = 0.9``. Pixels count where ``valid >= 0.5``
-  and ``|gt|`` is below a limit: IGEV++ 192 / 384 / 700 px for the three initial disparities and
-  700 px for the iterations (``--gt-limits sceneflow``, the official default) or 192 px everywhere
-  (``--gt-limits kitti``, the official for KITTI and ETH3D training); RT-IGEV 192 px everywhere.
+  and ``|gt|`` is below a limit that follows the dataset as in the official script
+  (:func:`loss_limits`, :data:`DATASET_GT_LIMITS`): IGEV++ 192 / 384 / 700 px for the three initial
+  disparities and 700 px for the iterations (Scene Flow, Middlebury and other sets) or 192 px everywhere
+  (KITTI, ETH3D); RT-IGEV 192 px everywhere. ``--gt-limits`` overrides it.
 - AdamW (``lr`` 2e-4, ``weight_decay`` 1e-5, ``eps`` 1e-8); OneCycleLR over ``num_steps + 100``
   steps (``pct_start`` 0.01, linear annealing, no momentum cycling), stepped after every optimizer
   step; gradient norm clipped to 1.0 after unscaling; BatchNorm2d layers frozen (eval mode).
@@ -44,9 +45,10 @@ from .cli import add_train_arguments, check_args, main, run_train
 from .data import build_dataset
 from .distributed import Distributed
 from .loop import train
-from .loss import LOSS_GAMMA, iteration_weights, sequence_loss
+from .loss import DATASET_GT_LIMITS, LOSS_GAMMA, LossLimits, iteration_weights, loss_limits, sequence_loss
 from .recipe import OFFICIAL, PRECISIONS, TrainError, build_model, build_optimizer, training_convolutions
 
-__all__ = ["Distributed", "LOSS_GAMMA", "OFFICIAL", "PRECISIONS", "TrainError", "add_train_arguments", "build_dataset",
-           "build_model", "build_optimizer", "check_args", "iteration_weights", "load_state", "main", "run_train",
-           "save_state", "save_weights", "sequence_loss", "train", "training_convolutions"]
+__all__ = ["DATASET_GT_LIMITS", "Distributed", "LOSS_GAMMA", "LossLimits", "OFFICIAL", "PRECISIONS", "TrainError",
+           "add_train_arguments", "build_dataset", "build_model", "build_optimizer", "check_args", "iteration_weights",
+           "load_state", "loss_limits", "main", "run_train", "save_state", "save_weights", "sequence_loss", "train",
+           "training_convolutions"]

@@ -47,9 +47,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                        help="GRU iterations per forward (default %(default)s)")
     optim.add_argument("--grad-clip", type=float, default=1.0, metavar="NORM",
                        help="gradient norm clip (default %(default)s)")
-    optim.add_argument("--gt-limits", choices=["sceneflow", "kitti"], default="sceneflow",
-                       help="the loss's ground-truth bounds: sceneflow (IGEV++ 192/384/700 px; the default) or kitti "
-                            "(192 px, the official for KITTI/ETH3D); RT-IGEV always 192")
+    optim.add_argument("--gt-limits", choices=["sceneflow", "kitti"], default=None,
+                       help="override the loss's ground-truth bounds, which follow --dataset as in the official "
+                            "script: sceneflow (IGEV++ 192/384/700 px) or kitti (192 px, the official's for "
+                            "KITTI and ETH3D); RT-IGEV 192 in both")
     optim.add_argument("--precision", "--precision_dtype", choices=("auto",) + PRECISIONS, default="auto",
                        help="autocast dtype (default auto: float16 on CUDA as the official, float32 on CPU)")
     optim.add_argument("--seed", type=int, default=666, help="seed of the weights and the data order (default 666)")

@@ -13,7 +13,7 @@ from .cli import check_args
 from .data import ResumableSampler, build_dataset
 from .distributed import Distributed, select_device
 from .logs import Progress
-from .loss import sequence_loss
+from .loss import loss_limits, sequence_loss
 from .recipe import OFFICIAL, TrainError, build_model, build_optimizer, training_convolutions
 
 
@@ -40,6 +40,9 @@ def train(args, stream=None) -> dict:
     if args.precision == "auto":
         args.precision = "float16" if device.type == "cuda" else "float32"
     check_args(args)
+    limits = loss_limits(args.model, args.dataset, args.gt_limits)
+    if limits.note and ddp.is_main:
+        print(f"igev train: warning: {limits.note}", file=sys.stderr)
     stop = args.stop_at or args.num_steps
 
     own_group = ddp.enabled and not dist.is_initialized()
@@ -94,7 +97,8 @@ def train(args, stream=None) -> dict:
         progress.message(f"igev train: {args.model} ({parameters:,} parameters, backend {args.backend}) on "
                          f"{ddp.world_size} x {device.type}, {args.precision}; {len(dataset)} samples "
                          f"({args.dataset}), batch {ddp.world_size} x {args.batch_size}, "
-                         f"{args.image_size[0]}x{args.image_size[1]}, {args.train_iters} GRU iteration(s); steps "
+                         f"{args.image_size[0]}x{args.image_size[1]}, {args.train_iters} GRU iteration(s); loss limits "
+                         f"{limits.branch}; steps "
                          f"{step + 1}..{stop} of {args.num_steps}")
 
         epoch, done = divmod(step, steps_per_epoch)
@@ -108,7 +112,7 @@ def train(args, stream=None) -> dict:
                 with training_convolutions(device.type, args.precision):
                     init_disps, iter_preds = model(image1, image2, iters=args.train_iters)
                     loss, metrics = sequence_loss(init_disps, iter_preds, disp_gt, valid, official["init_weights"],
-                                                  *official["gt_limits"][args.gt_limits])
+                                                  limits.init_max_disps, limits.max_disp)
                     scaler.scale(loss).backward()
                 scaler.unscale_(optimizer)
                 nn.utils.clip_grad_norm_(model.parameters(), args.grad_clip)

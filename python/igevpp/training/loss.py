@@ -1,11 +1,77 @@
-"""The official ``sequence_loss``."""
+"""The official ``sequence_loss`` and which ground-truth limits it takes for a dataset."""
 
-from typing import Dict, List, Sequence, Tuple, Union
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 import torch.nn.functional as F
 
+from .recipe import OFFICIAL, TrainError
+
 LOSS_GAMMA = 0.9
+
+# Which of the official script's two limit branches (:data:`igevpp.training.recipe.OFFICIAL`'s
+# ``gt_limits``) each training set takes. The official rule (train_stereo.py's ``sequence_loss``):
+# 192 px everywhere when "kitti" or "eth3d" is in the training set's name, else IGEV++ 192/384/700 px.
+# So ETH3D's mixes (eth3d_train, eth3d_finetune) are "kitti"; Middlebury's mixes (middlebury_train,
+# middlebury_finetune) and any other mix are "sceneflow". RT-IGEV takes 192 px in both branches.
+DATASET_GT_LIMITS = {
+    "sceneflow": "sceneflow",
+    "kitti": "kitti",
+    "eth3d": "kitti",
+    "eth3d_train": "kitti",
+    "eth3d_finetune": "kitti",
+    "middlebury": "sceneflow",
+    "middlebury_train": "sceneflow",
+    "middlebury_finetune": "sceneflow",
+    "mix": "sceneflow",
+    "synthetic": "sceneflow",  # our smoke-run sets: the official default branch
+    "folder": "sceneflow",
+}
+
+
+class LossLimits(NamedTuple):
+    """The ground-truth bounds of one run's loss (see :func:`loss_limits`)."""
+
+    branch: str  # "sceneflow" or "kitti", the key of OFFICIAL[model]["gt_limits"]
+    init_max_disps: Tuple[float, ...]
+    max_disp: float
+    note: Optional[str]  # what --gt-limits contradicts, to say at start; None when nothing
+
+
+def loss_limits(model: str, dataset: str, override: Optional[str] = None) -> LossLimits:
+    """The loss's ground-truth limits for training ``model`` on ``dataset``, as the official script picks
+    them, or ``override`` (``--gt-limits``).
+
+    Args:
+        model: ``"igev++"`` or ``"rt-igev"``.
+        dataset: A ``--dataset`` name (a key of :data:`DATASET_GT_LIMITS`).
+        override: ``"sceneflow"`` or ``"kitti"`` to use that branch whatever the dataset, or ``None``.
+
+    Returns:
+        LossLimits: With ``note`` set when ``override`` gives other limits than ``dataset`` would.
+
+    Raises:
+        TrainError: ``dataset`` is not in the table and no ``override`` is given, or ``override`` is no branch.
+    """
+    branches = OFFICIAL[model]["gt_limits"]
+    if override is not None and override not in branches:
+        raise TrainError(f"--gt-limits must be one of {', '.join(sorted(branches))}, got {override!r}")
+    official = DATASET_GT_LIMITS.get(dataset)
+    if official is None and override is None:
+        raise TrainError(f"--dataset {dataset}: no loss limits are known for it (igevpp.training.loss."
+                         f"DATASET_GT_LIMITS); pass --gt-limits sceneflow or kitti")
+    branch = override or official
+    limits, max_disp = branches[branch]
+    note = None
+    if official is not None and branches[official] != branches[branch]:
+        note = (f"--gt-limits {branch} ({describe_limits(*branches[branch])}) overrides the official limits of "
+                f"--dataset {dataset} ({describe_limits(*branches[official])})")
+    return LossLimits(branch, tuple(limits), max_disp, note)
+
+
+def describe_limits(init: Sequence[float], last: float) -> str:
+    """``initial disparities 192/384/700 px, iterations 700 px``."""
+    return f"initial disparities {'/'.join(f'{x:g}' for x in init)} px, iterations {last:g} px"
 
 
 def iteration_weights(n: int, gamma: float = LOSS_GAMMA) -> List[float]:
@@ -21,7 +87,31 @@ def iteration_weights(n: int, gamma: float = LOSS_GAMMA) -> List[float]:
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """The mean of ``values`` over ``mask`` (0 for an empty mask), without a host sync."""
-    return torch.where(mask, values, torch.zeros_like(values)).sum() / mask.sum().clamp_min(1)
+    return _zero_outside(values, mask).sum() / mask.sum().clamp_min(1)
+
+
+def _zero_outside(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return torch.where(mask, values, torch.zeros_like(values))
+
+
+def _smooth_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return F.smooth_l1_loss(pred, target, reduction="none")
+
+
+def _l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return (pred - target).abs()
+
+
+def _masked_error(error, pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The mean of ``error(pred, gt)`` over ``mask``, where pixels outside ``mask`` add exactly nothing to
+    the value and the gradient, NaN or infinity there included.
+
+    Outside the mask both the ground truth and the prediction are replaced (by 0) *before* the error:
+    where()'s backward gives those pixels an exact 0, while an error computed everywhere and masked
+    afterwards multiplies that 0 by the error's derivative, which is NaN at a NaN prediction.
+    """
+    target = _zero_outside(gt, mask)
+    return _masked_mean(error(torch.where(mask, pred, target), target), mask)
 
 
 def sequence_loss(init_disps: Union[torch.Tensor, Sequence[torch.Tensor]], iter_preds: Sequence[torch.Tensor],
@@ -30,8 +120,12 @@ def sequence_loss(init_disps: Union[torch.Tensor, Sequence[torch.Tensor]], iter_
                   loss_gamma: float = LOSS_GAMMA) -> Tuple[torch.Tensor, Dict[str, torch.Tensor]]:
     """The official ``sequence_loss``; the defaults are IGEV++'s for Scene Flow.
 
-    RT-IGEV's is ``init_weights=(1.0,), init_max_disps=(192,), max_disp=192``; :data:`OFFICIAL` holds
-    every model's settings.
+    RT-IGEV's is ``init_weights=(1.0,), init_max_disps=(192,), max_disp=192``;
+    :data:`igevpp.training.recipe.OFFICIAL` holds every model's settings, :func:`loss_limits` picks the
+    limits for a dataset.
+
+    Pixels outside a term's mask contribute nothing, a NaN or infinite prediction or ground truth there
+    included: the loss and its gradient are those of the official, which indexes the masked pixels first.
 
     Args:
         init_disps: The initial disparities ``[B, 1, H, W]`` (IGEV++: a list of three; RT-IGEV: one
@@ -67,18 +161,16 @@ def sequence_loss(init_disps: Union[torch.Tensor, Sequence[torch.Tensor]], iter_
 
     magnitude = disp_gt.abs()  # the official sqrt(sum(gt ** 2, dim=1)) of a one-channel disparity
     is_valid = valid >= 0.5
-    mask = is_valid & (magnitude < max_disp)
-    disp_gt = torch.where(mask, disp_gt, torch.zeros_like(disp_gt))  # a NaN outside the mask stays out
-
     loss = disp_gt.new_zeros(())
     for pred, weight, limit in zip(init_disps, init_weights, init_max_disps):
         init_mask = is_valid & (magnitude < limit)
-        loss = loss + weight * _masked_mean(F.smooth_l1_loss(pred, disp_gt, reduction="none"), init_mask)
+        loss = loss + weight * _masked_error(_smooth_l1, pred, disp_gt, init_mask)
+    mask = is_valid & (magnitude < max_disp)
     for pred, weight in zip(iter_preds, iteration_weights(len(iter_preds), loss_gamma)):
-        loss = loss + weight * _masked_mean((pred - disp_gt).abs(), mask)
+        loss = loss + weight * _masked_error(_l1, pred, disp_gt, mask)
 
     with torch.no_grad():
-        epe = (iter_preds[-1] - disp_gt).abs()
+        epe = (iter_preds[-1] - _zero_outside(disp_gt, mask)).abs()
         metrics = {"epe": _masked_mean(epe, mask)}
         for px in (1, 3, 5):
             metrics[f"{px}px"] = _masked_mean((epe < px).float(), mask)
