@@ -55,6 +55,7 @@ setup(
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark"],
-                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
+                    "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"],
+                    "train": ["tqdm", "tensorboard"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )

@@ -22,4 +22,5 @@ from igev_ext.compat.igev_stereo import Combined_Geo_Encoding_Volume  # noqa: F4
 print("check_wheel: installed wheel imports from", igev_ext.__file__, "and runs native")
 PYEOF
 "$work/venv/bin/igev" bench --quick --ops gwc_volume >/dev/null
+"$work/venv/bin/igev" train --help >/dev/null  # the igevpp.training subpackage is in the wheel
 echo "check_wheel: igev console command works"

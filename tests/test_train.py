@@ -98,8 +98,14 @@ def test_resume_continues_the_schedule(tmp_path):
     straight = train(parse(*common, "--logdir", str(tmp_path / "a")), stream=io.StringIO())
     first = train(parse(*common, "--logdir", str(tmp_path / "b"), "--stop-at", "2"), stream=io.StringIO())
     assert first["step"] == 2 and first["weights"] is None and os.path.isfile(tmp_path / "b" / "2_rt-igev-stereo.pth")
-    resumed = train(parse(*common, "--logdir", str(tmp_path / "b"), "--resume"), stream=io.StringIO())
+    out = io.StringIO()
+    resumed = train(parse(*common, "--logdir", str(tmp_path / "b"), "--resume"), stream=out)
 
+    state = tmp_path / "b" / "rt-igev-stereo_state.pth"
+    assert f"igev train: resumed from step 2 ({state})" in out.getvalue()
+    closing = out.getvalue().splitlines()[-1]  # steps, time, final loss (the last step's: a line per step here)
+    assert closing.startswith("igev train: done: steps 3..4 (2 steps, 0 skipped) in ")
+    assert closing.endswith(f" s, final loss {resumed['history'][-1]['loss']:.4f}; checkpoint {resumed['weights']}")
     assert resumed["step"] == 4 and [r["step"] for r in resumed["history"]] == [3, 4]
     assert [r["lr"] for r in resumed["history"]] == [r["lr"] for r in straight["history"][2:]]
     assert [r["loss"] for r in resumed["history"]] == pytest.approx([r["loss"] for r in straight["history"][2:]],
@@ -125,7 +131,6 @@ def test_igevpp_steps_and_official_format_weights(tmp_path):
 
 
 @pytest.mark.parametrize("precision", ["bfloat16", "float16"])
-@pytest.mark.filterwarnings("ignore:Detected call of `lr_scheduler.step")  # a skipped fp16 step, as officially
 def test_mixed_precision_steps(tmp_path, precision):
     result = train(parse(*TINY, "--precision", precision, "--batch-size", "1", "--num-steps", "1", "--log-every", "1",
                          "--logdir", str(tmp_path)), stream=io.StringIO())

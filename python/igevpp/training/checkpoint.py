@@ -1,9 +1,10 @@
-"""Checkpoint files of ``igev train``: the weights as the official scripts save them, and the training
-state ``--resume`` continues from."""
+"""Checkpoint files of ``igev train``: the weights as the official scripts save them, the training state
+``--resume`` continues from, and ``--keep-last``'s pruning of the numbered weights."""
 
 import os
 import pickle
-from typing import Dict, Tuple
+import re
+from typing import Dict, List, NamedTuple, Optional
 
 import torch
 from torch import nn
@@ -24,6 +25,16 @@ def _save(obj, path: str) -> None:
     os.replace(temporary, path)
 
 
+def weights_path(logdir: str, name: str, step: Optional[int] = None) -> str:
+    """``LOGDIR/{step}_{name}.pth`` (the official's periodic weights), or ``LOGDIR/{name}.pth`` (the final)."""
+    return os.path.join(logdir, f"{name}.pth" if step is None else f"{step}_{name}.pth")
+
+
+def state_path(logdir: str, name: str) -> str:
+    """``LOGDIR/{name}_state.pth``, the training state ``--resume`` reads by default."""
+    return os.path.join(logdir, f"{name}_state.pth")
+
+
 def save_weights(model: nn.Module, path: str) -> None:
     """The weights as the official scripts save them: ``nn.DataParallel``'s state dict (``module.``)."""
     _save({"module." + k: v for k, v in _plain_state(model).items()}, path)
@@ -34,19 +45,27 @@ def _config(args) -> dict:
             "precision": args.precision}
 
 
-def save_state(path: str, step: int, model, optimizer, scheduler, scaler, args, world_size: int) -> None:
-    """Everything ``--resume`` needs to continue at ``step``."""
+def save_state(path: str, step: int, model, optimizer, scheduler, scaler, args, world_size: int,
+               skipped: int = 0) -> None:
+    """Everything ``--resume`` needs to continue at ``step`` (``skipped``: the non-finite steps so far)."""
     _save({"format": STATE_FORMAT, "step": step, "world_size": world_size, "config": _config(args),
            "model": _plain_state(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-           "scaler": scaler.state_dict()}, path)
+           "scaler": scaler.state_dict(), "skipped": skipped}, path)
 
 
-def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size: int) -> Tuple[int, bool]:
+class Resumed(NamedTuple):
+    """What :func:`load_state` restored besides the pieces' states."""
+
+    step: int
+    same_batches: bool  # the state ran with this run's processes and batch: the data order continues exactly
+    skipped: int  # non-finite steps skipped before ``step``
+
+
+def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size: int) -> Resumed:
     """Restores a :func:`save_state` file into the pieces.
 
-    Returns:
-        ``(step, same_batches)``: the state's step, and whether it ran with this run's number of
-        processes and batch size (then the data order continues exactly where it stopped).
+    Raises:
+        TrainError: No such file, not a training state, or one of other settings or another architecture.
     """
     if not os.path.isfile(path):
         raise TrainError(f"--resume: no training state at {path}")
@@ -70,4 +89,25 @@ def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size:
     optimizer.load_state_dict(state["optimizer"])
     scheduler.load_state_dict(state["scheduler"])
     scaler.load_state_dict(state["scaler"])
-    return int(state["step"]), same_batches
+    return Resumed(int(state["step"]), same_batches, int(state.get("skipped", 0)))
+
+
+def numbered_weights(logdir: str, name: str) -> List[str]:
+    """The ``{step}_{name}.pth`` files in ``logdir``, oldest step first."""
+    pattern = re.compile(rf"(\d+)_{re.escape(name)}\.pth")
+    found = []
+    for entry in os.listdir(logdir):
+        match = pattern.fullmatch(entry)
+        if match:
+            found.append((int(match.group(1)), os.path.join(logdir, entry)))
+    return [path for _, path in sorted(found)]
+
+
+def prune_weights(logdir: str, name: str, keep: int) -> List[str]:
+    """``--keep-last``: deletes all but the ``keep`` newest ``{step}_{name}.pth``; returns what it deleted."""
+    if keep < 1:
+        raise ValueError(f"prune_weights: keep must be >= 1, got {keep}")
+    doomed = numbered_weights(logdir, name)[:-keep]
+    for path in doomed:
+        os.remove(path)
+    return doomed

@@ -9,6 +9,9 @@ from .recipe import OFFICIAL, PRECISIONS, TrainError
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Adds ``igev train``'s options to ``parser`` (the official scripts' names work too, e.g.
     ``--batch_size``) and returns it."""
+    from .data import DATASETS
+    from .validation import VALID_ITERS
+
     model = parser.add_argument_group("model")
     model.add_argument("--model", choices=sorted(OFFICIAL), default="igev++", help="network (default igev++)")
     model.add_argument("--backend", choices=["native", "reference"], default="native",
@@ -23,7 +26,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                        help="start from these weights (an official .pth or ours; not the optimizer state)")
 
     data = parser.add_argument_group("data")
-    data.add_argument("--dataset", choices=["synthetic", "folder"], default="synthetic",
+    data.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic",
                       help="synthetic: procedural textured layers (smoke runs; the default); folder: --data-root "
                            "holding left/NAME.png, right/NAME.png and disp/NAME.pfm (or a KITTI disparity .png)")
     data.add_argument("--data-root", metavar="DIR", help="the folder of --dataset folder")
@@ -33,8 +36,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                       help="synthetic samples per epoch (default %(default)s)")
     data.add_argument("--synthetic-max-disp", type=float, default=64.0, metavar="D",
                       help="largest synthetic disparity in pixels (default %(default)s)")
-    data.add_argument("--workers", type=int, default=4, metavar="N",
-                      help="DataLoader worker processes per training process (default %(default)s)")
+    data.add_argument("--workers", type=int, default=None, metavar="N",
+                      help="DataLoader worker processes per training process (default: the CPU cores this "
+                           "process may use, shared among this machine's training processes)")
 
     optim = parser.add_argument_group("optimisation (defaults: the official)")
     optim.add_argument("--batch-size", "--batch_size", type=int, default=8, metavar="N",
@@ -54,6 +58,21 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     optim.add_argument("--precision", "--precision_dtype", choices=("auto",) + PRECISIONS, default="auto",
                        help="autocast dtype (default auto: float16 on CUDA as the official, float32 on CPU)")
     optim.add_argument("--seed", type=int, default=666, help="seed of the weights and the data order (default 666)")
+    optim.add_argument("--max-nonfinite-steps", type=int, default=20, metavar="N",
+                       help="stop after N steps in a row with non-finite loss or gradients (each is skipped, "
+                            "weights and optimizer state untouched; default %(default)s)")
+
+    val = parser.add_argument_group("validation")
+    val.add_argument("--validate-every", type=int, default=0, metavar="N",
+                     help="validate every N steps (default: never), on --val-holdout or --val-dataset")
+    val.add_argument("--val-holdout", type=int, default=0, metavar="N",
+                     help="hold the last N samples of the training set out of training, to validate on")
+    val.add_argument("--val-dataset", choices=("middlebury", "sceneflow", "kitti"), default=None,
+                     help="validate on this igev eval set (official masks and averaging) under --val-root")
+    val.add_argument("--val-root", metavar="DIR", help="the folder of --val-dataset (as igev eval --root)")
+    val.add_argument("--val-limit", type=int, default=None, metavar="N", help="only the first N pairs of --val-dataset")
+    val.add_argument("--valid-iters", "--valid_iters", type=int, default=VALID_ITERS, metavar="N",
+                     help="GRU iterations when validating (default %(default)s, the official's)")
 
     run = parser.add_argument_group("run")
     run.add_argument("--device", default="auto",
@@ -61,15 +80,20 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     run.add_argument("--name", default=None,
                      help="experiment name, in the file names (default: the official igev-stereo / rt-igev-stereo)")
     run.add_argument("--logdir", default="./checkpoints", metavar="DIR",
-                     help="folder of the checkpoints (default %(default)s)")
+                     help="folder of the checkpoints and the curves (TensorBoard events, NAME_curves.jsonl; "
+                          "default %(default)s)")
     run.add_argument("--save-every", type=int, default=10000, metavar="N",
                      help="save weights and the training state every N steps (default %(default)s)")
+    run.add_argument("--keep-last", type=int, default=None, metavar="N",
+                     help="keep only the N newest numbered weights STEP_NAME.pth (default: all)")
     run.add_argument("--log-every", type=int, default=100, metavar="N",
-                     help="print a progress line every N steps (default %(default)s)")
+                     help="print a progress line and log the curves every N steps (default %(default)s)")
     run.add_argument("--resume", nargs="?", const="", default=None, metavar="STATE",
                      help="continue from a training state (default: LOGDIR/NAME_state.pth)")
     run.add_argument("--stop-at", type=int, default=None, metavar="STEP",
                      help="end this run after STEP steps, resumable (for time-limited jobs)")
+    run.add_argument("--ignore-memory-check", action="store_true",
+                     help="start even when the estimated step memory exceeds the device's (warns instead)")
     return parser
 
 
@@ -79,20 +103,31 @@ def check_args(args) -> None:
     Raises:
         TrainError: The first such setting.
     """
-    for name in ("batch_size", "num_steps", "train_iters", "save_every", "log_every", "synthetic_length"):
+    for name in ("batch_size", "num_steps", "train_iters", "save_every", "log_every", "synthetic_length",
+                 "max_nonfinite_steps", "valid_iters"):
         if getattr(args, name) < 1:
             raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.workers < 0:
-        raise TrainError(f"--workers must be >= 0, got {args.workers}")
+    for name in ("workers", "validate_every", "val_holdout"):
+        if getattr(args, name) is not None and getattr(args, name) < 0:
+            raise TrainError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    for name in ("keep_last", "val_limit"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     height, width = args.image_size
     if height < 32 or width < 32 or height % 32 or width % 32:
         raise TrainError(f"--image-size must be multiples of 32 (the networks need it), got {height} {width}")
     if args.stop_at is not None and not 1 <= args.stop_at <= args.num_steps:
         raise TrainError(f"--stop-at must be in [1, --num-steps={args.num_steps}], got {args.stop_at}")
-    if args.dataset == "folder" and not args.data_root:
-        raise TrainError("--dataset folder needs --data-root DIR")
     if args.n_gru_layers is not None and args.model != "igev++":
         raise TrainError("--n-gru-layers is an IGEV++ option (RT-IGEV has one GRU)")
+    if args.validate_every:
+        if bool(args.val_holdout) == bool(args.val_dataset):
+            raise TrainError("--validate-every needs one validation set: --val-holdout N (the last N training "
+                             "samples, left out of training) or --val-dataset NAME --val-root DIR")
+        if args.val_dataset and not args.val_root:
+            raise TrainError(f"--val-dataset {args.val_dataset} needs --val-root DIR")
+    elif args.val_holdout or args.val_dataset:
+        raise TrainError("--val-holdout and --val-dataset need --validate-every N")
 
 
 def run_train(args) -> int:

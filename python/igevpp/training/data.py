@@ -1,19 +1,74 @@
-"""The training data of ``igev train``: which dataset ``--dataset`` names, and a data order that
-``--resume`` continues where it stopped."""
+"""The training data of ``igev train``: which dataset ``--dataset`` names, the held-out validation split,
+and a data order that ``--resume`` continues where it stopped."""
 
 import itertools
+import os
+from typing import Callable, Dict, Sequence, Tuple
 
-from torch.utils.data import DistributedSampler, Sampler
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler, Subset
+
+from .distributed import Distributed
+from .recipe import TrainError
 
 
-def build_dataset(args):
-    """The training set of ``args.dataset``, cropped to ``args.image_size``."""
-    from ..data import FolderStereo, SyntheticStereo
+def _synthetic(args) -> Dataset:
+    from ..data import SyntheticStereo
 
-    if args.dataset == "folder":
-        return FolderStereo(args.data_root, crop_size=args.image_size)
     return SyntheticStereo(size=args.image_size, length=args.synthetic_length, max_disp=args.synthetic_max_disp,
                            seed=args.seed)
+
+
+def _folder(args) -> Dataset:
+    from ..data import FolderStereo
+
+    if not args.data_root:
+        raise TrainError("--dataset folder needs --data-root DIR")
+    return FolderStereo(args.data_root, crop_size=args.image_size)
+
+
+# ``--dataset`` NAME -> a builder ``(args) -> Dataset`` of ``(left, right, disp, valid)`` training samples
+# cropped to ``args.image_size`` (see igevpp.data). A dataset added here is a ``--dataset`` choice; its
+# loss limits are igevpp.training.loss.DATASET_GT_LIMITS[NAME].
+DATASETS: Dict[str, Callable[[object], Dataset]] = {"synthetic": _synthetic, "folder": _folder}
+
+
+def build_dataset(args) -> Dataset:
+    """The training set ``args.dataset`` names (:data:`DATASETS`).
+
+    Raises:
+        TrainError: An unknown name, or the dataset cannot be read (the message says why).
+    """
+    if args.dataset not in DATASETS:
+        raise TrainError(f"--dataset must be one of {', '.join(sorted(DATASETS))}, got {args.dataset!r}")
+    try:
+        return DATASETS[args.dataset](args)
+    except TrainError:
+        raise
+    except (OSError, ValueError) as error:
+        raise TrainError(f"--dataset {args.dataset}: {error}") from None
+
+
+def split_holdout(dataset: Dataset, count: int) -> Tuple[Dataset, Sequence[int]]:
+    """``--val-holdout``: the training part (all but the last ``count`` samples) and the held-out indices.
+
+    Raises:
+        TrainError: ``count`` leaves no training sample.
+    """
+    if count == 0:
+        return dataset, ()
+    if count >= len(dataset):
+        raise TrainError(f"--val-holdout {count} leaves nothing to train on: the dataset has {len(dataset)} samples")
+    return Subset(dataset, range(len(dataset) - count)), range(len(dataset) - count, len(dataset))
+
+
+def default_workers(ddp: Distributed) -> int:
+    """``--workers``' default: the CPU cores this process may use, shared among this machine's processes."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # no sched_getaffinity (macOS, Windows)
+        cores = os.cpu_count() or 1
+    return max(1, cores // ddp.local_world_size)
 
 
 class ResumableSampler(Sampler):
@@ -31,3 +86,21 @@ class ResumableSampler(Sampler):
 
     def __len__(self) -> int:
         return len(self.sampler) - self.skip
+
+
+def training_loader(dataset: Dataset, args, ddp: Distributed, device: torch.device) -> Tuple[DataLoader, int]:
+    """``(loader, steps_per_epoch)``: this process's shuffled share of ``dataset`` in batches of
+    ``args.batch_size`` (the sampler, ``loader.sampler``, is a :class:`ResumableSampler`).
+
+    Raises:
+        TrainError: The dataset holds less than one batch per process.
+    """
+    sampler = ResumableSampler(DistributedSampler(dataset, num_replicas=ddp.world_size, rank=ddp.rank,
+                                                  shuffle=True, seed=args.seed, drop_last=True))
+    steps_per_epoch = len(sampler.sampler) // args.batch_size
+    if steps_per_epoch == 0:
+        raise TrainError(f"the dataset has {len(dataset)} training samples, fewer than {ddp.world_size} process(es) "
+                         f"x batch {args.batch_size}")
+    loader = DataLoader(dataset, batch_size=args.batch_size, sampler=sampler, num_workers=args.workers,
+                        pin_memory=device.type == "cuda", drop_last=True)
+    return loader, steps_per_epoch

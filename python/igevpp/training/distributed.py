@@ -4,6 +4,7 @@ import dataclasses
 import os
 
 import torch
+import torch.distributed as dist
 
 from .recipe import TrainError
 
@@ -15,6 +16,7 @@ class Distributed:
     rank: int = 0
     world_size: int = 1
     local_rank: int = 0
+    local_world_size: int = 1  # the processes of this launch on this machine
 
     @property
     def enabled(self) -> bool:
@@ -26,12 +28,20 @@ class Distributed:
 
     @classmethod
     def from_env(cls) -> "Distributed":
-        """Reads ``RANK``, ``WORLD_SIZE`` and ``LOCAL_RANK`` (set by ``torchrun``)."""
+        """Reads ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` and ``LOCAL_WORLD_SIZE`` (set by ``torchrun``)."""
         try:
-            return cls(int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)),
-                       int(os.environ.get("LOCAL_RANK", 0)))
+            world_size = int(os.environ.get("WORLD_SIZE", 1))
+            return cls(int(os.environ.get("RANK", 0)), world_size, int(os.environ.get("LOCAL_RANK", 0)),
+                       int(os.environ.get("LOCAL_WORLD_SIZE", world_size)))
         except ValueError as error:
-            raise TrainError(f"bad torchrun environment (RANK, WORLD_SIZE, LOCAL_RANK): {error}") from None
+            raise TrainError(f"bad torchrun environment (RANK, WORLD_SIZE, LOCAL_RANK, LOCAL_WORLD_SIZE): "
+                             f"{error}") from None
+
+    def all_reduce(self, values: torch.Tensor, op=dist.ReduceOp.SUM) -> torch.Tensor:
+        """``values`` reduced over the processes, in place (unchanged without a launch)."""
+        if self.enabled:
+            dist.all_reduce(values, op=op)
+        return values
 
 
 def select_device(requested: str, ddp: Distributed) -> torch.device:

@@ -8,7 +8,10 @@ from torch import nn
 
 PRECISIONS = ("float16", "bfloat16", "float32")
 
-# Per model: the official train script's experiment name, crop size and loss settings.
+# Per model: the official train script's experiment name, crop size and loss settings. ``gt_limits`` maps
+# the official script's two branches (``sequence_loss`` in train_stereo.py: Scene Flow-like sets and
+# KITTI/ETH3D) to ``(limits of the initial disparities, limit of the iterations)``; which branch a dataset
+# takes is :data:`igevpp.training.loss.DATASET_GT_LIMITS`.
 OFFICIAL = {
     "igev++": {"name": "igev-stereo", "image_size": (256, 768), "init_weights": (1.0, 0.5, 0.2),
                "gt_limits": {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)}},
@@ -41,8 +44,14 @@ def build_model(args) -> nn.Module:
 
 
 def build_optimizer(model: nn.Module, lr: float = 2e-4, wdecay: float = 1e-5, num_steps: int = 200000):
-    """The official ``fetch_optimizer``: AdamW and a linear one-cycle schedule over ``num_steps + 100``."""
-    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wdecay, eps=1e-8)
+    """The official ``fetch_optimizer``: AdamW and a linear one-cycle schedule over ``num_steps + 100``.
+
+    The AdamW is torch's fused implementation: it takes a device-side ``found_inf`` flag and then leaves
+    the weights and its state (moments and step count) untouched, which :func:`igevpp.training.step.
+    optimizer_step` uses to skip non-finite steps without a host sync. Its arithmetic is the official
+    (foreach) AdamW's to rounding: weights differ by an ulp or so after a step.
+    """
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wdecay, eps=1e-8, fused=True)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, lr, num_steps + 100, pct_start=0.01,
                                                     cycle_momentum=False, anneal_strategy="linear")
     return optimizer, scheduler

@@ -1,0 +1,117 @@
+"""Validation while training (``--validate-every``): on samples held out of the training set or on an
+evaluation set of ``igev eval`` (:mod:`igevpp.evaluate`, with its official masks and averaging)."""
+
+import math
+from typing import Callable, Dict, List, Optional, Sequence
+
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.utils.data import Dataset
+
+from .. import evaluate, metrics
+from .distributed import Distributed
+from .recipe import TrainError
+
+VALID_ITERS = 32  # the official train scripts' valid_iters (both)
+REPORTED = ("epe", "bad1", "bad3", "d1")  # the line's metrics; every metric goes to the curves
+
+
+def combine(summaries: Sequence[Dict[str, float]], pool_pixels: bool) -> Dict[str, float]:
+    """One summary of several :meth:`igevpp.metrics.MetricAccumulator.summary` (the processes' shares of
+    one set), as one accumulator over all their images would give: EPE weighted by images, rates by pixels
+    (``pool_pixels``) or by images."""
+    images = sum(s["images"] for s in summaries)
+    pixels = sum(s["pixels"] for s in summaries)
+    result = {"images": images, "pixels": pixels, "skipped": sum(s["skipped"] for s in summaries)}
+    counted = [s for s in summaries if s["images"]]
+    for key in summaries[0]:
+        if key in result:
+            continue
+        if not counted:
+            result[key] = math.nan
+            continue
+        weight = "pixels" if pool_pixels and key != "epe" else "images"
+        result[key] = sum(s[key] * s[weight] for s in counted) / sum(s[weight] for s in counted)
+    return result
+
+
+class Validation:
+    """A validation set and how to score a network on it, sharded over the processes.
+
+    Build it with :meth:`holdout` or :meth:`named`.
+    """
+
+    def __init__(self, label: str, count: int, pool_pixels: bool,
+                 score: Callable[[nn.Module, Sequence[int], int], Dict[str, float]]):
+        self.label, self.count, self.pool_pixels, self._score = label, count, pool_pixels, score
+
+    @classmethod
+    def holdout(cls, dataset: Dataset, indices: Sequence[int], max_disp: float, seed: int) -> "Validation":
+        """The training samples ``indices`` of ``dataset`` (left out of training), each with the same
+        random crop at every validation; scored where ``valid >= 0.5`` and ``|gt| < max_disp`` (the
+        training loss's limit), rates pooled over pixels."""
+        indices = list(indices)
+
+        def score(model: nn.Module, shard: Sequence[int], iters: int) -> Dict[str, float]:
+            device = next(model.parameters()).device
+            accumulator = metrics.MetricAccumulator(pool_pixels=True)
+            for position in shard:
+                index = indices[position]
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(seed + index)  # the same crop every time
+                    left, right, disp, valid = dataset[index]
+                pred = model(left[None].to(device), right[None].to(device), iters=iters, test_mode=True)
+                accumulator.update(pred[0].float().cpu(), disp, metrics.valid_mask(disp, valid[None], max_disp))
+            return accumulator.summary()
+
+        return cls(f"held-out ({len(indices)} training samples)", len(indices), True, score)
+
+    @classmethod
+    def named(cls, dataset: str, root: str, model_name: str, limit: Optional[int] = None) -> "Validation":
+        """An ``igev eval`` set (``middlebury``, ``sceneflow``, ``kitti``) under ``root``, its first
+        ``limit`` pairs, scored as ``igev eval`` scores it (:func:`igevpp.evaluate.evaluate`).
+
+        Raises:
+            TrainError: No such set or no sample under ``root``.
+        """
+        from ..demo import UsageError, predict
+
+        try:
+            samples = evaluate.find_samples(dataset, root)[:limit]
+        except UsageError as error:
+            raise TrainError(f"--val-dataset {dataset} --val-root {root}: {error}") from None
+        max_disp = evaluate.OFFICIAL_MAX_DISP[dataset][model_name]
+
+        def score(model: nn.Module, shard: Sequence[int], iters: int) -> Dict[str, float]:
+            return evaluate.evaluate(dataset, [samples[i] for i in shard],
+                                     lambda left, right: predict(model, left, right, iters)[0], max_disp,
+                                     log=lambda line: None)
+
+        return cls(f"{dataset} ({len(samples)} pairs)", len(samples), evaluate.POOL_PIXELS[dataset], score)
+
+    def run(self, model: nn.Module, iters: int, ddp: Distributed) -> Dict[str, float]:
+        """Scores ``model`` (the bare network, not a DDP wrapper) in eval mode, no gradients; every process
+        takes its share of the set; returns the combined summary (every process) and leaves ``model`` in
+        eval mode."""
+        model.eval()
+        with torch.no_grad():
+            summary = self._score(model, range(ddp.rank, self.count, ddp.world_size), iters)
+        summaries: List[Dict[str, float]] = [summary]
+        if ddp.enabled:
+            summaries = [None] * ddp.world_size
+            dist.all_gather_object(summaries, summary)
+        return combine(summaries, self.pool_pixels)
+
+
+def build_validation(args, dataset: Dataset, holdout: Sequence[int], max_disp: float) -> Optional[Validation]:
+    """The run's :class:`Validation` (``None`` without ``--validate-every``).
+
+    Raises:
+        TrainError: The validation options do not go together.
+    """
+    if not args.validate_every:
+        return None
+    if args.val_dataset:
+        return Validation.named(args.val_dataset, args.val_root, args.model, args.val_limit)
+    return Validation.holdout(dataset, holdout, max_disp, args.seed)
