@@ -2,6 +2,7 @@
 resume, and a two-process gloo DDP run through ``python -m igevpp.train``."""
 
 import io
+import json
 import math
 import os
 import subprocess
@@ -150,10 +151,14 @@ def test_bad_settings_are_refused(tmp_path, capsys):
 def test_ddp_two_processes_gloo(tmp_path):
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                "-m", "igevpp.train", *TINY, "--batch-size", "1", "--num-steps", "2", "--log-every", "1",
-               "--logdir", str(tmp_path)]
+               "--val-holdout", "3", "--validate-every", "2", "--valid-iters", "1", "--logdir", str(tmp_path)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     result = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "on 2 x cpu" in result.stdout and "step 2/2  loss" in result.stdout
+    # the held-out samples are shared out (2 and 1) and scored as one set
+    assert "step 2: validation on held-out (3 training samples)" in result.stdout
+    (row,) = [r for r in map(json.loads, open(tmp_path / "rt-igev-stereo_curves.jsonl")) if r["split"] == "val"]
+    assert row["images"] == 3 and row["pixels"] == 3 * 32 * 64
     state = torch.load(tmp_path / "rt-igev-stereo_state.pth", weights_only=True)
     assert state["step"] == 2 and state["world_size"] == 2

@@ -75,7 +75,8 @@ class CurveLog:
 class Progress:
     """Training progress: a line every ``every`` steps and at step ``last`` (loss, EPE, 3 px, learning
     rate, skipped steps, it/s, time left; the means over the steps with a finite loss since the previous
-    line and over the processes), each also a row of the curves; and on a terminal a tqdm bar on stderr between lines.
+    line and over the processes), each also a row of the curves; and on a terminal a tqdm bar on stderr
+    between lines.
 
     Every process must call :meth:`update` at every step (a line's sums are all-reduced); only rank 0
     prints and logs. Between lines nothing is read from the device.
@@ -86,7 +87,6 @@ class Progress:
         start: The step this run starts after.
         every: Steps between lines.
         ddp: This process's place in the launch.
-        stream: Where the lines go (rank 0).
         guard: The run's count of skipped steps (read at lines only).
         stream: Where the lines go (rank 0).
         curves: Where the rows go (rank 0), or ``None``.
@@ -126,10 +126,11 @@ class Progress:
         if self.bar is not None:
             self.bar.update(1)
         if step % self.every == 0 or step == self.last:
-            self._line(step, lr, self.guard.total())
+            self._line(step, lr)
 
-    def _line(self, step: int, lr: float, skipped: int) -> None:
+    def _line(self, step: int, lr: float) -> None:
         sums = self.ddp.all_reduce(self._sums.clone()).tolist()
+        skipped = self.guard.total()
         count = sums[-1]
         means = [s / count if count else float("nan") for s in sums[:-1]]
         now = time.perf_counter()

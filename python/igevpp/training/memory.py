@@ -106,5 +106,5 @@ def available_memory(device: torch.device, processes_here: int = 1) -> Tuple[Opt
 
 def describe(estimate: MemoryEstimate) -> str:
     """``about X GiB (Y saved for the backward x 1.25, Z gradients and AdamW moments)``."""
-    return (f"about {estimate.total / GIB:.1f} GiB ({estimate.saved / GIB:.1f} GiB saved for the backward x "
+    return (f"about {estimate.total / GIB:.2f} GiB ({estimate.saved / GIB:.2f} GiB saved for the backward x "
             f"{PEAK_PER_SAVED:g}, {estimate.optimizer / GIB:.2f} GiB gradients and AdamW moments)")

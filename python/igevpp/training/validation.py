@@ -105,10 +105,11 @@ class Validation:
 
 
 def build_validation(args, dataset: Dataset, holdout: Sequence[int], max_disp: float) -> Optional[Validation]:
-    """The run's :class:`Validation` (``None`` without ``--validate-every``).
+    """The run's :class:`Validation` (``None`` without ``--validate-every``): ``--val-dataset``'s set, or the
+    ``holdout`` samples of the training ``dataset`` scored below ``max_disp`` (the loss's limit).
 
     Raises:
-        TrainError: The validation options do not go together.
+        TrainError: No ``--val-dataset`` samples under ``--val-root``.
     """
     if not args.validate_every:
         return None
