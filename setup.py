@@ -48,7 +48,7 @@ setup(
     version="0.1.0",
     description="C++/CUDA kernels for the IGEV++ family of stereo networks",
     packages=["igev_ext", "igev_ext.compat", "igev_ext.ops", "igev_ext.reference", "igevpp", "igevpp.datasets",
-              "igevpp.models"],
+              "igevpp.models", "igevpp.training"],
     package_dir={"igev_ext": "igev_ext", "igevpp": "python/igevpp"},
     ext_modules=[extension()],
     cmdclass={"build_ext": BuildExtension},
@@ -59,6 +59,7 @@ setup(
                     # igevpp.datasets: images through Pillow, the colour augmentation through kornia
                     # (torchvision-compatible formulas in a pure-Python wheel; torchvision's wheels must match the
                     # torch build, and the registry's CUDA one does not import on a CPU torch)
-                    "datasets": ["pillow", "kornia>=0.7"], "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"]},
+                    "datasets": ["pillow", "kornia>=0.7"], "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"],
+                    "train": ["tqdm", "tensorboard"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )
