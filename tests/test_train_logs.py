@@ -9,13 +9,12 @@ import json
 import os
 import sys
 
-import numpy as np
 import pytest
 import torch
 
+from dataset_files import make_kitti
 from helpers import TINY_TRAIN, one_thread, parse_train  # noqa: F401 (one_thread: a fixture)
 from igevpp import evaluate
-from igevpp import io as igev_io
 from igevpp import load_checkpoint
 from igevpp.bench import saved_for_backward
 from igevpp.data import SyntheticStereo
@@ -108,20 +107,8 @@ def test_validation_on_held_out_samples_is_logged_and_scores_the_trained_weights
     assert logged[-1]["bad3"] == pytest.approx(100 * bad3 / pixels, rel=1e-5, abs=1e-9)
 
 
-def make_kitti(root, n=2):
-    rng = np.random.default_rng(0)
-    for sub in ("image_2", "image_3", "disp_occ_0"):
-        (root / "training" / sub).mkdir(parents=True)
-    for i in range(n):
-        name = f"{i:06d}_10.png"
-        igev_io.write_png(root / "training" / "image_2" / name, rng.integers(0, 256, (40, 70, 3)).astype(np.uint8))
-        igev_io.write_png(root / "training" / "image_3" / name, rng.integers(0, 256, (40, 70, 3)).astype(np.uint8))
-        igev_io.write_kitti_disparity(root / "training" / "disp_occ_0" / name,
-                                      np.round(rng.uniform(0.5, 250, (40, 70)) * 256) / 256)
-
-
 def test_validation_on_an_igev_eval_set(tmp_path):
-    make_kitti(tmp_path / "kitti")
+    make_kitti(str(tmp_path / "kitti"), 2015, height=40, width=70)
     result = train(parse_train(*TINY_TRAIN, "--batch-size", "1", "--num-steps", "2", "--val-dataset", "kitti",
                                "--val-root", str(tmp_path / "kitti"), "--validate-every", "2", "--valid-iters", "1",
                                "--log-every", "2", "--logdir", str(tmp_path / "run")), stream=io.StringIO())

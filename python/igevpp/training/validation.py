@@ -76,12 +76,13 @@ class Validation:
             TrainError: No such set or no sample under ``root``.
         """
         from ..demo import UsageError, predict
+        from ..registry import MODELS
 
         try:
             samples = evaluate.find_samples(dataset, root)[:limit]
         except UsageError as error:
             raise TrainError(f"--val-dataset {dataset} --val-root {root}: {error}") from None
-        max_disp = evaluate.OFFICIAL_MAX_DISP[dataset][model_name]
+        max_disp = MODELS[model_name].eval_max_disp[dataset]
 
         def score(model: nn.Module, shard: Sequence[int], iters: int) -> Dict[str, float]:
             return evaluate.evaluate(dataset, [samples[i] for i in shard],
