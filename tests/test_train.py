@@ -16,8 +16,8 @@ from helpers import TINY_TRAIN as TINY, one_thread, parse_train as parse  # noqa
 from igevpp import io as igev_io
 from igevpp import load_checkpoint
 from igevpp.data import FolderStereo, SyntheticStereo
-from igevpp.models import IGEVPlusPlus
-from igevpp.training import run_train, train
+from igevpp.models import IGEVPlusPlus, IGEVStereo
+from igevpp.training import TrainError, build_model, check_args, run_train, train
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -126,9 +126,43 @@ def test_igevpp_steps_and_official_format_weights(tmp_path):
     result = train(parse(*TINY, "--model", "igev++", "--train-iters", "2", "--gt-limits", "kitti", "--batch-size", "1",
                          "--num-steps", "2", "--log-every", "1", "--logdir", str(tmp_path)), stream=io.StringIO())
     assert [r["step"] for r in result["history"]] == [1, 2] and all(math.isfinite(r["loss"]) for r in result["history"])
-    assert result["weights"].endswith("igev-stereo.pth")
+    assert os.path.basename(result["weights"]) == "igev++.pth"  # not the official igev-stereo: IGEV-Stereo's too
     report = load_checkpoint(IGEVPlusPlus(), result["weights"])  # strict: every name and shape
     assert report.stripped_prefix == "module." and report.loaded > 0
+
+
+def test_igev_stereo_steps_beside_igevpp_in_one_logdir(tmp_path):
+    """IGEV-Stereo trains with its official recipe (one initial disparity, 192 px limits); its checkpoints
+    and IGEV++'s, whose official scripts both name them igev-stereo, keep apart in one --logdir."""
+    common = [*TINY, "--train-iters", "2", "--batch-size", "1", "--num-steps", "2", "--log-every", "1", "--logdir",
+              str(tmp_path)]
+    out = io.StringIO()
+    stereo = train(parse(*common, "--model", "igev-stereo"), stream=out)
+    assert [r["step"] for r in stereo["history"]] == [1, 2] and all(math.isfinite(r["loss"]) for r in stereo["history"])
+    assert "igev train: igev-stereo (" in out.getvalue()
+    assert "loss limits: sceneflow (initial disparities 192 px, iterations 192 px)" in out.getvalue()
+    plusplus = train(parse(*common, "--model", "igev++"), stream=io.StringIO())
+    assert {os.path.basename(r["weights"]) for r in (stereo, plusplus)} == {"igev-stereo.pth", "igev++.pth"}
+    assert load_checkpoint(IGEVStereo(), stereo["weights"]).loaded > 0  # strict: every name and shape
+    assert load_checkpoint(IGEVPlusPlus(), plusplus["weights"]).loaded > 0
+    for path in (stereo["state"], plusplus["state"]):  # each run's own state, which --resume reads
+        assert torch.load(path, weights_only=True)["config"]["model"] in path
+
+
+def test_architecture_options_per_model():
+    """--n-gru-layers and --hidden-dims reach IGEV++ and IGEV-Stereo (three levels), not RT-IGEV (one GRU)."""
+    for model in ("igev++", "igev-stereo"):
+        args = parse(*TINY, "--model", model, "--precision", "float32", "--n-gru-layers", "2", "--hidden-dims", "64",
+                     "64", "64")
+        check_args(args)
+        network = build_model(args)
+        assert network.n_gru_layers == 2 and list(network.hidden_dims) == [64, 64, 64]
+        assert len(network.update_block.gru04.convz.weight) == 64  # the 1/4 GRU's hidden state
+        with pytest.raises(TrainError, match=r"--hidden-dims.*hidden_dims must have three entries"):
+            build_model(parse(*TINY, "--model", model, "--precision", "float32", "--hidden-dims", "64"))
+    with pytest.raises(TrainError, match=r"--n-gru-layers is an option of the multi-level GRU networks \(igev\+\+, "
+                                         r"igev-stereo\); rt-igev has one GRU"):
+        check_args(parse(*TINY, "--n-gru-layers", "2"))
 
 
 @pytest.mark.parametrize("precision", ["bfloat16", "float16"])

@@ -99,7 +99,7 @@ def test_validation_on_held_out_samples_is_logged_and_scores_the_trained_weights
         for index in (61, 62, 63):
             left, right, disp, valid = dataset[index]
             pred = model(left[None], right[None], iters=2, test_mode=True)[0].double()
-            mask = (valid[None] >= 0.5) & (disp.abs() < OFFICIAL["rt-igev"]["gt_limits"]["sceneflow"][1])
+            mask = (valid[None] >= 0.5) & (disp.abs() < OFFICIAL["rt-igev"].gt_limits["sceneflow"][1])
             error = (pred - disp.double()).abs()[mask]
             epes.append(error.mean().item())
             bad3, pixels = bad3 + (error > 3).sum().item(), pixels + error.numel()
@@ -149,7 +149,7 @@ def test_the_memory_estimate_extrapolates_the_saved_bytes():
     model = RTIGEV().train()
     model.freeze_bn()
     limits = loss_limits("rt-igev", "synthetic")
-    weights = OFFICIAL["rt-igev"]["init_weights"]
+    weights = OFFICIAL["rt-igev"].init_weights
     estimate = memory.estimate_step_memory(model, 2, (64, 128), 2, weights, limits, "float32", torch.device("cpu"))
     generator = torch.Generator().manual_seed(1)
     batch = [torch.rand(2, 3, 64, 128, generator=generator) * 255 for _ in range(2)]

@@ -40,8 +40,8 @@ def test_loss_hand_computed():
     assert metrics["1px"].item() == 1.0 and metrics["3px"].item() == 1.0
 
     # RT-IGEV: one initial disparity, weight 1, everything masked at 192 -> {1, 2}
-    limits, limit = OFFICIAL["rt-igev"]["gt_limits"]["sceneflow"]
-    loss, _ = sequence_loss(gt + 2.0, preds, gt, valid, OFFICIAL["rt-igev"]["init_weights"], limits, limit)
+    limits, limit = OFFICIAL["rt-igev"].gt_limits["sceneflow"]
+    loss, _ = sequence_loss(gt + 2.0, preds, gt, valid, OFFICIAL["rt-igev"].init_weights, limits, limit)
     assert loss.item() == pytest.approx(1.5 + adjusted ** 2 + adjusted * 0.5 + 0.15, abs=1e-4)
 
     assert iteration_weights(22)[0] == pytest.approx(0.9 ** 15) and iteration_weights(22)[-1] == 1.0
@@ -50,20 +50,20 @@ def test_loss_hand_computed():
     assert zero.item() == 0.0
 
 
-@pytest.mark.parametrize("model", ["igev++", "rt-igev"])
+@pytest.mark.parametrize("model", ["igev++", "rt-igev", "igev-stereo"])
 def test_loss_and_gradients_equal_the_official_formula(model):
     generator = torch.Generator().manual_seed(0)
     gt = torch.rand(2, 1, 8, 16, generator=generator) * 800
     valid = (torch.rand(2, 8, 16, generator=generator) > 0.2).float()
-    count = len(OFFICIAL[model]["init_weights"])
+    count = len(OFFICIAL[model].init_weights)
     init = [(gt + torch.randn(gt.shape, generator=generator) * 3).requires_grad_() for _ in range(count)]
     preds = [(gt + torch.randn(gt.shape, generator=generator) * 2).requires_grad_() for _ in range(4)]
     for ranges in ("sceneflow", "kitti"):
-        limits, limit = OFFICIAL[model]["gt_limits"][ranges]
-        ours, _ = sequence_loss(init if count > 1 else init[0], preds, gt, valid, OFFICIAL[model]["init_weights"],
+        limits, limit = OFFICIAL[model].gt_limits[ranges]
+        ours, _ = sequence_loss(init if count > 1 else init[0], preds, gt, valid, OFFICIAL[model].init_weights,
                                 limits, limit)
         grads = torch.autograd.grad(ours, init + preds)
-        theirs = official_loss(init, preds, gt, valid, OFFICIAL[model]["init_weights"], limits, limit)
+        theirs = official_loss(init, preds, gt, valid, OFFICIAL[model].init_weights, limits, limit)
         expected = torch.autograd.grad(theirs, init + preds)
         assert ours.item() == pytest.approx(theirs.item(), rel=1e-5)
         assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-9) for a, b in zip(grads, expected))
@@ -77,8 +77,8 @@ def test_nan_at_masked_pixels_gives_finite_gradients_and_the_official_loss():
     valid = (torch.rand(2, 8, 16, generator=generator, dtype=torch.float64) > 0.3).double()
     gt[0, 0, 0, :4] = float("nan")  # a NaN ground truth where valid is 0, as a loader may leave it
     valid[0, 0, :4] = 0
-    limits, limit = OFFICIAL["igev++"]["gt_limits"]["sceneflow"]
-    weights = OFFICIAL["igev++"]["init_weights"]
+    limits, limit = OFFICIAL["igev++"].gt_limits["sceneflow"]
+    weights = OFFICIAL["igev++"].init_weights
     finite = [gt.nan_to_num() + torch.randn(gt.shape, generator=generator, dtype=torch.float64) for _ in range(7)]
     poisoned = []
     for pred, bound in zip(finite, list(limits) + [limit] * 4):
@@ -100,15 +100,16 @@ def test_nan_at_masked_pixels_gives_finite_gradients_and_the_official_loss():
 
 def official_branch(model, dataset):
     """train_stereo.py's rule, written out: 192 px everywhere when "kitti" or "eth3d" is in the training
-    set's name, else IGEV++'s 192/384/700 (iterations 700); train_stereo_rt.py: 192 px always."""
-    if model == "rt-igev":
+    set's name, else IGEV++'s 192/384/700 (iterations 700); train_stereo_rt.py and IGEV-Stereo's
+    train_stereo.py (its ``sequence_loss(..., max_disp=192)``): 192 px always."""
+    if model in ("rt-igev", "igev-stereo"):
         return (192,), 192
     if "kitti" in dataset or "eth3d" in dataset:
         return (192, 192, 192), 192
     return (192, 384, 700), 700
 
 
-@pytest.mark.parametrize("model", ["igev++", "rt-igev"])
+@pytest.mark.parametrize("model", ["igev++", "rt-igev", "igev-stereo"])
 def test_loss_limits_follow_the_dataset(model):
     assert {"sceneflow", "kitti", "eth3d", "middlebury", "mix", "synthetic", "folder"} <= set(DATASET_GT_LIMITS)
     for dataset in DATASET_GT_LIMITS:

@@ -21,7 +21,8 @@ class TrainDefaults:
     """The official training script's settings.
 
     Attributes:
-        name: Its experiment name (``--name``: the checkpoint file names).
+        name: Its experiment name (``--name``: the checkpoint file names; ``igev train``'s default where no
+            other model's script uses it, :func:`igevpp.training.recipe.checkpoint_name`).
         image_size: Its crop ``(height, width)`` (``--image_size``).
         init_weights: The smooth-L1 weight of each initial disparity the network returns.
         gt_limits: Per ground-truth set (``"sceneflow"``, ``"kitti"``): ``(init_max_disps, max_disp)``,

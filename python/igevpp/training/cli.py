@@ -3,7 +3,8 @@
 import argparse
 import sys
 
-from .recipe import OFFICIAL, PRECISIONS, TrainError
+from ..registry import DEFAULT_MODEL, MODEL_NAMES
+from .recipe import PRECISIONS, TrainError, checkpoint_name, multi_level
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -13,15 +14,17 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     from .validation import VALID_ITERS
 
     model = parser.add_argument_group("model")
-    model.add_argument("--model", choices=sorted(OFFICIAL), default="igev++", help="network (default igev++)")
+    model.add_argument("--model", choices=MODEL_NAMES, default=DEFAULT_MODEL, help=f"network (default {DEFAULT_MODEL})")
     model.add_argument("--backend", choices=["native", "reference"], default="native",
                        help="igev_ext ops or their pure-torch references (default native)")
     model.add_argument("--max-disp", "--max_disp", type=int, default=None, metavar="D",
-                       help="the network's disparity range (default: the model's, 768 / 192)")
+                       help="the network's disparity range (default: the model's, 768 for igev++, 192 for the "
+                            "others)")
     model.add_argument("--hidden-dims", "--hidden_dims", "--hidden_dim", type=int, nargs="+", default=None,
-                       metavar="N", help="GRU hidden dims (IGEV++: three, RT-IGEV: one; default: the model's)")
+                       metavar="N", help="GRU hidden dims (igev++, igev-stereo: three; rt-igev: one; default: the "
+                                         "model's)")
     model.add_argument("--n-gru-layers", "--n_gru_layers", type=int, default=None, metavar="N",
-                       help="IGEV++ GRU levels (default 3)")
+                       help="GRU levels of igev++ and igev-stereo, 1 to 3 (default 3)")
     model.add_argument("--restore-ckpt", "--restore_ckpt", metavar="PATH",
                        help="start from these weights (an official .pth or ours; not the optimizer state)")
 
@@ -78,7 +81,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     run.add_argument("--device", default="auto",
                      help="auto (cuda when available), cpu, cuda (under torchrun: GPU LOCAL_RANK) or cuda:N")
     run.add_argument("--name", default=None,
-                     help="experiment name, in the file names (default: the official igev-stereo / rt-igev-stereo)")
+                     help="experiment name, in the file names (default: the official script's, or the model's where "
+                          "two official scripts share one: "
+                          + ", ".join(f"{checkpoint_name(m)} for {m}" for m in MODEL_NAMES) + ")")
     run.add_argument("--logdir", default="./checkpoints", metavar="DIR",
                      help="folder of the checkpoints and the curves (TensorBoard events, NAME_curves.jsonl; "
                           "default %(default)s)")
@@ -118,8 +123,9 @@ def check_args(args) -> None:
         raise TrainError(f"--image-size must be multiples of 32 (the networks need it), got {height} {width}")
     if args.stop_at is not None and not 1 <= args.stop_at <= args.num_steps:
         raise TrainError(f"--stop-at must be in [1, --num-steps={args.num_steps}], got {args.stop_at}")
-    if args.n_gru_layers is not None and args.model != "igev++":
-        raise TrainError("--n-gru-layers is an IGEV++ option (RT-IGEV has one GRU)")
+    if args.n_gru_layers is not None and not multi_level(args.model):
+        raise TrainError(f"--n-gru-layers is an option of the multi-level GRU networks "
+                         f"({', '.join(m for m in MODEL_NAMES if multi_level(m))}); {args.model} has one GRU")
     if args.validate_every:
         if bool(args.val_holdout) == bool(args.val_dataset):
             raise TrainError("--validate-every needs one validation set: --val-holdout N (the last N training "
@@ -146,5 +152,5 @@ def run_train(args) -> int:
 def main(argv=None) -> int:
     """``python -m igevpp.train`` (and ``torchrun ... -m igevpp.train``)."""
     parser = argparse.ArgumentParser(prog="python -m igevpp.train",
-                                     description="Train IGEV++ / RT-IGEV with the official recipe.")
+                                     description="Train IGEV++, RT-IGEV or IGEV-Stereo with the official recipe.")
     return run_train(add_train_arguments(parser).parse_args(argv))

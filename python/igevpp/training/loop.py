@@ -9,12 +9,13 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from ..registry import TrainDefaults
 from . import checkpoint, data, memory
 from .cli import check_args
 from .distributed import Distributed, select_device
 from .logs import CurveLog, Progress
 from .loss import describe_limits, loss_limits
-from .recipe import OFFICIAL, TrainError, build_model, build_optimizer, training_convolutions
+from .recipe import OFFICIAL, TrainError, build_model, build_optimizer, checkpoint_name, training_convolutions
 from .step import NonFiniteSteps, forward_loss, optimizer_step
 from .validation import REPORTED, build_validation
 
@@ -40,10 +41,11 @@ def _batchnorm_note(core: nn.Module, batch: int) -> Optional[str]:
             + (", as here" if batch == 4 else "; to match it: torchrun --nproc_per_node 2 ... --batch-size 4"))
 
 
-def _check_memory(core: nn.Module, args, official: dict, limits, device: torch.device, ddp: Distributed) -> str:
+def _check_memory(core: nn.Module, args, official: TrainDefaults, limits, device: torch.device,
+                  ddp: Distributed) -> str:
     """The start line's memory note; refuses (or with ``--ignore-memory-check`` warns) when it won't fit."""
     estimate = memory.estimate_step_memory(core, args.batch_size, args.image_size, args.train_iters,
-                                           official["init_weights"], limits, args.precision, device)
+                                           official.init_weights, limits, args.precision, device)
     available, where = memory.available_memory(device, ddp.local_world_size if device.type == "cpu" else 1)
     needs = f"a step needs {memory.describe(estimate)} per process; {where}"
     if available is not None and estimate.total > available:
@@ -76,8 +78,8 @@ def train(args, stream=None) -> dict:
     """
     ddp = Distributed.from_env()
     official = OFFICIAL[args.model]
-    args.image_size = tuple(args.image_size or official["image_size"])
-    args.name = args.name or official["name"]
+    args.image_size = tuple(args.image_size or official.image_size)
+    args.name = args.name or checkpoint_name(args.model)
     device = select_device(args.device, ddp)
     if args.precision == "auto":
         args.precision = "float16" if device.type == "cuda" else "float32"
@@ -165,7 +167,7 @@ def train(args, stream=None) -> dict:
                 optimizer.zero_grad(set_to_none=True)
                 guard.begin()
                 with training_convolutions(device.type, args.precision):
-                    loss, metrics = forward_loss(model, batch, args.train_iters, official["init_weights"], limits)
+                    loss, metrics = forward_loss(model, batch, args.train_iters, official.init_weights, limits)
                     scaler.scale(loss).backward()
                 skipped = optimizer_step(parameters, optimizer, scheduler, scaler, args.grad_clip)
                 guard.update(skipped)

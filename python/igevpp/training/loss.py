@@ -32,7 +32,7 @@ DATASET_GT_LIMITS = {
 class LossLimits(NamedTuple):
     """The ground-truth bounds of one run's loss (see :func:`loss_limits`)."""
 
-    branch: str  # "sceneflow" or "kitti", the key of OFFICIAL[model]["gt_limits"]
+    branch: str  # "sceneflow" or "kitti", the key of OFFICIAL[model].gt_limits
     init_max_disps: Tuple[float, ...]
     max_disp: float
     note: Optional[str]  # what --gt-limits contradicts, to say at start; None when nothing
@@ -53,7 +53,7 @@ def loss_limits(model: str, dataset: str, override: Optional[str] = None) -> Los
     Raises:
         TrainError: ``dataset`` is not in the table and no ``override`` is given, or ``override`` is no branch.
     """
-    branches = OFFICIAL[model]["gt_limits"]
+    branches = OFFICIAL[model].gt_limits
     if override is not None and override not in branches:
         raise TrainError(f"--gt-limits must be one of {', '.join(sorted(branches))}, got {override!r}")
     official = DATASET_GT_LIMITS.get(dataset)

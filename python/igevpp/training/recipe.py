@@ -2,45 +2,59 @@
 schedule, and the context a training step's convolutions run in."""
 
 import contextlib
+import inspect
+from typing import Mapping
 
 import torch
 from torch import nn
 
+from ..registry import MODELS, TrainDefaults
+
 PRECISIONS = ("float16", "bfloat16", "float32")
 
-# Per model: the official train script's experiment name, crop size and loss settings. ``gt_limits`` maps
-# the official script's two branches (``sequence_loss`` in train_stereo.py: Scene Flow-like sets and
-# KITTI/ETH3D) to ``(limits of the initial disparities, limit of the iterations)``; which branch a dataset
-# takes is :data:`igevpp.training.loss.DATASET_GT_LIMITS`.
-OFFICIAL = {
-    "igev++": {"name": "igev-stereo", "image_size": (256, 768), "init_weights": (1.0, 0.5, 0.2),
-               "gt_limits": {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)}},
-    "rt-igev": {"name": "rt-igev-stereo", "image_size": (320, 768), "init_weights": (1.0,),
-                "gt_limits": {"sceneflow": ((192,), 192), "kitti": ((192,), 192)}},
-}
+# Per model: the official train script's experiment name, crop size and loss settings, read from the one
+# table (igevpp.registry.TrainDefaults). ``gt_limits`` maps the official script's two branches
+# (``sequence_loss`` in train_stereo.py: Scene Flow-like sets and KITTI/ETH3D) to ``(limits of the initial
+# disparities, limit of the iterations)``; which branch a dataset takes is
+# :data:`igevpp.training.loss.DATASET_GT_LIMITS`.
+OFFICIAL: Mapping[str, TrainDefaults] = {name: spec.train for name, spec in MODELS.items()}
 
 
 class TrainError(ValueError):
     """A training setting or a checkpoint cannot be used (the message says why)."""
 
 
-def build_model(args) -> nn.Module:
-    """The network of ``args.model`` with ``args``'s architecture and precision settings."""
-    from ..models import IGEVPlusPlus, RTIGEV
+def checkpoint_name(model: str) -> str:
+    """``--name``'s default, in the checkpoint file names: the official script's experiment name, or the
+    model's name where two models' official scripts use one name (IGEV++'s ``train_stereo.py`` and
+    IGEV-Stereo's both say ``igev-stereo``), so that their runs in one ``--logdir`` keep apart."""
+    name = OFFICIAL[model].name
+    return name if [spec.name for spec in OFFICIAL.values()].count(name) == 1 else model
 
-    kwargs = {"backend": args.backend, "mixed_precision": args.precision != "float32",
-              "precision_dtype": args.precision}
-    if args.max_disp is not None:
-        kwargs["max_disp"] = args.max_disp
-    if args.model == "igev++":
-        if args.hidden_dims is not None:
-            kwargs["hidden_dims"] = args.hidden_dims
-        if args.n_gru_layers is not None:
-            kwargs["n_gru_layers"] = args.n_gru_layers
-        return IGEVPlusPlus(**kwargs)
-    if args.hidden_dims is not None:
-        kwargs["hidden_dim"] = args.hidden_dims
-    return RTIGEV(**kwargs)
+
+def multi_level(model: str) -> bool:
+    """Whether ``model``'s network has the official multi-level GRUs (IGEV++, IGEV-Stereo: ``hidden_dims``
+    of three levels and ``n_gru_layers``) rather than RT-IGEV's one GRU (``hidden_dim``)."""
+    return "hidden_dims" in inspect.signature(MODELS[model].cls).parameters
+
+
+def build_model(args) -> nn.Module:
+    """The network of ``args.model`` (:data:`igevpp.registry.MODELS`) with ``args``'s architecture and
+    precision settings.
+
+    Raises:
+        TrainError: The network refuses the architecture options (the message names them and says why).
+    """
+    options = {"max_disp": args.max_disp, "n_gru_layers": args.n_gru_layers,
+               # the multi-level networks' constructor takes hidden_dims, RT-IGEV's hidden_dim
+               "hidden_dims": args.hidden_dims, "hidden_dim": args.hidden_dims}
+    settings = {"backend": args.backend, "mixed_precision": args.precision != "float32",
+                "precision_dtype": args.precision}
+    settings.update((key, value) for key, value in options.items() if value is not None)
+    try:
+        return MODELS[args.model].cls.from_args(settings)
+    except ValueError as error:
+        raise TrainError(f"--model {args.model} with --max-disp, --hidden-dims, --n-gru-layers: {error}") from None
 
 
 def build_optimizer(model: nn.Module, lr: float = 2e-4, wdecay: float = 1e-5, num_steps: int = 200000):
