@@ -64,7 +64,7 @@ def _nonocc(rng, height=HEIGHT, width=WIDTH):
     return rng.choice(np.array([255, 128, 0], np.uint8), (height, width), p=[0.6, 0.25, 0.15])
 
 
-def make_sceneflow(root, pass_name="finalpass", split="TRAIN", seed=0) -> List[Written]:
+def make_sceneflow(root, pass_name="finalpass", split="TRAIN", seed=0, height=HEIGHT, width=WIDTH) -> List[Written]:
     """Two FlyingThings3D frames, one Monkaa, one Driving (TRAIN; TEST: FlyingThings3D only), dense
     ground truth with some ``|disp| >= 1024`` (not valid) and negative values."""
     rng = np.random.default_rng(seed)
@@ -74,8 +74,8 @@ def make_sceneflow(root, pass_name="finalpass", split="TRAIN", seed=0) -> List[W
     written = []
     for frame in frames:
         sequence, name = os.path.split(frame)
-        left, right = _images(rng)
-        disp = _disparity(rng, -5.0, 60.0)
+        left, right = _images(rng, height, width)
+        disp = _disparity(rng, -5.0, 60.0, height, width)
         disp[0, :3] = 1024.0
         disp[1, :2] = -2000.0
         write_rgb(os.path.join(root, f"frames_{pass_name}", sequence, "left", name + ".png"), left)
@@ -113,20 +113,20 @@ def make_kitti(root, year, n=2, split="training", seed=0, height=HEIGHT, width=W
     return written
 
 
-def make_middlebury2014(root, scenes=("Adirondack", "Jadeplant"), seed=0) -> List[Written]:
+def make_middlebury2014(root, scenes=("Adirondack", "Jadeplant"), seed=0, height=HEIGHT, width=WIDTH) -> List[Written]:
     """Scenes with ``im0``, ``im1E``, ``im1L``, ``im1`` (three pairs each, in that order) and a
     ``disp0.pfm`` with ``inf`` (unknown) and 0 entries."""
     rng = np.random.default_rng(seed)
     written = []
     for scene in scenes:
         folder = os.path.join(root, "2014", scene)
-        left = _images(rng)[0]
-        disp = _disparity(rng)
+        left = _images(rng, height, width)[0]
+        disp = _disparity(rng, height=height, width=width)
         disp[0, :4], disp[2, 5] = np.inf, 0.0
         write_rgb(os.path.join(folder, "im0.png"), left)
         write_pfm(os.path.join(folder, "disp0.pfm"), disp)
         for suffix in ("E", "L", ""):
-            right = _images(rng)[1]
+            right = _images(rng, height, width)[1]
             write_rgb(os.path.join(folder, f"im1{suffix}.png"), right)
             written.append(Written(left, right, disp))
     return written

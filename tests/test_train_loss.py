@@ -6,7 +6,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from igevpp.training import DATASET_GT_LIMITS, OFFICIAL, TrainError, iteration_weights, loss_limits, sequence_loss
+from igevpp.datasets import MIX_STAGES
+from igevpp.training import (DATASET_GT_LIMITS, DATASETS, OFFICIAL, TrainError, iteration_weights, loss_limits,
+                             sequence_loss)
 
 
 def official_loss(init_disps, iter_preds, gt, valid, weights, limits, limit, gamma=0.9):
@@ -111,11 +113,17 @@ def official_branch(model, dataset):
 
 @pytest.mark.parametrize("model", ["igev++", "rt-igev", "igev-stereo"])
 def test_loss_limits_follow_the_dataset(model):
-    assert {"sceneflow", "kitti", "eth3d", "middlebury", "mix", "synthetic", "folder"} <= set(DATASET_GT_LIMITS)
+    # every --dataset name has its limits, mix one per --stage (named as the official --train_datasets)
+    assert set(DATASETS) - {"mix"} | set(MIX_STAGES) == set(DATASET_GT_LIMITS)
     for dataset in DATASET_GT_LIMITS:
         chosen = loss_limits(model, dataset)
         assert (chosen.init_max_disps, chosen.max_disp) == official_branch(model, dataset), dataset
         assert chosen.note is None
+    for stage in MIX_STAGES:
+        chosen = loss_limits(model, "mix", stage=stage)
+        assert (chosen.init_max_disps, chosen.max_disp) == official_branch(model, stage), stage
+    with pytest.raises(TrainError, match="--dataset mix --stage none: no loss limits"):
+        loss_limits(model, "mix", stage="none")
     # --gt-limits overrides, and says so where it changes the limits (RT-IGEV's branches are the same)
     override = loss_limits(model, "kitti", "sceneflow")
     assert (override.init_max_disps, override.max_disp) == official_branch(model, "sceneflow")

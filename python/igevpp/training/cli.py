@@ -3,6 +3,7 @@
 import argparse
 import sys
 
+from ..datasets import MIX_STAGES
 from ..registry import DEFAULT_MODEL, MODEL_NAMES
 from .recipe import PRECISIONS, TrainError, checkpoint_name, multi_level
 
@@ -31,8 +32,15 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     data = parser.add_argument_group("data")
     data.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic",
                       help="synthetic: procedural textured layers (smoke runs; the default); folder: --data-root "
-                           "holding left/NAME.png, right/NAME.png and disp/NAME.pfm (or a KITTI disparity .png)")
-    data.add_argument("--data-root", metavar="DIR", help="the folder of --dataset folder")
+                           "holding left/NAME.png, right/NAME.png and disp/NAME.pfm (or a KITTI disparity .png); "
+                           "the official sets in their published layouts under --data-root, with the official "
+                           "augmentation (igevpp.datasets, pip install .[datasets]): sceneflow, kitti (2012/ and "
+                           "2015/), kitti2012, kitti2015, middlebury (2014/ and MiddEval3/), middlebury2014, "
+                           "middeval3, eth3d, and mix (--stage)")
+    data.add_argument("--data-root", metavar="DIR", help="the folder of --dataset (all but synthetic)")
+    data.add_argument("--stage", choices=list(MIX_STAGES), default=None,
+                      help="the official mixture of --dataset mix (its parts below --data-root/sceneflow, kitti, "
+                           "middlebury, eth3d)")
     data.add_argument("--image-size", "--image_size", type=int, nargs=2, metavar=("H", "W"), default=None,
                       help="random crop, multiples of 32 (default: the official 256 768 / 320 768)")
     data.add_argument("--synthetic-length", type=int, default=10000, metavar="N",
@@ -126,6 +134,11 @@ def check_args(args) -> None:
     if args.n_gru_layers is not None and not multi_level(args.model):
         raise TrainError(f"--n-gru-layers is an option of the multi-level GRU networks "
                          f"({', '.join(m for m in MODEL_NAMES if multi_level(m))}); {args.model} has one GRU")
+    if args.dataset == "mix" and args.stage is None:
+        raise TrainError("--dataset mix needs --stage (one of the official mixtures: "
+                         + ", ".join(MIX_STAGES) + ")")
+    if args.stage is not None and args.dataset != "mix":
+        raise TrainError(f"--stage goes with --dataset mix, not --dataset {args.dataset}")
     if args.validate_every:
         if bool(args.val_holdout) == bool(args.val_dataset):
             raise TrainError("--validate-every needs one validation set: --val-holdout N (the last N training "

@@ -1,13 +1,15 @@
 """The training data of ``igev train``: which dataset ``--dataset`` names, the held-out validation split,
-and a data order that ``--resume`` continues where it stopped."""
+and a data order that ``--resume`` continues where it stopped, passed on to datasets that draw their
+augmentation per epoch."""
 
 import itertools
 import os
-from typing import Callable, Dict, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler, Subset
 
+from ..datasets import TRAINING_SETS
 from .distributed import Distributed
 from .recipe import TrainError
 
@@ -27,17 +29,35 @@ def _folder(args) -> Dataset:
     return FolderStereo(args.data_root, crop_size=args.image_size)
 
 
+def _training_set(name: str) -> Callable[[object], Dataset]:
+    """The builder of :func:`igevpp.datasets.build_training_set`'s set ``name``: ``--data-root`` in the
+    published layout, ``--stage`` for ``mix``, the official augmentation of ``--model``'s script."""
+
+    def build(args) -> Dataset:
+        from ..datasets import build_training_set
+
+        if not args.data_root:
+            raise TrainError(f"--dataset {name} needs --data-root DIR (the dataset's folder"
+                             + (", holding sceneflow/, kitti/, middlebury/, eth3d/" if name == "mix" else "") + ")")
+        return build_training_set(name, args.data_root, args.image_size, model=args.model, stage=args.stage,
+                                  seed=args.seed)
+
+    return build
+
+
 # ``--dataset`` NAME -> a builder ``(args) -> Dataset`` of ``(left, right, disp, valid)`` training samples
-# cropped to ``args.image_size`` (see igevpp.data). A dataset added here is a ``--dataset`` choice; its
-# loss limits are igevpp.training.loss.DATASET_GT_LIMITS[NAME].
-DATASETS: Dict[str, Callable[[object], Dataset]] = {"synthetic": _synthetic, "folder": _folder}
+# cropped to ``args.image_size`` (see igevpp.data and igevpp.datasets). A dataset added here is a ``--dataset``
+# choice; its loss limits are igevpp.training.loss.DATASET_GT_LIMITS[NAME] (for mix: [--stage]).
+DATASETS: Dict[str, Callable[[object], Dataset]] = {
+    "synthetic": _synthetic, "folder": _folder, **{name: _training_set(name) for name in (*TRAINING_SETS, "mix")}}
 
 
 def build_dataset(args) -> Dataset:
     """The training set ``args.dataset`` names (:data:`DATASETS`).
 
     Raises:
-        TrainError: An unknown name, or the dataset cannot be read (the message says why).
+        TrainError: An unknown name, or the dataset cannot be read (the message says why; a missing optional
+            package is named with its extra).
     """
     if args.dataset not in DATASETS:
         raise TrainError(f"--dataset must be one of {', '.join(sorted(DATASETS))}, got {args.dataset!r}")
@@ -45,7 +65,7 @@ def build_dataset(args) -> Dataset:
         return DATASETS[args.dataset](args)
     except TrainError:
         raise
-    except (OSError, ValueError) as error:
+    except (OSError, ValueError, ImportError) as error:
         raise TrainError(f"--dataset {args.dataset}: {error}") from None
 
 
@@ -71,14 +91,26 @@ def default_workers(ddp: Distributed) -> int:
     return max(1, cores // ddp.local_world_size)
 
 
-class ResumableSampler(Sampler):
-    """A ``DistributedSampler`` whose next pass can skip its first ``skip`` indices (a resumed epoch)."""
+def _epoch_setter(dataset: Dataset) -> Optional[Callable[[int], None]]:
+    """The ``set_epoch`` of ``dataset`` (looking through ``Subset``), or ``None`` where it has none."""
+    while isinstance(dataset, Subset):
+        dataset = dataset.dataset
+    return getattr(dataset, "set_epoch", None)
 
-    def __init__(self, sampler: DistributedSampler):
-        self.sampler, self.skip = sampler, 0
+
+class ResumableSampler(Sampler):
+    """A ``DistributedSampler`` whose next pass can skip its first ``skip`` indices (a resumed epoch), and
+    that tells the dataset each epoch (``dataset_epoch``: :meth:`igevpp.datasets.TrainingSet.set_epoch`,
+    whose augmentation draws per epoch) as it tells the ``DistributedSampler``."""
+
+    def __init__(self, sampler: DistributedSampler, dataset_epoch: Optional[Callable[[int], None]] = None):
+        self.sampler, self.dataset_epoch, self.skip = sampler, dataset_epoch, 0
 
     def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        # before the epoch's iteration: the DataLoader's (non-persistent) workers copy the dataset then
         self.sampler.set_epoch(epoch)
+        if self.dataset_epoch is not None:
+            self.dataset_epoch(epoch)
         self.skip = skip
 
     def __iter__(self):
@@ -96,7 +128,8 @@ def training_loader(dataset: Dataset, args, ddp: Distributed, device: torch.devi
         TrainError: The dataset holds less than one batch per process.
     """
     sampler = ResumableSampler(DistributedSampler(dataset, num_replicas=ddp.world_size, rank=ddp.rank,
-                                                  shuffle=True, seed=args.seed, drop_last=True))
+                                                  shuffle=True, seed=args.seed, drop_last=True),
+                               _epoch_setter(dataset))
     steps_per_epoch = len(sampler.sampler) // args.batch_size
     if steps_per_epoch == 0:
         raise TrainError(f"the dataset has {len(dataset)} training samples, fewer than {ddp.world_size} process(es) "

@@ -86,7 +86,7 @@ def train(args, stream=None) -> dict:
     check_args(args)
     if args.workers is None:
         args.workers = data.default_workers(ddp)
-    limits = loss_limits(args.model, args.dataset, args.gt_limits)
+    limits = loss_limits(args.model, args.dataset, args.gt_limits, args.stage)
     if limits.note:
         _warn(ddp, limits.note)
     stop = args.stop_at or args.num_steps
@@ -96,6 +96,7 @@ def train(args, stream=None) -> dict:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     curves = progress = None
     try:
+        full_dataset = data.build_dataset(args)  # first: a wrong --data-root is said before any work
         torch.manual_seed(args.seed)
         model = build_model(args).to(device)
         if args.restore_ckpt:
@@ -124,7 +125,6 @@ def train(args, stream=None) -> dict:
         core.freeze_bn()  # the official keeps BatchNorm frozen
         memory_note = _check_memory(core, args, official, limits, device, ddp)
 
-        full_dataset = data.build_dataset(args)
         dataset, holdout = data.split_holdout(full_dataset, args.val_holdout)
         validation = build_validation(args, full_dataset, holdout, limits.max_disp)
         loader, steps_per_epoch = data.training_loader(dataset, args, ddp, device)
@@ -147,6 +147,10 @@ def train(args, stream=None) -> dict:
                          f"({args.dataset}, {args.workers} data workers), batch {ddp.world_size} x "
                          f"{args.batch_size}, {args.image_size[0]}x{args.image_size[1]}, {args.train_iters} GRU "
                          f"iteration(s); steps {step + 1}..{stop} of {args.num_steps}")
+        describe = getattr(full_dataset, "describe", None)  # igevpp.datasets' sets say what they hold
+        if describe is not None:
+            for line in describe().splitlines():
+                progress.message(f"igev train: data: {line}")
         progress.message(f"igev train: loss limits: {limits.branch} "
                          f"({describe_limits(limits.init_max_disps, limits.max_disp)})")
         batchnorm = _batchnorm_note(core, args.batch_size)

@@ -10,20 +10,24 @@ from .recipe import OFFICIAL, TrainError
 LOSS_GAMMA = 0.9
 
 # Which of the official script's two limit branches (:data:`igevpp.training.recipe.OFFICIAL`'s
-# ``gt_limits``) each training set takes. The official rule (train_stereo.py's ``sequence_loss``):
-# 192 px everywhere when "kitti" or "eth3d" is in the training set's name, else IGEV++ 192/384/700 px.
-# So ETH3D's mixes (eth3d_train, eth3d_finetune) are "kitti"; Middlebury's mixes (middlebury_train,
-# middlebury_finetune) and any other mix are "sceneflow". RT-IGEV takes 192 px in both branches.
+# ``gt_limits``) each training set takes: every ``--dataset`` name and, for ``mix``, every ``--stage``
+# (the official ``--train_datasets`` values). The official rule (train_stereo.py's ``sequence_loss``): 192 px
+# everywhere when "kitti" or "eth3d" is in the training set's name, else IGEV++ 192/384/700 px. So KITTI 2012
+# and 2015 and ETH3D's stages (eth3d_train, eth3d_finetune) are "kitti"; Middlebury's sets and stages
+# (middlebury_train, middlebury_finetune) "sceneflow". RT-IGEV and IGEV-Stereo take 192 px in both branches.
 DATASET_GT_LIMITS = {
     "sceneflow": "sceneflow",
     "kitti": "kitti",
+    "kitti2012": "kitti",
+    "kitti2015": "kitti",
     "eth3d": "kitti",
     "eth3d_train": "kitti",
     "eth3d_finetune": "kitti",
     "middlebury": "sceneflow",
+    "middlebury2014": "sceneflow",
+    "middeval3": "sceneflow",
     "middlebury_train": "sceneflow",
     "middlebury_finetune": "sceneflow",
-    "mix": "sceneflow",
     "synthetic": "sceneflow",  # our smoke-run sets: the official default branch
     "folder": "sceneflow",
 }
@@ -38,34 +42,37 @@ class LossLimits(NamedTuple):
     note: Optional[str]  # what --gt-limits contradicts, to say at start; None when nothing
 
 
-def loss_limits(model: str, dataset: str, override: Optional[str] = None) -> LossLimits:
+def loss_limits(model: str, dataset: str, override: Optional[str] = None, stage: Optional[str] = None) -> LossLimits:
     """The loss's ground-truth limits for training ``model`` on ``dataset``, as the official script picks
     them, or ``override`` (``--gt-limits``).
 
     Args:
-        model: ``"igev++"`` or ``"rt-igev"``.
-        dataset: A ``--dataset`` name (a key of :data:`DATASET_GT_LIMITS`).
+        model: A name of :data:`igevpp.registry.MODELS`.
+        dataset: A ``--dataset`` name: a key of :data:`DATASET_GT_LIMITS`, or ``"mix"`` with ``stage``.
         override: ``"sceneflow"`` or ``"kitti"`` to use that branch whatever the dataset, or ``None``.
+        stage: ``mix``'s ``--stage`` (a key of :data:`DATASET_GT_LIMITS`, as the official names the set).
 
     Returns:
         LossLimits: With ``note`` set when ``override`` gives other limits than ``dataset`` would.
 
     Raises:
-        TrainError: ``dataset`` is not in the table and no ``override`` is given, or ``override`` is no branch.
+        TrainError: ``dataset`` (``mix``: ``stage``) is not in the table and no ``override`` is given, or
+            ``override`` is no branch.
     """
     branches = OFFICIAL[model].gt_limits
     if override is not None and override not in branches:
         raise TrainError(f"--gt-limits must be one of {', '.join(sorted(branches))}, got {override!r}")
-    official = DATASET_GT_LIMITS.get(dataset)
+    named = f"--dataset {dataset}" + (f" --stage {stage}" if dataset == "mix" else "")
+    official = DATASET_GT_LIMITS.get(stage if dataset == "mix" else dataset)
     if official is None and override is None:
-        raise TrainError(f"--dataset {dataset}: no loss limits are known for it (igevpp.training.loss."
-                         f"DATASET_GT_LIMITS); pass --gt-limits sceneflow or kitti")
+        raise TrainError(f"{named}: no loss limits are known for it (igevpp.training.loss.DATASET_GT_LIMITS); "
+                         f"pass --gt-limits sceneflow or kitti")
     branch = override or official
     limits, max_disp = branches[branch]
     note = None
     if official is not None and branches[official] != branches[branch]:
         note = (f"--gt-limits {branch} ({describe_limits(*branches[branch])}) overrides the official limits of "
-                f"--dataset {dataset} ({describe_limits(*branches[official])})")
+                f"{named} ({describe_limits(*branches[official])})")
     return LossLimits(branch, tuple(limits), max_disp, note)
 
 

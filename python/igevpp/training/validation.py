@@ -1,6 +1,7 @@
 """Validation while training (``--validate-every``): on samples held out of the training set or on an
 evaluation set of ``igev eval`` (:mod:`igevpp.evaluate`, with its official masks and averaging)."""
 
+import copy
 import math
 from typing import Callable, Dict, List, Optional, Sequence
 
@@ -52,6 +53,9 @@ class Validation:
         random crop at every validation; scored where ``valid >= 0.5`` and ``|gt| < max_disp`` (the
         training loss's limit), rates pooled over pixels."""
         indices = list(indices)
+        if hasattr(dataset, "set_epoch"):  # a set drawing its augmentation per epoch: always epoch 0's draws
+            dataset = copy.copy(dataset)
+            dataset.set_epoch(0)
 
         def score(model: nn.Module, shard: Sequence[int], iters: int) -> Dict[str, float]:
             device = next(model.parameters()).device
