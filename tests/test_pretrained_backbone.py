@@ -20,12 +20,12 @@ from torch import nn
 
 import igevpp
 from igevpp import CheckpointMismatchError, load_pretrained_backbone, pretrained_backbone_source
-from igevpp.models import IGEVPlusPlus, MobileNetV2, RTIGEV
+from igevpp.models import IGEVPlusPlus, IGEVStereo, MobileNetV2, RTIGEV
 
 from test_models import deterministic_state
 
 FIXTURE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "timm_mobilenetv2_100.pt")
-NETWORKS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV}
+NETWORKS = {"igev++": IGEVPlusPlus, "rt-igev": RTIGEV, "igev-stereo": IGEVStereo}
 DECODER = ("deconv32_16.", "deconv16_8.", "deconv8_4.", "conv4.")  # Feature's modules that are not timm's
 UNUSED = ("conv_head.", "bn2.", "classifier.", "blocks.6.")  # timm's, after the stages the networks build
 
@@ -82,7 +82,7 @@ def assert_timm_features(model, fixture):
 
 @pytest.mark.parametrize("network, kind, container", [
     ("igev++", "full", "state_dict"), ("igev++", "features_only", "pth"), ("rt-igev", "full", "pth"),
-    ("rt-igev", "features_only", "state_dict"), ("rt-igev", "full", "dataparallel"),
+    ("rt-igev", "features_only", "state_dict"), ("rt-igev", "full", "dataparallel"), ("igev-stereo", "full", "pth"),
     pytest.param("rt-igev", "full", "safetensors", marks=needs_safetensors)])
 def test_timm_weights_give_timm_features(network, kind, container, timm_fixture, tmp_path):
     """``kind``: timm's classifier (``create_model(..., pretrained=True)``) or its features_only model;

@@ -29,10 +29,10 @@ TIMM_HEAD = ("conv_head.", "bn2.", "classifier.")
 
 RANDOM_BACKBONE_WARNING = (
     "WARNING: the MobileNetV2 backbone starts from RANDOM weights and untrained BatchNorm statistics. The official "
-    "IGEV++ / RT-IGEV training starts it from timm's ImageNet weights, and freeze_bn keeps its statistics where they "
-    "start (here mean 0, variance 1) for the whole run. Pass --pretrained-backbone timm (needs timm: pip install "
-    "igev_ext[timm]) or --pretrained-backbone PATH (a timm mobilenetv2_100 state dict, .pth or .safetensors), or "
-    "--restore-ckpt with a trained network.")
+    "IGEV++, RT-IGEV and IGEV-Stereo training starts it from timm's ImageNet weights, and freeze_bn keeps its "
+    "statistics where they start (here mean 0, variance 1) for the whole run. Pass --pretrained-backbone timm (needs "
+    "timm: pip install igev_ext[timm]) or --pretrained-backbone PATH (a timm mobilenetv2_100 state dict, .pth or "
+    ".safetensors), or --restore-ckpt with a trained network.")
 
 Source = Union[Mapping[str, torch.Tensor], str, os.PathLike, nn.Module]
 
@@ -136,7 +136,8 @@ def load_pretrained_backbone(model: nn.Module, source: Source) -> BackboneLoadRe
 
     Args:
         model: A network whose ``feature`` holds the MobileNetV2 of :mod:`igevpp.models.backbone` as the
-            official ``Feature`` does (:class:`~igevpp.models.IGEVPlusPlus`, :class:`~igevpp.models.RTIGEV`);
+            official ``Feature`` does (:class:`~igevpp.models.IGEVPlusPlus`, :class:`~igevpp.models.RTIGEV`,
+            :class:`~igevpp.models.IGEVStereo`);
             ``nn.DataParallel`` / ``DistributedDataParallel`` wrappers are looked through.
         source: A timm ``mobilenetv2_100`` state dict (``timm.create_model('mobilenetv2_100',
             pretrained=True)``'s, or the ``features_only`` model's; a ``module.`` prefix on every key is
@@ -156,7 +157,7 @@ def load_pretrained_backbone(model: nn.Module, source: Source) -> BackboneLoadRe
     feature = getattr(target, "feature", None)
     if not isinstance(feature, nn.Module):
         raise TypeError(f"load_pretrained_backbone: model must have a .feature module holding the MobileNetV2 "
-                        f"backbone (IGEVPlusPlus, RTIGEV), got {type(target).__name__} without one")
+                        f"backbone (IGEVPlusPlus, RTIGEV, IGEVStereo), got {type(target).__name__} without one")
     try:
         names = timm_names(feature)
     except TypeError as error:

@@ -28,6 +28,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                        help="GRU levels of igev++ and igev-stereo, 1 to 3 (default 3)")
     model.add_argument("--restore-ckpt", "--restore_ckpt", metavar="PATH",
                        help="start from these weights (an official .pth or ours; not the optimizer state)")
+    model.add_argument("--pretrained-backbone", metavar="timm|PATH",
+                       help="start the MobileNetV2 backbone from ImageNet weights, as the official: timm (timm's "
+                            "mobilenetv2_100, downloaded by timm: pip install .[timm]) or PATH (a saved timm "
+                            "mobilenetv2_100 state dict, .pth or .safetensors); default: random weights, said so")
 
     data = parser.add_argument_group("data")
     data.add_argument("--dataset", choices=sorted(DATASETS), default="synthetic",
@@ -139,6 +143,9 @@ def check_args(args) -> None:
                          + ", ".join(MIX_STAGES) + ")")
     if args.stage is not None and args.dataset != "mix":
         raise TrainError(f"--stage goes with --dataset mix, not --dataset {args.dataset}")
+    if args.pretrained_backbone is not None and args.restore_ckpt:
+        raise TrainError("--pretrained-backbone and --restore-ckpt: the checkpoint replaces every weight, the "
+                         "backbone's too; pass one of them")
     if args.validate_every:
         if bool(args.val_holdout) == bool(args.val_dataset):
             raise TrainError("--validate-every needs one validation set: --val-holdout N (the last N training "

@@ -1,6 +1,7 @@
 """The training loop of ``igev train``: :func:`train`."""
 
 import os
+import pickle
 import sys
 import time
 from typing import Optional
@@ -9,6 +10,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from ..pretrained import RANDOM_BACKBONE_WARNING
 from ..registry import TrainDefaults
 from . import checkpoint, data, memory
 from .cli import check_args
@@ -25,6 +27,36 @@ _LABELS = {"epe": "EPE", "bad1": "Bad-1", "bad3": "Bad-3", "d1": "D1"}
 def _warn(ddp: Distributed, text: str) -> None:
     if ddp.is_main:
         print(f"igev train: warning: {text}", file=sys.stderr)
+
+
+def _load_backbone(model: nn.Module, spec: str, ddp: Distributed) -> str:
+    """``--pretrained-backbone SPEC``: timm's ImageNet weights (``timm``) or a saved timm state dict (a path)
+    into ``model``'s MobileNetV2 (:func:`igevpp.load_pretrained_backbone`); returns the start line's note.
+
+    Under torchrun, rank 0 resolves ``timm`` first (timm downloads the weights into its cache) and the others
+    after it, from the cache.
+
+    Raises:
+        TrainError: timm is missing, no such file, a file that is not such a state dict, or a mismatch.
+    """
+    from ..pretrained import load_pretrained_backbone, pretrained_backbone_source
+
+    ordered = ddp.enabled and spec == "timm"
+    if ordered and not ddp.is_main:
+        dist.barrier()  # rank 0 has the weights
+    try:
+        report = load_pretrained_backbone(model, pretrained_backbone_source(spec))
+    except (OSError, ValueError, ImportError) as error:
+        raise TrainError(f"--pretrained-backbone {spec}: {error}") from None
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as error:  # torch.load's: not a torch.save file
+        raise TrainError(f"--pretrained-backbone {spec}: cannot read it as a saved state dict: "
+                         f"{str(error).splitlines()[0]}") from None
+    finally:
+        if ordered and ddp.is_main:
+            dist.barrier()  # reached on failure too, so the others do not wait for ever
+    return (f"{report.loaded} tensors from {spec}" + (f" ({len(report.ignored)} of its entries unused: timm's "
+                                                       f"classifier head and the stages the network does not build)"
+                                                       if report.ignored else ""))
 
 
 def _batchnorm_note(core: nn.Module, batch: int) -> Optional[str]:
@@ -99,12 +131,17 @@ def train(args, stream=None) -> dict:
         full_dataset = data.build_dataset(args)  # first: a wrong --data-root is said before any work
         torch.manual_seed(args.seed)
         model = build_model(args).to(device)
-        if args.restore_ckpt:
+        backbone_note = None
+        if args.pretrained_backbone is not None:
+            backbone_note = _load_backbone(model, args.pretrained_backbone, ddp)
+        elif args.restore_ckpt:
             from ..checkpoint import load_checkpoint
             try:
                 load_checkpoint(model, args.restore_ckpt)
             except (OSError, ValueError) as error:
                 raise TrainError(f"--restore-ckpt: {error}") from None
+        elif ddp.is_main:
+            print(RANDOM_BACKBONE_WARNING, file=sys.stderr)
         optimizer, scheduler = build_optimizer(model, args.lr, args.wdecay, args.num_steps)
         scaler = torch.amp.GradScaler(device.type, enabled=args.precision == "float16")
         state_path = checkpoint.state_path(args.logdir, args.name)
@@ -151,6 +188,8 @@ def train(args, stream=None) -> dict:
         if describe is not None:
             for line in describe().splitlines():
                 progress.message(f"igev train: data: {line}")
+        if backbone_note:
+            progress.message(f"igev train: backbone: {backbone_note}")
         progress.message(f"igev train: loss limits: {limits.branch} "
                          f"({describe_limits(limits.init_max_disps, limits.max_disp)})")
         batchnorm = _batchnorm_note(core, args.batch_size)
