@@ -320,8 +320,10 @@ def cases(device: str, quick: bool) -> list:
                 ContextUpsampleCase("kitti", 1, 96, 312),
                 ModelCase("small", "igev++", 1, 128, 256, 4), ModelCase("small", "rt-igev", 1, 128, 256, 4),
                 ModelCase("small", "igev-stereo", 1, 128, 256, 4),
-                ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True)]
+                ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True),
+                ModelCase("small", "igev-stereo", 1, 128, 256, 4, train_step=True)]
     networks = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
+                ModelCase("train", "igev-stereo", 8, 320, 736, 22, train_step=True, dtype=torch.bfloat16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
                 ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16, captured=True),
