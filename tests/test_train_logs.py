@@ -164,7 +164,7 @@ def test_the_memory_estimate_extrapolates_the_saved_bytes():
 def test_settings_that_will_not_fit_are_refused_or_with_the_flag_warned(tmp_path, capsys, monkeypatch):
     huge = [*TINY_TRAIN, "--batch-size", "64", "--image-size", "4096", "8192", "--logdir", str(tmp_path)]
     assert run_train(parse_train(*huge)) == 2
-    error = capsys.readouterr().err
+    error = capsys.readouterr().err.splitlines()[-1]  # after the random-backbone warning
     assert error.startswith("igev train: error: these settings will not fit: a step needs about ")
     assert "GiB of RAM available" in error and "--ignore-memory-check" in error and "--batch-size" in error
     needed = float(error.split("needs about ")[1].split(" GiB")[0])
