@@ -14,6 +14,8 @@ written from the formulas below in plain torch (not the official code). Each net
   at ``w2 = w1 / 2**l - disp / 2**l``;
 - convex upsampling by 4: ``out[y, x] = sum_k W[k, y, x] * D[y//4 + k//3 - 1, x//4 + k%3 - 1]``, ``D`` zero
   outside.
+
+The encodings return float32 for every input dtype, as the official ones end in ``.float()``.
 """
 
 import types
@@ -105,9 +107,10 @@ class Combined_Geo_Encoding_Volume:
 
     def __call__(self, disp, coords):
         v0, v1, v2 = self.volumes
-        return (_volume_lookup(v0, disp, 1.0, self.num_levels, self.radius),
-                _volume_lookup(v1, disp, 0.5, 1, self.radius), _volume_lookup(v2, disp, 0.25, 1, self.radius),
-                _corr_lookup(*self.fmaps, disp, coords, self.num_levels, self.radius))
+        return (_volume_lookup(v0, disp, 1.0, self.num_levels, self.radius).float(),
+                _volume_lookup(v1, disp, 0.5, 1, self.radius).float(),
+                _volume_lookup(v2, disp, 0.25, 1, self.radius).float(),
+                _corr_lookup(*self.fmaps, disp, coords, self.num_levels, self.radius).float())
 '''
 
 RTIGEV_GEOMETRY = FORMULAS + '''
@@ -117,7 +120,7 @@ class Geo_Encoding_Volume:
         self.volume, self.num_levels, self.radius = geo_volume, num_levels, radius
 
     def __call__(self, disp):
-        return _volume_lookup(self.volume, disp, 1.0, self.num_levels, self.radius)
+        return _volume_lookup(self.volume, disp, 1.0, self.num_levels, self.radius).float()
 '''
 
 STEREO_SUBMODULE = FORMULAS + '''
@@ -142,7 +145,7 @@ class Combined_Geo_Encoding_Volume:
         corr = _corr_lookup(*self.fmaps, disp, coords, self.num_levels, self.radius)
         c = geo.shape[1] // self.num_levels
         return torch.cat([part for l in range(self.num_levels) for part in (geo[:, l * c:(l + 1) * c],
-                                                                            corr[:, l * t:(l + 1) * t])], dim=1)
+                                                                            corr[:, l * t:(l + 1) * t])], dim=1).float()
 '''
 
 # The networks' modules: the names star-imported from submodule.py and the encoding, called through the
