@@ -7,8 +7,9 @@ This module imports neither torch nor the networks (the command line builds its 
 
 Sources, per model: the demo iterations of the official ``demo_imgs.py`` (IGEV++, IGEV-Stereo) and
 ``save_disp_rt.py`` (RT-IGEV); the evaluation iterations (``--valid_iters``) and the ``|gt| <`` bounds
-of ``evaluate_stereo.py`` / ``evaluate_stereo_rt.py``; the training crop, the experiment name and the
-loss settings of ``train_stereo.py`` / ``train_stereo_rt.py``.
+of ``evaluate_stereo.py`` / ``evaluate_stereo_rt.py``; the training crop, the experiment name, the
+loss settings and the augmentation's per-model settings of ``train_stereo.py`` / ``train_stereo_rt.py``
+and their loaders (``core/stereo_datasets.py``).
 """
 
 import dataclasses
@@ -27,12 +28,18 @@ class TrainDefaults:
         init_weights: The smooth-L1 weight of each initial disparity the network returns.
         gt_limits: Per ground-truth set (``"sceneflow"``, ``"kitti"``): ``(init_max_disps, max_disp)``,
             the ``|gt| <`` bound of each initial disparity's loss and of the iteration losses.
+        spatial_scale: Its default ``--spatial_scale`` (log2 range of the augmentation's random scale).
+        sceneflow_scaling: Whether its Scene Flow stage scales (IGEV++'s scripts turn it off).
+        dense_valid_bound: Its loaders' dense (and ETH3D) ground truth counts below this disparity.
     """
 
     name: str
     image_size: Tuple[int, int]
     init_weights: Tuple[float, ...]
     gt_limits: Mapping[str, Tuple[Tuple[float, ...], float]]
+    spatial_scale: Tuple[float, float]
+    sceneflow_scaling: bool
+    dense_valid_bound: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,16 +76,19 @@ _SPECS = (
     ModelSpec("igev++", "IGEVPlusPlus", "gangweix/IGEV-plusplus core/igev_stereo.py", demo_iters=16, eval_iters=32,
               eval_max_disp={"middlebury": None, "sceneflow": 768, "kitti": 192, "kitti2012": None, "eth3d": None},
               train=TrainDefaults("igev-stereo", (256, 768), (1.0, 0.5, 0.2),
-                                  {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)})),
+                                  {"sceneflow": ((192, 384, 700), 700), "kitti": ((192, 192, 192), 192)},
+                                  spatial_scale=(-0.4, 0.8), sceneflow_scaling=False, dense_valid_bound=1024.0)),
     ModelSpec("rt-igev", "RTIGEV", "gangweix/IGEV-plusplus core_rt/rt_igev_stereo.py", demo_iters=8, eval_iters=8,
               eval_max_disp={"middlebury": 192, "sceneflow": 192, "kitti": 192, "kitti2012": None, "eth3d": None},
               train=TrainDefaults("rt-igev-stereo", (320, 768), (1.0,),
-                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)})),
+                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)},
+                                  spatial_scale=(-0.4, 0.8), sceneflow_scaling=False, dense_valid_bound=1024.0)),
     ModelSpec("igev-stereo", "IGEVStereo", "gangweix/IGEV IGEV-Stereo/core/igev_stereo.py", demo_iters=32,
               eval_iters=32, eval_max_disp={"middlebury": 192, "sceneflow": 192, "kitti": 192, "kitti2012": None,
                                             "eth3d": None},
               train=TrainDefaults("igev-stereo", (320, 736), (1.0,),
-                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)})),
+                                  {"sceneflow": ((192,), 192), "kitti": ((192,), 192)},
+                                  spatial_scale=(-0.2, 0.4), sceneflow_scaling=True, dense_valid_bound=512.0)),
 )
 MODELS: Mapping[str, ModelSpec] = {spec.name: spec for spec in _SPECS}
 MODEL_NAMES: Tuple[str, ...] = tuple(MODELS)

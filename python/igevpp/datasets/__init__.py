@@ -19,7 +19,7 @@ is missing.
 
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor, resize_sparse
 from .layouts import DatasetNotFoundError, StereoPair
-from .training import MIX_STAGES, RECIPES, TRAINING_SETS, TrainingSet, build_training_set
+from .training import MIX_STAGES, TRAINING_SETS, TrainingSet, build_training_set
 
-__all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "RECIPES", "SparseAugmentor",
-           "StereoPair", "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]
+__all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "SparseAugmentor", "StereoPair",
+           "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]

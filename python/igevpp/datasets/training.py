@@ -18,30 +18,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..registry import MODEL_NAMES, MODELS
 from . import layouts, readers
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor
 
-
-@dataclasses.dataclass(frozen=True)
-class Recipe:
-    """What a network's official training script sets that differs between the networks.
-
-    Attributes:
-        dense_bound: Dense (and ETH3D) ground truth counts below this disparity.
-        scale_range: The default ``--spatial_scale`` (log2 range of the random scale).
-        sceneflow_scaling: Whether the Scene Flow stage scales (IGEV++ and RT-IGEV turn it off).
-    """
-
-    dense_bound: float
-    scale_range: Tuple[float, float]
-    sceneflow_scaling: bool
-
-
-RECIPES = {  # IGEV++'s train_stereo.py / train_stereo_rt.py, IGEV-Stereo's train_stereo.py
-    "igev++": Recipe(1024.0, (-0.4, 0.8), False),
-    "rt-igev": Recipe(1024.0, (-0.4, 0.8), False),
-    "igev-stereo": Recipe(512.0, (-0.2, 0.4), True),
-}
 
 # A part's weight repeats its pairs, as the official ``dataset * weight``; a mix's MiddEval3 parts name
 # their resolution after a colon. In a mix, each dataset is read from root/<its folder here>.
@@ -242,7 +222,8 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         crop_size: ``(height, width)`` of the random crops (the official ``--image_size``), or ``None``
             for whole, unaugmented images.
         model: ``"igev++"``, ``"rt-igev"`` or ``"igev-stereo"``: whose official script's settings
-            (:data:`RECIPES`).
+            (:attr:`igevpp.registry.ModelSpec.train`: ``spatial_scale``, ``sceneflow_scaling``,
+            ``dense_valid_bound``).
         stage: With ``mix``: one of :data:`MIX_STAGES`.
         seed: Seed of the augmentation (see :class:`TrainingSet`).
         sceneflow_pass: ``"finalpass"`` (official) or ``"cleanpass"``.
@@ -262,9 +243,9 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         igevpp.datasets.DatasetNotFoundError: A folder holds none of the layout's files (the message
             names the patterns), or a pair lacks a file.
     """
-    if model not in RECIPES:
-        raise ValueError(f"build_training_set: model must be one of {', '.join(RECIPES)}, got {model!r}")
-    recipe = RECIPES[model]
+    if model not in MODELS:
+        raise ValueError(f"build_training_set: model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
+    recipe = MODELS[model].train
     if name == "mix":
         if stage not in MIX_STAGES:
             raise ValueError(f"build_training_set: mix needs stage, one of {', '.join(MIX_STAGES)}; got {stage!r}")
@@ -280,7 +261,7 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
     def augmentor(dense: bool, scaled: bool):
         if crop_size is None:
             return None
-        config = AugmentConfig(tuple(int(s) for s in crop_size), tuple(scale_range or recipe.scale_range)
+        config = AugmentConfig(tuple(int(s) for s in crop_size), tuple(scale_range or recipe.spatial_scale)
                                if scaled else None, tuple(saturation), tuple(gamma), yjitter)
         return DenseAugmentor(config) if dense else SparseAugmentor(config)
 
@@ -294,5 +275,5 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         scaled = not dense or recipe.sceneflow_scaling or name == "mix"
         label = f"{dataset} {resolution}" if dataset == "middeval3" else dataset
         parts.append(Part(dataset, label, folder, _pairs(dataset, folder, sceneflow_pass, resolution), weight,
-                          augmentor(dense, scaled), recipe.dense_bound))
+                          augmentor(dense, scaled), recipe.dense_valid_bound))
     return TrainingSet(f"mix {stage}" if name == "mix" else name, parts, seed, note)
