@@ -132,11 +132,12 @@ def _train(args) -> int:
 def _add_train(commands) -> None:
     from . import train
 
-    parser = commands.add_parser("train", help="train IGEV++ / RT-IGEV with the official recipe (torchrun for DDP)",
-                                 description="Trains IGEV++ or RT-IGEV with the official recipe (loss, AdamW, "
-                                             "one-cycle LR, clipping, mixed precision) on a folder dataset or "
-                                             "procedural synthetic pairs; checkpoints, --resume, and multi-GPU "
-                                             "through torchrun.")
+    parser = commands.add_parser("train", help="train IGEV++, RT-IGEV or IGEV-Stereo with the official recipe "
+                                               "(torchrun for DDP)",
+                                 description="Trains IGEV++, RT-IGEV or IGEV-Stereo with the official recipe (loss, "
+                                             "AdamW, one-cycle LR, clipping, mixed precision) on the official "
+                                             "training sets, a folder dataset or procedural synthetic pairs; "
+                                             "checkpoints, --resume, and multi-GPU through torchrun.")
     train.add_train_arguments(parser)
     parser.set_defaults(run=_train)
 

@@ -1,24 +1,27 @@
-"""``igev train``: the official IGEV++ / RT-IGEV training recipe (gangweix/IGEV-plusplus
-``train_stereo.py``, ``train_stereo_rt.py``) on the igev_ext networks.
+"""``igev train``: the official IGEV++ / RT-IGEV / IGEV-Stereo training recipe (gangweix/IGEV-plusplus
+``train_stereo.py``, ``train_stereo_rt.py``; gangweix/IGEV ``IGEV-Stereo/train_stereo.py``) on the igev_ext
+networks, the per-model settings from :mod:`igevpp.registry`.
 
 The recipe, as the official:
 
 - Loss (:func:`sequence_loss`): smooth-L1 on the upsampled initial disparities (IGEV++: the small,
-  medium and large range ones weighted 1.0, 0.5, 0.2; RT-IGEV: its one initial disparity, weight 1.0)
+  medium and large range ones weighted 1.0, 0.5, 0.2; RT-IGEV, IGEV-Stereo: the one initial disparity,
+  weight 1.0)
   plus the L1 loss of every iteration's prediction ``i`` of ``n`` weighted
   ``(gamma ** (15 / (n - 1))) ** (n - i - 1)``, ``gamma = 0.9``. Pixels count where ``valid >= 0.5``
   and ``|gt|`` is below a limit that follows the dataset as in the official script
   (:func:`loss_limits`, :data:`DATASET_GT_LIMITS`): IGEV++ 192 / 384 / 700 px for the three initial
   disparities and 700 px for the iterations (Scene Flow, Middlebury and other sets) or 192 px everywhere
-  (KITTI, ETH3D); RT-IGEV 192 px everywhere. ``--gt-limits`` overrides it.
+  (KITTI, ETH3D); RT-IGEV and IGEV-Stereo 192 px everywhere. ``--gt-limits`` overrides it.
 - AdamW (``lr`` 2e-4, ``weight_decay`` 1e-5, ``eps`` 1e-8); OneCycleLR over ``num_steps + 100``
   steps (``pct_start`` 0.01, linear annealing, no momentum cycling), stepped after every optimizer
   step; gradient norm clipped to 1.0 after unscaling; BatchNorm2d layers frozen (eval mode).
 - Mixed precision as the official's ``mixed_precision`` / ``precision_dtype`` (the network
   autocasts its convolutional parts; the loss is fp32), a GradScaler for float16. On the CPU, bfloat16
   steps run torch's own convolutions instead of oneDNN's (:func:`training_convolutions`).
-- Defaults: batch 8, 200000 steps, 22 iterations, crops 256x768 (IGEV++) / 320x768 (RT-IGEV), seed
-  666, weights saved every 10000 steps as ``{step}_{name}.pth`` and at the end as ``{name}.pth``,
+- Defaults: batch 8, 200000 steps, 22 iterations, crops 256x768 (IGEV++) / 320x768 (RT-IGEV) / 320x736
+  (IGEV-Stereo), seed 666, weights saved every 10000 steps as ``{step}_{name}.pth`` and at the end as
+  ``{name}.pth`` (the official names but where two collide: :func:`igevpp.training.recipe.checkpoint_name`),
   with ``nn.DataParallel``'s ``module.`` prefix as the official (so the official scripts and
   :func:`igevpp.load_checkpoint` load them); curves in TensorBoard event files in ``--logdir``.
 
@@ -32,8 +35,11 @@ stopped), ``--stop-at`` (end a run early, resumable), ``--keep-last``, the curve
 (``--validate-every``), a memory estimate that refuses settings the device cannot hold
 (:mod:`igevpp.training.memory`), multi-process training through ``torch.distributed`` (launch with
 ``torchrun``; DDP, gloo on CPU, nccl on CUDA, a ``DistributedSampler``; ``--batch-size`` is per
-process), a folder dataset (:class:`igevpp.data.FolderStereo`) and a synthetic one
-(:class:`igevpp.data.SyntheticStereo`) for smoke runs (:data:`DATASETS` names them). Differences: the
+process). Datasets (:data:`DATASETS` names them): the official training sets in their published layouts
+with the official augmentation (:func:`igevpp.datasets.build_training_set`, ``--stage`` for the ``mix``
+stages), a folder dataset (:class:`igevpp.data.FolderStereo`) and a synthetic one
+(:class:`igevpp.data.SyntheticStereo`) for smoke runs; ``--pretrained-backbone`` starts the backbone from
+timm's ImageNet weights as the official (:mod:`igevpp.pretrained`). Differences: the
 official runs ``num_steps + 1`` steps, this runs ``num_steps``; an empty valid mask makes a loss term 0
 instead of NaN; a single iteration (``--train-iters 1``) gets weight 1 (the official formula divides by 0).
 
