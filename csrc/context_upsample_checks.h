@@ -1,4 +1,4 @@
-// Preconditions of context_upsample (SPEC.md §5), shared by the devices.
+// Preconditions of context_upsample (docs/ops.md §5), shared by the devices.
 #pragma once
 
 #include <ATen/core/Tensor.h>

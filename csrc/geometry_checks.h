@@ -1,4 +1,4 @@
-// Preconditions of the geometry lookup ops (SPEC.md §4), shared by the devices.
+// Preconditions of the geometry lookup ops (docs/ops.md §4), shared by the devices.
 #pragma once
 
 #include <ATen/core/Tensor.h>

@@ -1,4 +1,4 @@
-// geometry_lookup: everything one GRU iteration looks up (SPEC.md §4), as one dispatcher call.
+// geometry_lookup: everything one GRU iteration looks up (docs/ops.md §4), as one dispatcher call.
 //
 // It composes the lookup ops' kernels on either device, calling them through the dispatcher below
 // autograd: the fused op carries its own autograd (igev_ext/_registrations.py), so an iteration pays

@@ -4,12 +4,12 @@
 #include <torch/library.h>
 
 TORCH_LIBRARY(igev_ext, m) {
-  // SPEC.md §1: V[b,g,d,h,w] = mean_{c in g} L[b,c,h,w] * R[b,c,h,w-d], 0 for w < d.
+  // docs/ops.md §1: V[b,g,d,h,w] = mean_{c in g} L[b,c,h,w] * R[b,c,h,w-d], 0 for w < d.
   m.def("gwc_volume(Tensor left, Tensor right, int max_disp, int num_groups) -> Tensor");
   m.def(
       "gwc_volume_backward(Tensor grad_volume, Tensor left, Tensor right, int max_disp, "
       "int num_groups) -> (Tensor, Tensor)");
-  // SPEC.md §2: Y[b,o,j,h,w] = sum_{c,t} weight[o,c,t] * V[b,c,k*j+t,h,w], V the max_disp-bin volume above,
+  // docs/ops.md §2: Y[b,o,j,h,w] = sum_{c,t} weight[o,c,t] * V[b,c,k*j+t,h,w], V the max_disp-bin volume above,
   // k = weight.size(2); weight is [O, G, k] or the nn.Conv3d layout [O, G, k, 1, 1].
   m.def("patch_volume(Tensor left, Tensor right, Tensor weight, int max_disp, int num_groups) -> Tensor");
   m.def(
@@ -22,7 +22,7 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "multi_range_volumes_backward(Tensor?[] grads, Tensor left, Tensor right, Tensor[] weights, int[] ranges, "
       "int num_groups) -> (Tensor, Tensor, Tensor[])");
-  // SPEC.md §4: per volume [B, C, D, H, W], its `levels` pyramid (avg-pool 2 along D) sampled at
+  // docs/ops.md §4: per volume [B, C, D, H, W], its `levels` pyramid (avg-pool 2 along D) sampled at
   // disp * scale / 2^l + t, t = -radius..radius -> [B, levels*C*(2r+1), H, W] fp32, channel (l*C + c)*T + t + r.
   m.def(
       "geo_volume_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius) -> Tensor[]");
@@ -57,7 +57,7 @@ TORCH_LIBRARY(igev_ext, m) {
   m.def(
       "feature_corr_lookup_disp_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, "
       "int radius) -> Tensor");
-  // SPEC.md §5: out[b,0,y,x] = sum_{k<9} up_weights[b,k,y,x] * disp_low[b,0, y/f + k/3 - 1, x/f + k%3 - 1]
+  // docs/ops.md §5: out[b,0,y,x] = sum_{k<9} up_weights[b,k,y,x] * disp_low[b,0, y/f + k/3 - 1, x/f + k%3 - 1]
   // (zero outside), f = up_weights.size(2) / disp_low.size(2) (4 in the models).
   m.def("context_upsample(Tensor disp_low, Tensor up_weights) -> Tensor");
   m.def("context_upsample_backward(Tensor grad, Tensor disp_low, Tensor up_weights) -> (Tensor, Tensor)");

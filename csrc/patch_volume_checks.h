@@ -1,4 +1,4 @@
-// Preconditions of the patch_volume and multi_range_volumes ops (SPEC.md §2)
+// Preconditions of the patch_volume and multi_range_volumes ops (docs/ops.md §2)
 // and the weight layout their kernels take, shared by the CPU and CUDA entries.
 #pragma once
 

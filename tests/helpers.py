@@ -34,7 +34,7 @@ def assert_close(actual, expected, dtype, tolerance=None):
 
 
 def oracle_level(line: torch.Tensor, level: int, x: torch.Tensor) -> torch.Tensor:
-    """float64 SPEC.md §4 sampling. line [N, C, L]; x [N, T] -> [N, C, T]."""
+    """float64 docs/ops.md §4 sampling. line [N, C, L]; x [N, T] -> [N, C, T]."""
     line = line.double()
     for _ in range(level):
         length = line.shape[-1] // 2

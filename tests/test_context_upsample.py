@@ -1,4 +1,4 @@
-"""context_upsample (SPEC.md §5): native kernels against the official formula, a hand-computed case,
+"""context_upsample (docs/ops.md §5): native kernels against the official formula, a hand-computed case,
 gradients, dispatcher integration, memory saved for backward and bad inputs."""
 
 import pytest

@@ -6,7 +6,7 @@ CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise 
 C++ and runs every thread of their real launch geometry, in float64: a thread after another where
 threads share nothing, as cooperative threads for the on-the-fly correlation's dR (a row's counting
 sort in shared memory, warp scans; see ``test_cuda_volume_kernels_emulated.py``). Outputs are poisoned
-with NaN first; values and gradients are compared with the SPEC.md §4 oracle or the §5 reference and
+with NaN first; values and gradients are compared with the docs/ops.md §4 oracle or the §5 reference and
 their autograd gradients.
 """
 

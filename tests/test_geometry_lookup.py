@@ -1,4 +1,4 @@
-"""Geometry lookups (SPEC.md §4): native CPU kernels against float64 math and the reference."""
+"""Geometry lookups (docs/ops.md §4): native CPU kernels against float64 math and the reference."""
 
 import re
 

@@ -1,4 +1,4 @@
-"""gwc_volume: the native kernels against the reference and float64 math (SPEC.md §1)."""
+"""gwc_volume: the native kernels against the reference and float64 math (docs/ops.md §1)."""
 
 import re
 

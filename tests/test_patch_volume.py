@@ -1,4 +1,4 @@
-"""patch_volume / multi_range_volumes: the fused kernels against the reference (SPEC.md §2)."""
+"""patch_volume / multi_range_volumes: the fused kernels against the reference (docs/ops.md §2)."""
 
 import re
 

@@ -1,4 +1,4 @@
-// Context (convex) upsampling on the CPU (SPEC.md §5): each fine pixel (y, x) mixes the 3x3
+// Context (convex) upsampling on the CPU (docs/ops.md §5): each fine pixel (y, x) mixes the 3x3
 // neighbourhood of its coarse pixel (y / f, x / f) with its own 9 weights. The backward saves
 // nothing but the inputs: dW is the neighbourhood times the gradient, and each coarse pixel
 // gathers from the 9 fine blocks that read it (fixed order, no atomics).

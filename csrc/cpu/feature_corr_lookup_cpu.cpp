@@ -1,5 +1,5 @@
 // Correlation lookup with the all-pairs correlation computed on the fly from
-// the features (SPEC.md §4): corr_l[b,h,w,j] = sum_c L[b,c,h,w] * R_l[b,c,h,j],
+// the features (docs/ops.md §4): corr_l[b,h,w,j] = sum_c L[b,c,h,w] * R_l[b,c,h,j],
 // R_l the right features average-pooled l times along width (by linearity this
 // is pooling the correlation), sampled at w / 2^l - disp / 2^l + t. Only the
 // 2r + 2 bins a pixel's taps touch are correlated; nothing O(H * W * W2) is stored.

@@ -1,4 +1,4 @@
-// Geometry lookups of the GRU iterations on the CPU (SPEC.md §4).
+// Geometry lookups of the GRU iterations on the CPU (docs/ops.md §4).
 //
 // geo_volume_lookup: every volume [B, C, D, H, W] is read in place (any layout
 // and float dtype, no permuted or fp32 copy, no stored pyramid): pixel (b,h,w)

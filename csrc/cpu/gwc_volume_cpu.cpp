@@ -1,4 +1,4 @@
-// Group-wise correlation volume on the CPU (SPEC.md §1).
+// Group-wise correlation volume on the CPU (docs/ops.md §1).
 //
 // Work is split over image rows (b, h): a row's features are converted once to
 // the accumulation type (fp32 for fp16/bf16), then every output line is a sum of

@@ -1,4 +1,4 @@
-// 1-D linear sampling of a pyramid level with zero padding (SPEC.md §4), as
+// 1-D linear sampling of a pyramid level with zero padding (docs/ops.md §4), as
 // F.grid_sample(align_corners=True, padding_mode='zeros') on an [N, C, 1, len]
 // image: level l bin j is the mean of line[2^l j + m], m < 2^l (avg-pool 2, l
 // times, floor for odd lengths); x samples (1-a) P[i] + a P[i+1], i = floor(x),

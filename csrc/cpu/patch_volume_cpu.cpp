@@ -1,8 +1,8 @@
-// Adaptive patch-matching volume on the CPU (SPEC.md §2):
+// Adaptive patch-matching volume on the CPU (docs/ops.md §2):
 //   out[b,o,j,h,w] = sum_{c<G} sum_{t<k} W[o,c,t] * V[b,c,k*j+t,h,w],
 // V the group-wise correlation volume of max_disp = k * J bins, which is never
 // stored: each row (b, h) recomputes its V lines from the features, in the
-// forward and in the backward (SPEC.md §2: the fused volume op).
+// forward and in the backward (docs/ops.md §2: the fused volume op).
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>

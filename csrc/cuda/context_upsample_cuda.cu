@@ -1,4 +1,4 @@
-// Context (convex) upsampling on CUDA (SPEC.md §5), host entries; the kernels are in
+// Context (convex) upsampling on CUDA (docs/ops.md §5), host entries; the kernels are in
 // context_upsample_kernels.cuh.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>

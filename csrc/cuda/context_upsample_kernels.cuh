@@ -1,4 +1,4 @@
-// Device code of the context (convex) upsampling (SPEC.md §5), included by
+// Device code of the context (convex) upsampling (docs/ops.md §5), included by
 // context_upsample_cuda.cu; free of ATen, and its threads share nothing, so
 // tests/test_cuda_kernels_emulated.py also runs it on the CPU.
 //

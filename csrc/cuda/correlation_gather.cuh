@@ -1,5 +1,5 @@
 // Gradients of the features through an implicit group-wise correlation volume
-// V[b,g,d,h,w] = mean_{c in g} L[b,c,h,w] R[b,c,h,w-d] (SPEC.md §1), given its
+// V[b,g,d,h,w] = mean_{c in g} L[b,c,h,w] R[b,c,h,w-d] (docs/ops.md §1), given its
 // gradient gV by a functor, so the gwc and patch volumes share one gather:
 //   dL[c][x] = 1/Cg sum_d gV[g][d][x]     * R[c][x - d]
 //   dR[c][x] = 1/Cg sum_d gV[g][d][x + d] * L[c][x + d]

@@ -1,5 +1,5 @@
 // A 64-disparity x 64-pixel tile of the group-wise correlation volume, computed by one
-// 128-thread block in registers (SPEC.md §1): the gwc forward writes it out, the patch
+// 128-thread block in registers (docs/ops.md §1): the gwc forward writes it out, the patch
 // volume kernels fold it with the patch weights or the output gradient, so all three share
 // one inner loop.
 //

@@ -1,5 +1,5 @@
 // Correlation lookup with the all-pairs correlation computed on the fly from the features, on CUDA
-// (SPEC.md §4): the host entries of the kernels in feature_corr_lookup_kernels.cuh.
+// (docs/ops.md §4): the host entries of the kernels in feature_corr_lookup_kernels.cuh.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>

@@ -1,5 +1,5 @@
 // Device code of the correlation lookup with the all-pairs correlation computed on the fly
-// from the features (SPEC.md §4): corr_l[b,h,w,j] = sum_c L[b,c,h,w] * R_l[b,c,h,j],
+// from the features (docs/ops.md §4): corr_l[b,h,w,j] = sum_c L[b,c,h,w] * R_l[b,c,h,j],
 // R_l the right features average-pooled l times along width (linearity: pooling
 // the correlation), sampled at (w - disp) / 2^l + t. Only the 2r + 2 bins a
 // pixel's taps touch are correlated; nothing O(H * W * W2) is stored.

@@ -1,4 +1,4 @@
-// Geometry lookups of the GRU iterations on CUDA (SPEC.md §4).
+// Geometry lookups of the GRU iterations on CUDA (docs/ops.md §4).
 //
 // Host entries: checks, guard, stream, dispatch and launch of the kernels in
 // geometry_lookup_kernels.cuh.

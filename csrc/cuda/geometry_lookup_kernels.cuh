@@ -1,4 +1,4 @@
-// Device code of the geometry lookups (SPEC.md §4), included by geometry_lookup_cuda.cu, and
+// Device code of the geometry lookups (docs/ops.md §4), included by geometry_lookup_cuda.cu, and
 // with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run these kernels on
 // the CPU (they use no shared memory, barriers or warp shuffles: a block's threads can run one
 // after another).

@@ -1,4 +1,4 @@
-// Group-wise correlation volume on CUDA (SPEC.md §1): the host entries of the kernels in
+// Group-wise correlation volume on CUDA (docs/ops.md §1): the host entries of the kernels in
 // gwc_volume_kernels.cuh.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>

@@ -1,4 +1,4 @@
-// Device code of the group-wise correlation volume (SPEC.md §1), included by gwc_volume_cuda.cu, and
+// Device code of the group-wise correlation volume (docs/ops.md §1), included by gwc_volume_cuda.cu, and
 // with no ATen in it so that tests/test_cuda_volume_kernels_emulated.py can also run it on the CPU.
 //
 // Forward: one block per (b, g, h) image row and 64-pixel strip, looping over all disparities in

@@ -1,4 +1,4 @@
-// Device side of SPEC.md §4's 1-D linear sampling (csrc/cpu/linear_sampling.h is
+// Device side of docs/ops.md §4's 1-D linear sampling (csrc/cpu/linear_sampling.h is
 // the CPU twin): zero padding, level l bin j the mean of line[2^l j + m], m < 2^l.
 // A pixel's 2r + 1 taps at one level sit at x + k, k = 0..2r (x the position of
 // tap -r): they share the fractional weight a and read bins first .. first + 2r + 1.

@@ -1,4 +1,4 @@
-// Adaptive patch-matching volume on CUDA (SPEC.md §2):
+// Adaptive patch-matching volume on CUDA (docs/ops.md §2):
 //   out[b,o,j,h,w] = sum_{c<G} sum_{t<k} W[o,c,t] * V[b,c,k*j+t,h,w],
 // with V the group-wise correlation volume of max_disp = k * J bins, recomputed
 // from the features wherever it is needed and never stored.

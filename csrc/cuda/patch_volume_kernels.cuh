@@ -1,4 +1,4 @@
-// Device code of the adaptive patch-matching volumes (SPEC.md §2), included by patch_volume_cuda.cu,
+// Device code of the adaptive patch-matching volumes (docs/ops.md §2), included by patch_volume_cuda.cu,
 // and with no ATen in it so that tests/test_cuda_volume_kernels_emulated.py can also run it on the CPU.
 #pragma once
 

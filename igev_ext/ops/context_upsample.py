@@ -5,7 +5,7 @@ from .._checks import check_context_upsample_args
 
 
 def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
-    """Context (convex) upsampling by a whole factor ``f`` (4 in the models), SPEC.md §5.
+    """Context (convex) upsampling by a whole factor ``f`` (4 in the models), docs/ops.md §5.
 
     ``out[b, 0, y, x] = sum_k up_weights[b, k, y, x] * disp_low[b, 0, y//f + k//3 - 1, x//f + k%3 - 1]``,
     zero outside ``disp_low``. Equals the official ``context_upsample`` (which the models call with

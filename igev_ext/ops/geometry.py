@@ -14,7 +14,7 @@ def _disp(disp: torch.Tensor, disp_grad: bool) -> torch.Tensor:
 
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
                       levels: Sequence[int], radius: int = 4, disp_grad: bool = False) -> List[torch.Tensor]:
-    """Samples geometry volumes and their pyramids around the current disparity (SPEC.md §4).
+    """Samples geometry volumes and their pyramids around the current disparity (docs/ops.md §4).
 
     For volume ``v`` and level ``l < levels[v]`` (level ``l`` is ``avg_pool`` by 2 along the
     disparity axis, ``l`` times, floor for odd lengths), pixel ``(b, h, w)`` reads its own line
@@ -179,7 +179,7 @@ def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tens
         Tensor[B, H, W, W2]: fp32 (fp64 for fp64 features), contiguous.
     """
     dtype = torch.float64 if left.dtype == torch.float64 else torch.float32
-    with torch.autocast(left.device.type, enabled=False):  # fp32 even under AMP (SPEC.md §4)
+    with torch.autocast(left.device.type, enabled=False):  # fp32 even under AMP (docs/ops.md §4)
         return torch.matmul(left.to(dtype).permute(0, 2, 3, 1), right.to(dtype).permute(0, 2, 1, 3))
 
 

@@ -5,7 +5,7 @@ from .._checks import check_gwc_volume_args
 
 
 def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_groups: int) -> torch.Tensor:
-    """Group-wise correlation volume (GwcNet style), SPEC.md §1.
+    """Group-wise correlation volume (GwcNet style), docs/ops.md §1.
 
     ``V[b, g, d, h, w] = mean_{c in group g} left[b, c, h, w] * right[b, c, h, w - d]`` for
     ``w >= d``, exactly 0 otherwise. Equals the official ``build_gwc_volume``; the kernels

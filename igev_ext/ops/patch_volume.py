@@ -8,7 +8,7 @@ from .._checks import check_multi_range_args, check_patch_volume_args
 
 def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, max_disp: int,
                  num_groups: int) -> torch.Tensor:
-    """One adaptive patch-matching volume (SPEC.md §2), without building the correlation volume.
+    """One adaptive patch-matching volume (docs/ops.md §2), without building the correlation volume.
 
     ``out[b, o, j, h, w] = sum_{c < G} sum_{t < k} weight[o, c, t] * V[b, c, k*j + t, h, w]`` with
     ``V = gwc_volume(left, right, max_disp, num_groups)`` and ``k = weight.shape[2]``: what

@@ -1,4 +1,4 @@
-"""Pure-torch context (convex) upsampling with the official semantics (SPEC.md §5)."""
+"""Pure-torch context (convex) upsampling with the official semantics (docs/ops.md §5)."""
 
 import torch
 import torch.nn.functional as F

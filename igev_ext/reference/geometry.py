@@ -1,4 +1,4 @@
-"""Pure-torch geometry lookups with the official semantics (SPEC.md §4).
+"""Pure-torch geometry lookups with the official semantics (docs/ops.md §4).
 
 ``disp`` is used as given: the official models pass it detached; a ``disp`` that requires grad
 gets ``grid_sample``'s gradient.

@@ -1,4 +1,4 @@
-"""Pure-torch group-wise correlation volume with the official semantics (SPEC.md §1)."""
+"""Pure-torch group-wise correlation volume with the official semantics (docs/ops.md §1)."""
 
 import torch
 

@@ -1,4 +1,4 @@
-"""Pure-torch adaptive patch-matching volumes with the official semantics (SPEC.md §2)."""
+"""Pure-torch adaptive patch-matching volumes with the official semantics (docs/ops.md §2)."""
 
 from typing import Sequence, Tuple
 

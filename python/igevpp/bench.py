@@ -55,7 +55,7 @@ def _fixed_grads(device, dtype):
 
 @dataclasses.dataclass(frozen=True)
 class GwcCase:
-    """A gwc_volume working point (SPEC.md §6)."""
+    """A gwc_volume working point (docs/ops.md §6)."""
 
     name: str
     batch: int
@@ -199,7 +199,7 @@ class LookupCase:
 
 @dataclasses.dataclass(frozen=True)
 class ContextUpsampleCase:
-    """The convex x4 upsampling of one GRU iteration's disparity (SPEC.md §5), at 1/4 resolution HxW."""
+    """The convex x4 upsampling of one GRU iteration's disparity (docs/ops.md §5), at 1/4 resolution HxW."""
 
     name: str
     batch: int

@@ -104,7 +104,7 @@ class FeatureAtt(nn.Module):
 
 
 def disparity_regression(prob: torch.Tensor, max_disp: int, interval: int) -> torch.Tensor:
-    """Soft-argmin (SPEC.md §3): ``sum_j prob[:, j] * j * interval`` over ``max_disp // interval`` bins."""
+    """Soft-argmin (docs/ops.md §3): ``sum_j prob[:, j] * j * interval`` over ``max_disp // interval`` bins."""
     if prob.dim() != 4:
         raise ValueError(f"disparity_regression: prob must be [B, D, H, W], got shape {tuple(prob.shape)}")
     values = torch.arange(0, max_disp, interval, dtype=prob.dtype, device=prob.device)
