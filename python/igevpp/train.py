@@ -1,8 +1,7 @@
 """``python -m igevpp.train`` (and ``torchrun --nproc_per_node N -m igevpp.train``): ``igev train``.
 
 The code is the package :mod:`igevpp.training`; this module is its entry point and keeps the names
-other code imports from here (``igevpp.bench`` takes ``OFFICIAL``, ``sequence_loss`` and
-``training_convolutions``).
+other code imports from here (``igevpp.bench`` takes ``sequence_loss`` and ``training_convolutions``).
 """
 
 import sys
