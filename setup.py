@@ -53,7 +53,10 @@ setup(
     cmdclass={"build_ext": BuildExtension},
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
+    # igev_ext needs only torch and numpy; the tools' optional packages (python/igevpp/extras.py):
+    # "tools" (images, pictures and charts, progress bars, training logs) and "export" (ONNX).
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark"],
+                    "tools": ["Pillow>=9.1", "tqdm", "tensorboard", "matplotlib>=3.6"],
                     "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )
