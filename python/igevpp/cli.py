@@ -45,14 +45,16 @@ def _add_demo(commands) -> None:
     demo = commands.add_parser("demo", help="run a network on one stereo pair, write its disparity (.png, .pfm)",
                                description="Runs IGEV++ or RT-IGEV on a stereo pair (default: scikit-image's "
                                            "Middlebury Motorcycle pair, with ground truth, when scikit-image is "
-                                           "installed), writes a colourised disparity PNG and a PFM, prints the "
-                                           "runtime and, with ground truth, EPE and Bad-2.")
-    demo.add_argument("--left", metavar="PATH", help="left image (PNG; other formats need Pillow)")
+                                           "installed), writes the disparity with a colour bar (.png), its values "
+                                           "(.pfm) and a sheet of the left image, the disparity and with ground "
+                                           "truth the error map (_sheet.png), prints the runtime and, with ground "
+                                           "truth, EPE and Bad-2.")
+    demo.add_argument("--left", metavar="PATH", help="left image (any format Pillow reads)")
     demo.add_argument("--right", metavar="PATH", help="right image")
     demo.add_argument("--gt", metavar="PATH", help="ground-truth disparity (.pfm or KITTI 16-bit .png)")
     demo.add_argument("--out", default="demo_output/",
-                      help="directory (existing or ending in /: <left stem>_disp.png/.pfm) or file prefix "
-                           "(<prefix>.png/.pfm); default demo_output/")
+                      help="directory (existing or ending in /: <left stem>_disp.png/.pfm/_sheet.png) or file "
+                           "prefix (<prefix>.png/.pfm/_sheet.png); default demo_output/")
     demo.add_argument("--cuda-graph", action="store_true",
                       help="record the forward as one CUDA graph (igevpp.compile_for_inference) and time a replay")
     _add_model_arguments(demo, "GRU iterations (default 16 for igev++, 8 for rt-igev, as the official demos)")

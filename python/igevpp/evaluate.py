@@ -147,8 +147,7 @@ def load_ground_truth(dataset: str, sample: Sample) -> Tuple[np.ndarray, np.ndar
     """
     disp, finite = io.read_disparity(sample.disparity)
     if dataset == "middlebury":
-        mask = io.read_png(sample.nonocc)
-        mask = mask[..., 0] if mask.ndim == 3 else mask
+        mask = io.read_gray(sample.nonocc)
         if mask.shape != disp.shape:
             raise UsageError(f"middlebury: {sample.nonocc} is {mask.shape}, {sample.disparity} {disp.shape}")
         return disp, finite & (mask == 255)
