@@ -4,21 +4,56 @@ import argparse
 import sys
 
 
-def _bench(args) -> int:
-    from . import bench
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line: what is wrong, and where the usage is (``--help``)."""
 
-    return bench.main(device=args.device, json_path=args.json, quick=args.quick, threads=args.threads,
-                      ops=args.ops)
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _run_tool(name: str, run, args, keys) -> int:
+    """Runs a tool; a bad argument (status 2) or a missing optional package (status 1) ends it with one line."""
     from .demo import UsageError
+    from .extras import MissingExtraError
 
     try:
         return run(**{key: getattr(args, key) for key in keys})
     except UsageError as error:
         print(f"igev {name}: {error}", file=sys.stderr)
         return 2
+    except MissingExtraError as error:
+        print(f"igev {name}: {error}", file=sys.stderr)
+        return 1
+
+
+def _bench(args) -> int:
+    from . import bench
+
+    args.sweep = "quick" if args.quick else "full" if args.full else "default"
+    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot"))
+
+
+def _add_bench(commands) -> None:
+    from .bench import OPS
+
+    bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference",
+                                description="Times every op at the networks' working points, native kernels "
+                                            "against the pure-torch reference, one table row per op, case and "
+                                            "pass as it finishes.")
+    bench.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
+                       help="device to benchmark (auto: cuda when available, else cpu)")
+    bench.add_argument("--json", dest="json_path", metavar="PATH",
+                       help="also write the results as JSON to PATH ('-' for stdout)")
+    sweep = bench.add_mutually_exclusive_group()
+    sweep.add_argument("--quick", action="store_true", help="small shapes only (CI's smoke run, under a minute)")
+    sweep.add_argument("--full", action="store_true",
+                       help="the whole sweep: also small shapes (CPU), the networks, at least three rounds per side")
+    bench.add_argument("--threads", type=int, default=None, help="CPU threads, >= 1 (default: torch's default)")
+    bench.add_argument("--ops", nargs="+", metavar="OP", help=f"only these ops: {', '.join(OPS)}")
+    bench.add_argument("--plot", metavar="PATH",
+                       help="also draw native's speed-up and memory ratio per op and pass (.png, .svg, .pdf; "
+                            "needs matplotlib)")
+    bench.set_defaults(run=_bench)
 
 
 def _add_model_arguments(parser: argparse.ArgumentParser, iters_help: str) -> None:
@@ -155,16 +190,9 @@ def _add_export(commands) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference")
-    bench.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
-                       help="device to benchmark (auto: cuda when available, else cpu)")
-    bench.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH ('-' for stdout)")
-    bench.add_argument("--quick", action="store_true", help="small shapes only (a few seconds)")
-    bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's default)")
-    bench.add_argument("--ops", nargs="+", metavar="OP", help="only these ops (e.g. gwc_volume multi_range_volumes)")
-    bench.set_defaults(run=_bench)
+    parser = _Parser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
+    commands = parser.add_subparsers(dest="command", required=True)  # subcommands' parsers are _Parser too
+    _add_bench(commands)
     _add_demo(commands)
     _add_eval(commands)
     _add_verify(commands)
