@@ -192,6 +192,19 @@ def test_eval_cli_end_to_end(tmp_path, capsys, dataset):
     assert f"{dataset}: EPE" in out and headline in out and "(1 images" in out and "runtime:" in out
 
 
+def test_eval_save_writes_a_sheet_per_pair(tmp_path, capsys):
+    make_sceneflow(tmp_path / "data", n=2)
+    argv = ["eval", "--dataset", "sceneflow", "--root", str(tmp_path / "data"), "--model", "rt-igev", "--iters", "1",
+            "--device", "cpu", "--save", str(tmp_path / "sheets")]
+    assert cli.main(argv) == 0
+    assert f"wrote 2 sheets (left image, disparity, error map) into {tmp_path / 'sheets'}" in capsys.readouterr().out
+    names = sorted(os.listdir(tmp_path / "sheets"))
+    assert names == ["TEST_A_0000_0006.png", "TEST_B_0001_0006.png"]  # one per pair, named by its path
+    for name in names:
+        with Image.open(tmp_path / "sheets" / name) as sheet:
+            assert sheet.format == "PNG" and sheet.size == figures.sheet_size(HEIGHT, WIDTH, [False, True, True])
+
+
 def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):
     assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]) == 2
     assert "no kitti samples found (expected training/" in capsys.readouterr().err

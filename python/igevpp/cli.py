@@ -100,7 +100,7 @@ def _eval(args) -> int:
     from . import evaluate
 
     return _run_tool("eval", evaluate.main, args,
-                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose") + _MODEL_KEYS)
+                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose", "save") + _MODEL_KEYS)
 
 
 def _add_eval(commands) -> None:
@@ -118,6 +118,8 @@ def _add_eval(commands) -> None:
                           help="count only |gt| < this (default: the official script's bound for the dataset and "
                                "model: 192, or 768 for igev++ on sceneflow, none for igev++ on middlebury)")
     evaluate.add_argument("--verbose", action="store_true", help="print every pair's metrics")
+    evaluate.add_argument("--save", metavar="DIR",
+                          help="write a sheet per pair into DIR (left image, disparity, error map; needs matplotlib)")
     _add_model_arguments(evaluate, "GRU iterations (default 32 for igev++, 8 for rt-igev, as the official scripts)")
     evaluate.set_defaults(run=_eval)
 

@@ -24,8 +24,9 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import io, metrics
-from .demo import UsageError, build_model, predict, resolve_device
+from . import figures, io, metrics
+from .demo import UsageError, build_model, check_output_path, predict, resolve_device
+from .extras import Progress, require
 
 DATASETS = ("middlebury", "sceneflow", "kitti")
 EVAL_ITERS = {"igev++": 32, "rt-igev": 8}  # official valid_iters
@@ -157,7 +158,8 @@ def load_ground_truth(dataset: str, sample: Sample) -> Tuple[np.ndarray, np.ndar
 
 
 def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
-             max_disp: Optional[float], log: Callable[[str], None] = print, verbose: bool = False) -> Dict[str, float]:
+             max_disp: Optional[float], log: Optional[Callable[[str], None]] = None, verbose: bool = False,
+             save: Optional[str] = None) -> Dict[str, float]:
     """Scores ``predict_fn`` on ``samples``.
 
     Args:
@@ -165,8 +167,9 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         samples: From :func:`find_samples`.
         predict_fn: ``(left, right) -> disparity``: ``uint8`` ``[H, W, 3]`` images to ``[H, W]``.
         max_disp: Only ``|gt| < max_disp`` counts (``None``: no bound).
-        log: Where progress goes.
+        log: Where progress lines go (default: stdout, flushed, under a tqdm bar on a terminal).
         verbose: Log every image (else about ten progress lines).
+        save: A folder to write each pair's sheet into (:func:`igevpp.figures.pair_panels`), or ``None``.
 
     Returns:
         dict: :meth:`igevpp.metrics.MetricAccumulator.summary`.
@@ -176,7 +179,10 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
     """
     accumulator = metrics.MetricAccumulator(pool_pixels=POOL_PIXELS[dataset])
     every = max(1, len(samples) // 10)
+    progress = Progress(len(samples), f"igev eval {dataset}")
+    log = log or progress.write
     for i, sample in enumerate(samples, 1):
+        progress.status(sample.name)
         left, right = io.read_image(sample.left), io.read_image(sample.right)
         gt, valid = load_ground_truth(dataset, sample)
         if gt.shape != left.shape[:2]:
@@ -184,7 +190,12 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         disp = np.asarray(predict_fn(left, right))
         if disp.shape != gt.shape:
             raise UsageError(f"{dataset}: the prediction for {sample.name} is {disp.shape}, expected {gt.shape}")
-        scores = accumulator.update(disp, gt, metrics.valid_mask(gt, valid, max_disp))
+        mask = metrics.valid_mask(gt, valid, max_disp)
+        scores = accumulator.update(disp, gt, mask)
+        if save is not None:
+            figures.save_sheet(os.path.join(save, figures.sheet_name(sample.name)),
+                               figures.pair_panels(left, disp, gt, mask, scores, name=sample.name))
+        progress.step()
         if verbose:
             line = ", ".join(f"{_LABELS[k]} {scores[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] {sample.name}: {line}")
@@ -192,6 +203,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
             running = accumulator.summary()
             line = ", ".join(f"{_LABELS[k]} {running[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] so far: {line}")
+    progress.close()
     return accumulator.summary()
 
 
@@ -207,7 +219,7 @@ def format_summary(dataset: str, summary: Dict[str, float]) -> str:
 def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str = "igev++",
          iters: Optional[int] = None, backend: str = "native", device: str = "auto", limit: Optional[int] = None,
          resolution: str = "F", max_disp: Optional[float] = None, precision: str = "float32",
-         verbose: bool = False) -> int:
+         verbose: bool = False, save: Optional[str] = None) -> int:
     """``igev eval``: see ``igev eval --help``. Returns the exit status.
 
     Raises:
@@ -222,6 +234,9 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
     samples = find_samples(dataset, root, resolution)[:limit]
+    if save is not None:
+        check_output_path(save, "--save", folder=True)
+        require("matplotlib.figure", "--save")
     if max_disp is None:
         max_disp = OFFICIAL_MAX_DISP[dataset][model]
     torch_device = resolve_device(device)
@@ -236,8 +251,10 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
         seconds.append(elapsed)
         return disp
 
-    summary = evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose)
+    summary = evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose, save=save)
     print(format_summary(dataset, summary))
+    if save is not None:
+        print(f"  wrote {len(samples)} sheets (left image, disparity, error map) into {save}")
     timed = seconds[1:] or seconds  # the first forward includes the warm-up
     note = "the first left out as warm-up" if len(seconds) > 1 else "one pair, includes warm-up"
     print(f"  runtime: {1e3 * sum(timed) / len(timed):.1f} ms per pair (forward, mean of {len(timed)}; {note})")
