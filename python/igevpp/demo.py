@@ -124,6 +124,11 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
                                   ("--precision", precision, PRECISIONS)):
         if value not in allowed:
             raise UsageError(f"{label} must be one of {', '.join(allowed)}, got {value!r}")
+    if precision == "float16" and device.type == "cpu":
+        # said once per run: nothing else shows why the run crawls (README, Demo and evaluation: measured)
+        print("igev: note: --precision float16 on the CPU is slow: torch's CPU convolutions have no fast float16 "
+              "path (RT-IGEV at 256x384: 30x the time of bfloat16 on a 2-core machine, IGEV++ more); --precision "
+              "bfloat16 is the CPU's fast half precision", file=sys.stderr)
     cls = IGEVPlusPlus if name == "igev++" else RTIGEV
     torch.manual_seed(0)
     model = cls(backend=backend, mixed_precision=precision != "float32", precision_dtype=precision)
@@ -133,7 +138,7 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
         try:
             report = load_checkpoint(model, checkpoint)
         except (OSError, ValueError, RuntimeError) as error:
-            raise UsageError(f"--checkpoint {checkpoint}: {error}") from None
+            raise UsageError(f"--checkpoint: {error}") from None  # every message names the file
         log(f"weights: {checkpoint} ({report.loaded} tensors)")
     return model.to(device).eval()
 
