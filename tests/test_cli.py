@@ -49,12 +49,18 @@ def test_bench_quick_prints_rows_as_they_finish_and_writes_json(tmp_path):
 
 
 def test_bench_sweeps():
-    from igevpp.bench import OPS, cases
+    from igevpp.bench import OPS, Table, _row_head, cases, passes
 
     default, full = cases("cpu"), cases("cpu", "full")
     assert {c.op for c in default} == set(OPS) - {"network"}  # every op, at kitti
     assert {c.name for c in default} == {"kitti"} and set(default) < set(full)
     assert {c.op for c in full} == set(OPS)
+    widest = {"reference_ms": 99999.999, "native_ms": 99999.999, "speedup": 999.9, "max_abs_err": 1e-3}
+    for sweep in ("quick", "default", "full"):  # the CPU table fits 120 characters, whatever the sweep
+        table = Table(cases("cpu", sweep), "cpu")
+        rows = [table.row(dict(widest, **head)) for head in (_row_head(c, p) for c in cases("cpu", sweep)
+                                                             for _, p in passes(c))]
+        assert max(len(line) for line in table.header().splitlines() + rows) <= 120
     with pytest.raises(ValueError, match="sweep must be one of quick, default, full"):
         cases("cpu", "huge")
 

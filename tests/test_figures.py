@@ -86,7 +86,7 @@ def test_panel_titles_state_the_range_and_scores():
                                 {"epe": 3.0, "bad2": 100.0})
     assert "EPE 3.000 px, Bad-2 100.00 %" in error.title
     assert [p.title for p in figures.pair_panels(np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2)), name="im0")][0] == \
-        "im0"
+        "left image: im0"
     with pytest.raises(ValueError, match="different sizes"):
         figures.save_sheet("x.png", [panel, figures.disparity_panel(np.zeros((3, 3)))])
 

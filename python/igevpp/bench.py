@@ -195,7 +195,7 @@ class LookupCase:
         return None
 
     def describe(self) -> str:
-        work = "1 iteration, built" if self.per_iteration else f"build + {self.iterations} iterations"
+        work = "1 iteration, built" if self.per_iteration else f"build + {self.iterations} iters"
         return f"B{self.batch} {self.height}x{self.width}, {work}" + (
             ", corr from features" if self.corr_mode == "features" else "")
 

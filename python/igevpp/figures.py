@@ -164,7 +164,7 @@ def error_panel(disp: np.ndarray, gt: np.ndarray, valid: np.ndarray, scores: Opt
 
 
 def pair_panels(left: np.ndarray, disp: np.ndarray, gt: Optional[np.ndarray] = None,
-                valid: Optional[np.ndarray] = None, scores: Optional[dict] = None, name: str = "left") -> List[Panel]:
+                valid: Optional[np.ndarray] = None, scores: Optional[dict] = None, name: Optional[str] = None) -> List[Panel]:
     """The sheet of one pair: the left image, the disparity and, with ground truth, the error map.
 
     Args:
@@ -172,9 +172,9 @@ def pair_panels(left: np.ndarray, disp: np.ndarray, gt: Optional[np.ndarray] = N
         disp: ``[H, W]`` predicted disparity.
         gt, valid: ``[H, W]`` ground truth and the pixels that count (both or neither).
         scores: This pair's metrics, for the error panel's title.
-        name: The left image's title.
+        name: The pair's name, in the left image's title.
     """
-    panels = [Panel(name, np.asarray(left)), disparity_panel(disp)]
+    panels = [Panel("left image" + (f": {name}" if name else ""), np.asarray(left)), disparity_panel(disp)]
     if gt is not None:
         panels.append(error_panel(disp, gt, valid, scores))
     return panels
