@@ -316,7 +316,8 @@ SWEEPS = ("quick", "default", "full")
 OPS = ("gwc_volume", "multi_range_volumes", "geometry_lookup", "context_upsample", "network")  # --ops names
 # Fewest timed rounds per side after the warm-up round (time_interleaved_ms). The default sweep times a
 # side once when one call outlasts the budget: a call of seconds averages the machine's noise over itself,
-# and the reference's backward at kitti takes 20 s, so three rounds would take the run past 3 minutes.
+# and the reference's backward at kitti takes 20 s (benchmarks/results/2026-12-18-cpu-session7/bench.txt), so
+# three rounds would take the run past 3 minutes.
 MIN_ROUNDS = {"quick": 1, "default": 1, "full": 3}
 
 
