@@ -65,6 +65,30 @@ def test_bench_sweeps():
         cases("cpu", "huge")
 
 
+def test_interleaved_timing_times_a_slow_reference_by_its_one_call():
+    import time
+
+    from igevpp.bench import time_interleaved_ms
+
+    calls = {"reference": 0, "native": 0}
+
+    def side(name, seconds):
+        def call():
+            calls[name] += 1
+            time.sleep(seconds)
+            return calls[name]
+        return call
+
+    fns = {"reference": side("reference", 0.06), "native": side("native", 0.001)}
+    times, results = time_interleaved_ms(fns, budget_s=0.05, max_reps=5, min_reps=1, once=("reference",))
+    assert calls["reference"] == 1 and results["reference"] == 1  # its warm-up call was its sample
+    assert calls["native"] == 1 + 5 and results["native"] == 6  # warm-up, then rounds (up to max_reps)
+    assert times["reference"] >= 60 and times["native"] < 60
+    calls.update(reference=0, native=0)
+    time_interleaved_ms(fns, budget_s=0.05, min_reps=3)  # the full sweep: everyone warms up, then 3 rounds
+    assert calls == {"reference": 4, "native": 4}
+
+
 def test_bench_plot(tmp_path, capsys):
     from PIL import Image
 

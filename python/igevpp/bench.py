@@ -8,7 +8,8 @@ at the device-to-device copy bandwidth measured in this run, and each side is
 event-timed on its own (one side's memory alive at a time); on the CPU the two
 sides are called in turn, so a drifting machine slows both: rounds within a 2 s
 budget after a warm-up round, at least three in the full sweep, at least one in
-the default and quick ones (:data:`MIN_ROUNDS`).
+the default and quick ones, where a reference call of more than 2 s is timed once
+(:data:`TIMINGS`).
 """
 
 from __future__ import annotations
@@ -314,11 +315,27 @@ class ModelCase:
 
 SWEEPS = ("quick", "default", "full")
 OPS = ("gwc_volume", "multi_range_volumes", "geometry_lookup", "context_upsample", "network")  # --ops names
-# Fewest timed rounds per side after the warm-up round (time_interleaved_ms). The default sweep times a
-# side once when one call outlasts the budget: a call of seconds averages the machine's noise over itself,
-# and the reference's backward at kitti takes 20 s (benchmarks/results/2026-12-18-cpu-session7/bench.txt), so
-# three rounds would take the run past 3 minutes.
-MIN_ROUNDS = {"quick": 1, "default": 1, "full": 3}
+
+
+class Timing(NamedTuple):
+    """How a sweep times the CPU sides (:func:`time_interleaved_ms`).
+
+    Attributes:
+        min_rounds: The fewest timed rounds after the warm-up round.
+        slow_reference_once: A reference call that outlasts the 2 s budget is timed by its first call and not
+            repeated. Its one-time costs are within its call-to-call noise (kitti forward+backward on this
+            2-core machine with other jobs running, first call then two more: gwc 49.2 s / 33.7 / 48.6, multi-range 45.7 / 48.9 / 46.0,
+            lookups 26.6 / 23.8 / 19.9 s), while the native side's first call is 3-4x its later ones (gwc
+            1.1 s / 0.31, lookups 10.2 / 2.8 s), so the native side keeps its warm-up. The reference's kitti
+            backwards take 10-20 s each on a quiet machine (benchmarks/results/2026-12-18-cpu-session7/): a
+            warm-up and three rounds of them would take the default run past 3 minutes.
+    """
+
+    min_rounds: int
+    slow_reference_once: bool
+
+
+TIMINGS = {"quick": Timing(1, True), "default": Timing(1, True), "full": Timing(3, False)}
 
 
 def cases(device: str, sweep: str = "default") -> list:
@@ -397,7 +414,8 @@ def time_ms(fn: Callable[[], object], device: str, budget_s: float = 1.0, max_re
     return statistics.median(samples)
 
 
-def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, min_reps: int = 3) -> tuple:
+def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, min_reps: int = 3,
+                        once: Sequence[str] = ()) -> tuple:
     """CPU: the median wall time in ms of each callable in ``fns``, called in turn (one call of each per round,
     after a warm-up round), so that a machine whose speed drifts, as a shared 2-core VM does by up to 2x
     within minutes, slows every side alike and their ratio holds.
@@ -406,17 +424,25 @@ def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, mi
         fns: ``{name: callable}``.
         budget_s: Rounds fill about this many seconds (one round's time from the warm-up round) ...
         max_reps, min_reps: ... within these bounds.
+        once: Names whose warm-up call, when it outlasts ``budget_s``, is their one sample (they are not
+            called again; :class:`Timing`).
 
     Returns:
         tuple: ``{name: median ms}`` and ``{name: what its last call returned}`` (so the caller compares
         results without another call of the slow side).
     """
-    start = time.perf_counter()
-    results = {name: fn() for name, fn in fns.items()}
-    rounds = max(min_reps, min(max_reps, int(budget_s / max(time.perf_counter() - start, 1e-6))))
-    samples = {name: [] for name in fns}
+    results, first = {}, {}
+    for name, fn in fns.items():
+        start = time.perf_counter()
+        results[name] = fn()
+        first[name] = time.perf_counter() - start
+    timed = {name for name in once if first[name] > budget_s}
+    samples = {name: [first[name] * 1e3] if name in timed else [] for name in fns}
+    others = {name: fn for name, fn in fns.items() if name not in timed}
+    round_s = sum(first[name] for name in others)
+    rounds = max(min_reps, min(max_reps, int(budget_s / max(round_s, 1e-6)))) if others else 0
     for _ in range(rounds):
-        for name, fn in fns.items():
+        for name, fn in others.items():
             results[name] = None  # the previous result freed before the call, as a lone call would run
             start = time.perf_counter()
             results[name] = fn()
@@ -474,11 +500,12 @@ def _flat(result) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in parts])
 
 
-def _measure_interleaved(case, backward: bool, row: dict, min_rounds: int) -> dict:
-    """CPU: both sides timed in turn (:func:`time_interleaved_ms`, at least ``min_rounds`` rounds); no peak
-    memory. Returns their results."""
+def _measure_interleaved(case, backward: bool, row: dict, timing: Timing) -> dict:
+    """CPU: both sides timed in turn (:func:`time_interleaved_ms` as ``timing`` says); no peak memory. Returns
+    their results."""
     fns = {implementation: case.runner(implementation, backward, "cpu") for implementation in ("reference", "native")}
-    times, results = time_interleaved_ms(fns, min_reps=min_rounds)
+    times, results = time_interleaved_ms(fns, min_reps=timing.min_rounds,
+                                         once=("reference",) if timing.slow_reference_once else ())
     for implementation, ms in times.items():
         row[f"{implementation}_peak_mib"], row[f"{implementation}_ms"] = None, ms
     return {implementation: _flat(result) for implementation, result in results.items()}
@@ -515,14 +542,14 @@ def _row_head(case, label: str) -> dict:
             "dtype": str(case.dtype).replace("torch.", ""), "pass": label}
 
 
-def run_case(case, device: str, bandwidth: Optional[float], min_rounds: int = 3):
+def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIMINGS["full"]):
     """Times ``case`` in each of its :func:`passes`; yields one row per pass as it finishes.
 
     Args:
         case: A case of :func:`cases`.
         device: ``"cpu"`` or ``"cuda"``.
         bandwidth: The copy bandwidth in GB/s (CUDA: the byte floors), or ``None``.
-        min_rounds: CPU: the fewest timed rounds per side (:data:`MIN_ROUNDS`).
+        timing: CPU: how the sides are timed (:data:`TIMINGS`).
 
     Yields:
         dict: ``op``, ``case``, ``shape``, ``dtype``, ``pass``, ``reference_ms``, ``native_ms``, ``speedup``,
@@ -531,7 +558,7 @@ def run_case(case, device: str, bandwidth: Optional[float], min_rounds: int = 3)
     """
     for backward, label in passes(case):
         row = _row_head(case, label)
-        results = _measure_interleaved(case, backward, row, min_rounds) if device == "cpu" else _measure_each(
+        results = _measure_interleaved(case, backward, row, timing) if device == "cpu" else _measure_each(
             case, backward, device, row)
         if len(results) < 2:
             yield row
@@ -661,7 +688,7 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         progress.write(table.header())
         for case in selected:
             progress.status(f"{case.op} {case.name}")
-            for row in run_case(case, device, bandwidth, MIN_ROUNDS[sweep]):
+            for row in run_case(case, device, bandwidth, TIMINGS[sweep]):
                 rows.append(row)
                 progress.write(table.row(row))
                 progress.step()
