@@ -54,12 +54,15 @@ setup(
     cmdclass={"build_ext": BuildExtension},
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
+    # igev_ext needs only torch and numpy; the tools' optional packages (python/igevpp/extras.py says which
+    # tool needs which): "tools" (images, pictures and charts, progress bars, training logs), "datasets" (the
+    # colour augmentation through kornia: torchvision-compatible formulas in a pure-Python wheel, where
+    # torchvision's wheels must match the torch build and the registry's CUDA one does not import on a CPU
+    # torch), "export" (ONNX), "timm" and "safetensors" (pretrained backbones).
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark", "hypothesis"],
+                    "tools": ["Pillow>=9.1", "tqdm", "tensorboard", "matplotlib>=3.6"],
+                    "datasets": ["Pillow>=9.1", "kornia>=0.7"],
                     "export": ["onnx>=1.23", "onnxscript>=0.7", "onnxruntime>=1.32"],
-                    # igevpp.datasets: images through Pillow, the colour augmentation through kornia
-                    # (torchvision-compatible formulas in a pure-Python wheel; torchvision's wheels must match the
-                    # torch build, and the registry's CUDA one does not import on a CPU torch)
-                    "datasets": ["pillow", "kornia>=0.7"], "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"],
-                    "train": ["tqdm", "tensorboard"]},
+                    "timm": ["timm>=0.5.4"], "safetensors": ["safetensors>=0.4"]},
     entry_points={"console_scripts": ["igev = igevpp.cli:main"]},
 )

@@ -130,7 +130,7 @@ def profile_families(case: ModelCase, device: str, calls: int, backend: str = "n
 def profile_case(case: ModelCase, device: str, calls: int, backend: str = "native") -> str:
     totals, wall_ms = profile_families(case, device, calls, backend)
     dtype = str(case.dtype).replace("torch.", "")
-    return f"== {case.describe()} ({dtype}, {backend})\n" + format_families(totals, wall_ms)
+    return f"== {case.title()} ({dtype}, {backend})\n" + format_families(totals, wall_ms)
 
 
 def main():
@@ -141,14 +141,14 @@ def main():
                         help="each case is profiled on each backend in turn (the reference: where the "
                              "official network's time goes)")
     parser.add_argument("--cases", nargs="+", type=int, default=list(range(len(CASES))),
-                        help="indices into " + ", ".join(f"{i}: {c.describe()}" for i, c in enumerate(CASES)))
+                        help="indices into " + ", ".join(f"{i}: {c.title()}" for i, c in enumerate(CASES)))
     args = parser.parse_args()
     for case in [CASES[i] for i in args.cases]:
         for backend in args.backends:
             try:
                 print(profile_case(case, args.device, args.calls, backend), flush=True)
             except torch.cuda.OutOfMemoryError:
-                print(f"== {case.describe()} ({backend}): out of memory", flush=True)
+                print(f"== {case.title()} ({backend}): out of memory", flush=True)
             if args.device == "cuda":
                 torch.cuda.empty_cache()
 

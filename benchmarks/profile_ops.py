@@ -23,7 +23,7 @@ def main():
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if args.device == "cuda" else [])
     sort = "self_cuda_time_total" if args.device == "cuda" else "self_cpu_time_total"
     seen = set()
-    for case in cases(args.device, quick=False):
+    for case in cases(args.device, "full"):
         if (case.op, case.name) in seen or (args.ops and case.op not in args.ops):
             continue
         seen.add((case.op, case.name))

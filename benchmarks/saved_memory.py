@@ -71,7 +71,7 @@ def main():
     case = ModelCase("train", args.model, args.batch, args.height, args.width, args.iters, train_step=True,
                      dtype=getattr(torch, args.dtype))
     native, reference = (saved_bytes(case, backend, args.device) for backend in ("native", "reference"))
-    print(f"== {case.describe()} ({args.dtype}, {args.device}): saved for the backward")
+    print(f"== {case.title()} ({args.dtype}, {args.device}): saved for the backward")
     print(format_table(native, reference))
 
 

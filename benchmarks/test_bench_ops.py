@@ -12,7 +12,7 @@ from igevpp.bench import cases, peak_mib
 
 from conftest import DEVICES
 
-CASES = [(device, case, backward) for device in DEVICES for case in cases(device, quick=False)
+CASES = [(device, case, backward) for device in DEVICES for case in cases(device, "full")
          for backward in getattr(case, "backward", (False, True))]
 
 

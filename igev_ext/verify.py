@@ -27,7 +27,7 @@ import torch
 
 from . import _backend, reference
 from .ops import (all_pairs_correlation, context_upsample, corr_lookup, feature_corr_lookup, geo_volume_lookup,
-                  gwc_volume, multi_range_volumes, patch_volume)
+                  geometry_lookup, gwc_volume, multi_range_volumes, patch_volume)
 
 DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
 # Worst |native - float64 reference| allowed, relative to the reference's largest magnitude: fp32
@@ -166,6 +166,37 @@ def _feature_corr_case(draw: _Draw) -> Case:
                 lambda l, r: (torch.ops.igev_ext.feature_corr_lookup.default, (l, r, disp, levels, radius)))
 
 
+def _geometry_case(draw: _Draw) -> Case:
+    """The fused per-iteration lookup: volumes, then the stored or the on-the-fly correlation (either)."""
+    count, radius, stored = draw.int(1, 3), draw.int(0, 4), draw.choice([True, False])
+    b, c, h, w, w2 = draw.int(1, 3), draw.int(1, 9), draw.int(1, 3), draw.int(2, 11), draw.int(2, 13)
+    bins = [draw.int(2, 30) for _ in range(count)]
+    levels = [draw.int(1, max(1, min(3, int(math.log2(n))))) for n in bins]
+    scales = [draw.choice([1.0, 0.5, 0.25]) for _ in range(count)]
+    corr_levels = draw.int(1, 2 if min(w2, w) < 4 else 3)
+    volumes = [draw.tensor(b, draw.int(1, 4), n, h, w) for n in bins]
+    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w2)
+    disp = draw.disparity(b, h, w, max(max(bins), w2))
+
+    def run(impl, *inputs):
+        *v, l, r = inputs
+        sources = {"left": l, "right": r}
+        if stored:
+            sources = {"corr": (all_pairs_correlation if impl is _Native else reference.all_pairs_correlation)(l, r)}
+        return list(impl.geometry_lookup(list(v), _matching(disp, l), scales, levels, radius,
+                                         corr_levels=corr_levels, **sources))
+
+    def kernel(*inputs):
+        *v, l, r = inputs
+        corr = all_pairs_correlation(l, r).detach().requires_grad_() if stored else None
+        features = (None, None) if stored else (l, r)
+        return (torch.ops.igev_ext.geometry_lookup.default,
+                (list(v), disp, scales, levels, radius, corr, *features, corr_levels))
+
+    return Case(f"B{b} C{c} H{h} W{w} W2 {w2} D{bins} levels {levels} scales {scales} r{radius} "
+                f"{'stored' if stored else 'on-the-fly'} corr, {corr_levels} levels", [*volumes, left, right], run, kernel)
+
+
 def _context_upsample_case(draw: _Draw) -> Case:
     b, h, w, f = draw.int(1, 3), draw.int(1, 5), draw.int(1, 7), draw.choice([1, 2, 4])
     disp_low = draw.tensor(b, 1, h, w, scale=10.0)
@@ -184,6 +215,7 @@ class _Native:
     geo_volume_lookup = staticmethod(geo_volume_lookup)
     corr_lookup = staticmethod(corr_lookup)
     feature_corr_lookup = staticmethod(feature_corr_lookup)
+    geometry_lookup = staticmethod(geometry_lookup)
     context_upsample = staticmethod(context_upsample)
 
 
@@ -195,6 +227,7 @@ OPS: Dict[str, Callable[[_Draw], Case]] = {
     "geo_volume_lookup": _geo_case,
     "corr_lookup": _corr_case,
     "feature_corr_lookup": _feature_corr_case,
+    "geometry_lookup": _geometry_case,
     "context_upsample": _context_upsample_case,
 }
 
@@ -311,9 +344,21 @@ def verify_op(op: str, device: torch.device, seed: int, cases: int) -> OpReport:
     return report
 
 
+def _case_count(text: str) -> int:
+    """``--cases``: a whole number >= 1 (0 cases would pass every op without a check)."""
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1 (cases per op and device), got {text!r}")
+    return count
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true", help="few cases per op: a sub-minute run")
-    parser.add_argument("--cases", type=int, default=None, help="randomized cases per op and device")
+    parser.add_argument("--quick", action="store_true", help="few cases per op (4)")
+    parser.add_argument("--cases", type=_case_count, default=None,
+                        help="randomized cases per op and device, >= 1 (default 24, --quick 4)")
     parser.add_argument("--seed", type=int, default=0, help="first seed (a failure names the seed to replay)")
     parser.add_argument("--device", choices=("cpu", "cuda"), action="append",
                         help="only this device (repeatable; default: every device with native kernels)")
@@ -330,13 +375,20 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     cases = args.cases if args.cases is not None else (4 if args.quick else 24)
-    reports = [verify_op(op, device, args.seed, cases) for device in devices for op in (args.ops or OPS)]
-    for r in reports:
-        verdict = "PASS" if r.passed else "FAIL"
-        print(f"{r.op:20s} {r.device:4s} {r.cases:3d} cases  worst error {r.worst_error:.1e}  {r.seconds:5.1f} s  "
-              f"{verdict}" + (f"  (worst: {r.worst_case})" if r.worst_case else ""))
-        for failure in r.failures:
-            print(f"    {failure}")
+    ops = args.ops or list(OPS)
+    print(f"{len(ops) * len(devices)} op/device checks, {cases} randomized cases each; a line as each finishes",
+          flush=True)
+    reports = []
+    for device in devices:
+        for op in ops:
+            r = verify_op(op, device, args.seed, cases)
+            reports.append(r)
+            verdict = "PASS" if r.passed else "FAIL"
+            # printed (and flushed) as each finishes: a full run takes minutes, a pipe or a log shows progress
+            print(f"{r.op:20s} {r.device:4s} {r.cases:3d} cases  worst error {r.worst_error:.1e}  {r.seconds:5.1f} s  "
+                  f"{verdict}" + (f"  (worst: {r.worst_case})" if r.worst_case else ""), flush=True)
+            for failure in r.failures:
+                print(f"    {failure}", flush=True)
     if args.json:
         text = json.dumps({"torch": torch.__version__, "backend": str(info),
                            "reports": [dict(dataclasses.asdict(r), passed=r.passed) for r in reports]}, indent=2)

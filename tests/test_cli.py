@@ -1,4 +1,5 @@
-"""The igev console command: `igev bench` prints its table and writes JSON a machine can read."""
+"""The igev console command: `igev bench` prints its table a row at a time, writes JSON a machine can read
+and draws its chart; `igev verify` prints each op as it finishes."""
 
 import json
 import os
@@ -11,13 +12,32 @@ import torch
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_bench_quick_json(tmp_path):
+def streamed(command, timeout=600):
+    """Runs ``command``, reading stdout a line at a time: ``(lines, lines read while it still ran, stderr, status)``."""
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines, early = [], []
+    for line in process.stdout:
+        lines.append(line.rstrip("\n"))
+        if process.poll() is None:
+            early.append(lines[-1])
+    return lines, early, process.stderr.read(), process.wait(timeout)
+
+
+def test_bench_quick_prints_rows_as_they_finish_and_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--quick", "--device", "cpu", "--json", str(out)],
-                            cwd=REPO, capture_output=True, text=True, check=True)
-    assert "speedup" in result.stdout and "gwc_volume" in result.stdout and "multi_range_volumes" in result.stdout
+    lines, early, err, status = streamed([sys.executable, "-m", "igevpp", "bench", "--quick", "--device", "cpu",
+                                          "--json", str(out)])
+    assert status == 0, err
+    header = next(i for i, line in enumerate(lines) if line.startswith("op "))
+    assert lines[header].split() == ["op", "case", "shape", "dtype", "pass", "ref", "ms", "native", "ms", "speedup",
+                                     "max", "|err|"]  # the CPU table: no empty memory or byte-floor columns
+    rows = lines[header + 2:header + 9]
+    assert [r.split()[0] for r in rows] == ["gwc_volume"] * 2 + ["multi_range_volumes"] * 2 + ["geometry_lookup"] * 2 \
+        + ["network"]
+    assert all(len(line) <= 120 for line in lines[header:header + 9])
+    assert rows[0] in early  # the first row was out while the network (the last case) still ran
     report = json.loads(out.read_text())
-    assert report["environment"]["device"] == "cpu" and report["environment"]["torch"]
+    assert report["environment"]["device"] == "cpu" and report["environment"]["sweep"] == "quick"
     rows = report["rows"]
     ops = ("gwc_volume", "multi_range_volumes", "geometry_lookup")
     assert {(r["op"], r["pass"]) for r in rows} == {(op, p) for op in ops for p in ("fwd", "fwd+bwd")} | {
@@ -28,6 +48,59 @@ def test_bench_quick_json(tmp_path):
         assert row["max_abs_err"] < 1e-2  # native and reference agree on the benchmark inputs
 
 
+def test_bench_sweeps():
+    from igevpp.bench import OPS, Table, _row_head, cases, passes
+
+    default, full = cases("cpu"), cases("cpu", "full")
+    assert {c.op for c in default} == set(OPS) - {"network"}  # every op, at kitti
+    assert {c.name for c in default} == {"kitti"} and set(default) < set(full)
+    assert {c.op for c in full} == set(OPS)
+    widest = {"reference_ms": 99999.999, "native_ms": 99999.999, "speedup": 999.9, "max_abs_err": 1e-3}
+    for sweep in ("quick", "default", "full"):  # the CPU table fits 120 characters, whatever the sweep
+        table = Table(cases("cpu", sweep), "cpu")
+        rows = [table.row(dict(widest, **head)) for head in (_row_head(c, p) for c in cases("cpu", sweep)
+                                                             for _, p in passes(c))]
+        assert max(len(line) for line in table.header().splitlines() + rows) <= 120
+    with pytest.raises(ValueError, match="sweep must be one of quick, default, full"):
+        cases("cpu", "huge")
+
+
+def test_interleaved_timing_times_a_slow_reference_by_its_one_call():
+    import time
+
+    from igevpp.bench import time_interleaved_ms
+
+    calls = {"reference": 0, "native": 0}
+
+    def side(name, seconds):
+        def call():
+            calls[name] += 1
+            time.sleep(seconds)
+            return calls[name]
+        return call
+
+    fns = {"reference": side("reference", 0.06), "native": side("native", 0.001)}
+    times, results = time_interleaved_ms(fns, budget_s=0.05, max_reps=5, min_reps=1, once=("reference",))
+    assert calls["reference"] == 1 and results["reference"] == 1  # its warm-up call was its sample
+    assert calls["native"] == 1 + 5 and results["native"] == 6  # warm-up, then rounds (up to max_reps)
+    assert times["reference"] >= 60 and times["native"] < 60
+    calls.update(reference=0, native=0)
+    time_interleaved_ms(fns, budget_s=0.05, min_reps=3)  # the full sweep: everyone warms up, then 3 rounds
+    assert calls == {"reference": 4, "native": 4}
+
+
+def test_bench_plot(tmp_path, capsys):
+    from PIL import Image
+
+    from igevpp import cli
+
+    assert cli.main(["bench", "--quick", "--device", "cpu", "--ops", "gwc_volume", "--plot",
+                     str(tmp_path / "chart.png")]) == 0
+    assert f"wrote {tmp_path / 'chart.png'}" in capsys.readouterr().out
+    with Image.open(tmp_path / "chart.png") as chart:  # 2 rows: fwd, fwd+bwd (igevpp.figures.save_bench_chart)
+        assert chart.format == "PNG" and chart.size == (1200, 150 + 28 * 2)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without a GPU")
 def test_bench_refuses_cuda_without_a_gpu():
     result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--device", "cuda"], cwd=REPO,
@@ -35,8 +108,10 @@ def test_bench_refuses_cuda_without_a_gpu():
     assert result.returncode == 2 and "no CUDA GPU" in result.stderr
 
 
-def test_igev_verify_command():
-    result = subprocess.run([sys.executable, "-m", "igevpp.cli", "verify", "--quick", "--device", "cpu", "--ops",
-                             "gwc_volume"], capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert "gwc_volume" in result.stdout and " PASS" in result.stdout
+def test_igev_verify_command_prints_each_op_as_it_finishes():
+    lines, early, err, status = streamed([sys.executable, "-m", "igevpp.cli", "verify", "--quick", "--device", "cpu",
+                                          "--ops", "gwc_volume", "context_upsample"])
+    assert status == 0, "\n".join(lines) + err
+    first = next(line for line in lines if line.startswith("gwc_volume"))
+    assert " PASS" in first and first in early  # out before the second op was checked
+    assert any(line.startswith("context_upsample") and " PASS" in line for line in lines)

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from igevpp import cli, evaluate, io
+from PIL import Image
+
+from igevpp import cli, evaluate, figures, io
 from igevpp.demo import InputPadder, _output_paths
 from igevpp.registry import MODELS
 
@@ -38,14 +40,14 @@ def make_middlebury(root, n=2, resolution="Q"):
         scene = root / "MiddEval3" / f"training{resolution}" / f"Scene{i}"
         scene.mkdir(parents=True)
         left, right = stereo_pair(i)
-        io.write_png(scene / "im0.png", left)
-        io.write_png(scene / "im1.png", right)
+        io.write_image(scene / "im0.png", left)
+        io.write_image(scene / "im1.png", right)
         gt = ground_truth(i).astype(np.float32)
         gt[0, :5] = np.inf  # unknown: mask 0 there, as in MiddEval3
         nonocc = np.full((HEIGHT, WIDTH), 255, np.uint8)
         nonocc[0, :5], nonocc[1, :7] = 0, 128  # unknown, occluded
         io.write_pfm(scene / "disp0GT.pfm", gt)
-        io.write_png(scene / "mask0nocc.png", nonocc)
+        io.write_image(scene / "mask0nocc.png", nonocc)
         truths.append((gt, (nonocc == 255)))
     return truths
 
@@ -58,8 +60,8 @@ def make_sceneflow(root, n=2):
             (root / "frames_finalpass" / seq / view).mkdir(parents=True)
         (root / "disparity" / seq / "left").mkdir(parents=True)
         left, right = stereo_pair(i)
-        io.write_png(root / "frames_finalpass" / seq / "left" / "0006.png", left)
-        io.write_png(root / "frames_finalpass" / seq / "right" / "0006.png", right)
+        io.write_image(root / "frames_finalpass" / seq / "left" / "0006.png", left)
+        io.write_image(root / "frames_finalpass" / seq / "right" / "0006.png", right)
         gt = ground_truth(i).astype(np.float32)
         io.write_pfm(root / "disparity" / seq / "left" / "0006.pfm", gt)
         truths.append((gt, np.ones_like(gt, bool)))
@@ -73,9 +75,9 @@ def make_kitti(root, n=2):
     for i in range(n):
         left, right = stereo_pair(i)
         name = f"{i:06d}_10.png"
-        io.write_png(root / "training" / "image_2" / name, left)
-        io.write_png(root / "training" / "image_3" / name, right)
-        io.write_png(root / "training" / "image_2" / f"{i:06d}_11.png", left)  # no ground truth: not a sample
+        io.write_image(root / "training" / "image_2" / name, left)
+        io.write_image(root / "training" / "image_3" / name, right)
+        io.write_image(root / "training" / "image_2" / f"{i:06d}_11.png", left)  # no ground truth: not a sample
         gt = ground_truth(i)
         gt[::3] = 0  # sparse: 0 = no ground truth
         io.write_kitti_disparity(root / "training" / "disp_occ_0" / name, gt)
@@ -98,17 +100,19 @@ def test_input_padder_matches_the_official_split():
 
 
 def test_output_paths(tmp_path):
-    assert _output_paths(str(tmp_path), "im0") == (str(tmp_path / "im0_disp.png"), str(tmp_path / "im0_disp.pfm"))
+    assert _output_paths(str(tmp_path), "im0") == tuple(str(tmp_path / f"im0_disp{suffix}")
+                                                        for suffix in (".png", ".pfm", "_sheet.png"))
     assert _output_paths(str(tmp_path / "new") + "/", "a")[0] == str(tmp_path / "new" / "a_disp.png")
     assert _output_paths(str(tmp_path / "sub" / "x.png"), "a") == (str(tmp_path / "sub" / "x.png"),
-                                                                 str(tmp_path / "sub" / "x.pfm"))
+                                                                 str(tmp_path / "sub" / "x.pfm"),
+                                                                 str(tmp_path / "sub" / "x_sheet.png"))
     assert (tmp_path / "sub").is_dir()
 
 
 def test_demo_cli_end_to_end(tmp_path):
     left, right = stereo_pair(0)
-    io.write_png(tmp_path / "left.png", left)
-    io.write_png(tmp_path / "right.png", right)
+    io.write_image(tmp_path / "left.png", left)
+    io.write_image(tmp_path / "right.png", right)
     io.write_pfm(tmp_path / "gt.pfm", np.full((HEIGHT, WIDTH), 4.0, np.float32))
     out = tmp_path / "out" / "pair"
     result = subprocess.run([sys.executable, "-m", "igevpp", "demo", "--left", str(tmp_path / "left.png"),
@@ -120,16 +124,20 @@ def test_demo_cli_end_to_end(tmp_path):
     assert "EPE" in result.stdout and "Bad-2" in result.stdout and f"{HEIGHT * WIDTH} pixels" in result.stdout
     disp = io.read_pfm(str(out) + ".pfm")
     assert disp.shape == (HEIGHT, WIDTH) and np.isfinite(disp).all()
-    colour = io.read_png(str(out) + ".png")
-    assert colour.shape == (HEIGHT, WIDTH, 3) and colour.dtype == np.uint8
+    assert f"disparity: {disp.min():.2f} .. {disp.max():.2f} px" == figures.disparity_panel(disp).title
+    # the disparity with its colour bar; the sheet: left image, disparity, error map (figures' layout)
+    for suffix, colorbars in ((".png", [True]), ("_sheet.png", [False, True, True])):
+        with Image.open(str(out) + suffix) as picture:
+            assert picture.format == "PNG" and picture.size == figures.sheet_size(HEIGHT, WIDTH, colorbars)
+    assert f"{out}_sheet.png (left image, disparity, error map)" in result.stdout
 
 
 def test_demo_loads_a_checkpoint_and_refuses_a_mismatched_one(tmp_path, capsys):
     from igevpp.models import RTIGEV
 
     left, right = stereo_pair(1)
-    io.write_png(tmp_path / "l.png", left)
-    io.write_png(tmp_path / "r.png", right)
+    io.write_image(tmp_path / "l.png", left)
+    io.write_image(tmp_path / "r.png", right)
     state = {"module." + k: v for k, v in RTIGEV().state_dict().items()}  # as nn.DataParallel saves it
     torch.save(state, tmp_path / "rt.pth")
     argv = ["demo", "--left", str(tmp_path / "l.png"), "--right", str(tmp_path / "r.png"), "--iters", "1",
@@ -188,8 +196,8 @@ def test_eval_cli_end_to_end(tmp_path, capsys, dataset):
 def test_igev_stereo_demo_and_eval_take_the_official_defaults(tmp_path, capsys):
     """--model igev-stereo: the official demo_imgs.py's and evaluate_stereo.py's 32 iterations and |gt| < 192."""
     left, right = stereo_pair(2)
-    io.write_png(tmp_path / "l.png", left)
-    io.write_png(tmp_path / "r.png", right)
+    io.write_image(tmp_path / "l.png", left)
+    io.write_image(tmp_path / "r.png", right)
     assert cli.main(["demo", "--left", str(tmp_path / "l.png"), "--right", str(tmp_path / "r.png"), "--model",
                      "igev-stereo", "--device", "cpu", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
@@ -199,6 +207,19 @@ def test_igev_stereo_demo_and_eval_take_the_official_defaults(tmp_path, capsys):
     assert cli.main(["eval", "--dataset", "kitti", "--root", str(tmp_path), "--model", "igev-stereo", "--device",
                      "cpu", "--iters", "1"]) == 0
     assert "igev eval: kitti (1 pairs, |gt| < 192), igev-stereo" in capsys.readouterr().out
+
+
+def test_eval_save_writes_a_sheet_per_pair(tmp_path, capsys):
+    make_sceneflow(tmp_path / "data", n=2)
+    argv = ["eval", "--dataset", "sceneflow", "--root", str(tmp_path / "data"), "--model", "rt-igev", "--iters", "1",
+            "--device", "cpu", "--save", str(tmp_path / "sheets")]
+    assert cli.main(argv) == 0
+    assert f"wrote 2 sheets (left image, disparity, error map) into {tmp_path / 'sheets'}" in capsys.readouterr().out
+    names = sorted(os.listdir(tmp_path / "sheets"))
+    assert names == ["TEST_A_0000_0006.png", "TEST_B_0001_0006.png"]  # one per pair, named by its path
+    for name in names:
+        with Image.open(tmp_path / "sheets" / name) as sheet:
+            assert sheet.format == "PNG" and sheet.size == figures.sheet_size(HEIGHT, WIDTH, [False, True, True])
 
 
 def test_eval_refuses_a_folder_without_the_layout(tmp_path, capsys):

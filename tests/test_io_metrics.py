@@ -1,148 +1,110 @@
-"""igevpp.io (PFM, PNG, KITTI disparity PNGs, colourisation) and igevpp.metrics on hand-made cases."""
+"""igevpp.io (images through Pillow, PFM, KITTI disparity PNGs) and igevpp.metrics on hand-made cases."""
 
 import math
-import struct
 import sys
-import zlib
 
 import numpy as np
 import pytest
 import torch
 
+from PIL import Image
+
 from igevpp import io, metrics
+from igevpp.extras import MissingExtraError
 
 RNG = np.random.default_rng(20261212)
 
 
-# ---------------------------------------------------------------------------------- hand-made PNGs
-
-def _chunk(kind: bytes, body: bytes) -> bytes:
-    return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
-
-
-def _filter_rows(rows: np.ndarray, bpp: int, types) -> bytes:
-    """PNG-filters ``rows`` (``[H, stride]`` bytes) byte by byte, row ``y`` with ``types[y % len]``."""
-    rows = rows.astype(np.int64)
-    out = bytearray()
-    for y, row in enumerate(rows):
-        kind = types[y % len(types)]
-        prev = rows[y - 1] if y else np.zeros_like(row)
-        out.append(kind)
-        for i, value in enumerate(row):
-            a = row[i - bpp] if i >= bpp else 0
-            b = prev[i]
-            c = prev[i - bpp] if i >= bpp else 0
-            p = a + b - c
-            paeth = min((abs(p - a), 0, a), (abs(p - b), 1, b), (abs(p - c), 2, c))[2]
-            predicted = (0, a, b, (a + b) // 2, paeth)[kind]
-            out.append(int(value - predicted) & 0xFF)
-    return bytes(out)
-
-
-def _png_bytes(rows: np.ndarray, width: int, depth: int, color: int, bpp: int, types=(0, 1, 2, 3, 4),
-               extra=b"", interlace=0) -> bytes:
-    ihdr = struct.pack(">IIBBBBB", width, rows.shape[0], depth, color, 0, 0, interlace)
-    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + extra
-            + _chunk(b"IDAT", zlib.compress(_filter_rows(rows, bpp, types))) + _chunk(b"IEND", b""))
-
-
-@pytest.mark.parametrize("channels,color", [(1, 0), (2, 4), (3, 2), (4, 6)])
-@pytest.mark.parametrize("depth", [8, 16])
-def test_read_png_decodes_every_filter_type(tmp_path, channels, color, depth):
-    dtype = np.uint8 if depth == 8 else np.uint16
-    image = RNG.integers(0, 256 if depth == 8 else 65536, (7, 5, channels)).astype(dtype)
-    rows = image.astype(">u2" if depth == 16 else np.uint8).view(np.uint8).reshape(7, -1)
-    path = tmp_path / "f.png"
-    path.write_bytes(_png_bytes(rows, 5, depth, color, channels * depth // 8))
-    back = io.read_png(path)
-    assert back.dtype == dtype
-    np.testing.assert_array_equal(back, image[..., 0] if channels == 1 else image)
-
-
-@pytest.mark.parametrize("depth", [1, 2, 4])
-def test_read_png_low_bit_gray_and_palette(tmp_path, depth):
-    width = 11
-    values = RNG.integers(0, 1 << depth, (5, width)).astype(np.uint8)
-    bits = ((values[..., None] >> np.arange(depth - 1, -1, -1)) & 1).reshape(5, -1)
-    rows = np.packbits(bits, axis=1)
-    (tmp_path / "g.png").write_bytes(_png_bytes(rows, width, depth, 0, 1))
-    np.testing.assert_array_equal(io.read_png(tmp_path / "g.png"), values * (255 // ((1 << depth) - 1)))
-
-    palette = RNG.integers(0, 256, (1 << depth, 3)).astype(np.uint8)
-    alpha = np.arange(1 << depth, dtype=np.uint8)[:2]  # tRNS may be shorter than the palette
-    (tmp_path / "p.png").write_bytes(_png_bytes(rows, width, depth, 3, 1, extra=_chunk(b"PLTE", palette.tobytes())
-                                                + _chunk(b"tRNS", alpha.tobytes())))
-    back = io.read_png(tmp_path / "p.png")
-    full_alpha = np.full(1 << depth, 255, np.uint8)
-    full_alpha[:2] = alpha
-    np.testing.assert_array_equal(back[..., :3], palette[values])
-    np.testing.assert_array_equal(back[..., 3], full_alpha[values])
-
-
-def test_png_writer_output_is_plain_zlib_png(tmp_path):
-    image = RNG.integers(0, 256, (6, 4, 3)).astype(np.uint8)
-    io.write_png(tmp_path / "w.png", image)
-    data = (tmp_path / "w.png").read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    chunks, pos = [], 8
-    while pos < len(data):
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        body = data[pos + 8:pos + 8 + length]
-        assert struct.unpack(">I", data[pos + 8 + length:pos + 12 + length])[0] == zlib.crc32(kind + body)
-        chunks.append((kind, body))
-        pos += 12 + length
-    assert [k for k, _ in chunks] == [b"IHDR", b"IDAT", b"IEND"]
-    assert struct.unpack(">IIBBBBB", chunks[0][1]) == (4, 6, 8, 2, 0, 0, 0)
-    raw = np.frombuffer(zlib.decompress(chunks[1][1]), np.uint8).reshape(6, 1 + 12)
-    assert (raw[:, 0] == 2).all()  # Up filter on every row
-    np.testing.assert_array_equal(np.cumsum(raw[:, 1:], axis=0, dtype=np.uint8), image.reshape(6, 12))
-
+# ------------------------------------------------------------------------------------------- images
 
 @pytest.mark.parametrize("shape,dtype", [((5, 7), np.uint8), ((5, 7, 2), np.uint8), ((5, 7, 3), np.uint8),
-                                         ((5, 7, 4), np.uint8), ((5, 7), np.uint16), ((5, 7, 3), np.uint16)])
-def test_png_round_trip(tmp_path, shape, dtype):
+                                         ((5, 7, 4), np.uint8), ((5, 7), np.uint16)])
+def test_write_image_stores_the_samples(tmp_path, shape, dtype):
     image = RNG.integers(0, np.iinfo(dtype).max + 1, shape).astype(dtype)
-    io.write_png(tmp_path / "r.png", image)
-    back = io.read_png(tmp_path / "r.png")
+    io.write_image(tmp_path / "r.png", torch.from_numpy(image) if dtype == np.uint8 else image)  # tensors too
+    with Image.open(tmp_path / "r.png") as stored:  # Pillow's own decoding is the oracle
+        assert stored.format == "PNG"
+        back = np.asarray(stored)
     assert back.dtype == dtype
     np.testing.assert_array_equal(back, image)
 
 
-def test_png_errors(tmp_path):
-    (tmp_path / "not.png").write_bytes(b"GIF89a")
-    with pytest.raises(ValueError, match="not a PNG"):
-        io.read_png(tmp_path / "not.png")
-    rows = np.zeros((2, 3), np.uint8)
-    good = _png_bytes(rows, 3, 8, 0, 1)
-    (tmp_path / "crc.png").write_bytes(good[:-5] + bytes([good[-5] ^ 1]) + good[-4:])
-    with pytest.raises(ValueError, match="CRC"):
-        io.read_png(tmp_path / "crc.png")
-    (tmp_path / "adam7.png").write_bytes(_png_bytes(rows, 3, 8, 0, 1, interlace=1))
-    with pytest.raises(ValueError, match="interlaced"):
-        io.read_png(tmp_path / "adam7.png")
-    with pytest.raises(TypeError, match="uint8 or uint16"):
-        io.write_png(tmp_path / "x.png", np.zeros((2, 2), np.float32))
-    with pytest.raises(ValueError, match="array must be"):
-        io.write_png(tmp_path / "x.png", np.zeros((2, 2, 5), np.uint8))
-
-
-def test_read_image_gives_uint8_rgb(tmp_path):
+def test_read_image_gives_uint8_rgb_as_the_official_loaders(tmp_path):
     gray = RNG.integers(0, 256, (4, 5)).astype(np.uint8)
-    io.write_png(tmp_path / "g.png", gray)
+    io.write_image(tmp_path / "g.png", gray)
     np.testing.assert_array_equal(io.read_image(tmp_path / "g.png"), np.repeat(gray[..., None], 3, axis=2))
+    gray_alpha = RNG.integers(0, 256, (4, 5, 2)).astype(np.uint8)
+    io.write_image(tmp_path / "la.png", gray_alpha)
+    np.testing.assert_array_equal(io.read_image(tmp_path / "la.png"), np.repeat(gray_alpha[..., :1], 3, axis=2))
     rgba = RNG.integers(0, 256, (4, 5, 4)).astype(np.uint8)
-    io.write_png(tmp_path / "a.png", rgba)
+    io.write_image(tmp_path / "a.png", rgba)
     np.testing.assert_array_equal(io.read_image(tmp_path / "a.png"), rgba[..., :3])
-    deep = RNG.integers(0, 65536, (4, 5, 3)).astype(np.uint16)
-    io.write_png(tmp_path / "d.png", deep)
-    np.testing.assert_array_equal(io.read_image(tmp_path / "d.png"), (deep >> 8).astype(np.uint8))
+    deep = RNG.integers(0, 65536, (4, 5)).astype(np.uint16)
+    io.write_image(tmp_path / "d.png", deep)
+    np.testing.assert_array_equal(io.read_image(tmp_path / "d.png"), np.repeat((deep >> 8).astype(np.uint8)[..., None],
+                                                                               3, axis=2))
+    assert io.read_image(tmp_path / "a.png").dtype == np.uint8
 
 
-def test_read_image_non_png_needs_pillow(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "PIL", None)  # as if Pillow were not installed
-    (tmp_path / "x.jpg").write_bytes(b"\xff\xd8\xff\xe0")
-    with pytest.raises(ValueError, match="x.jpg.*Pillow"):
-        io.read_image(tmp_path / "x.jpg")
+@pytest.mark.parametrize("extension", [".bmp", ".tif", ".ppm", ".webp"])
+def test_read_image_any_lossless_format(tmp_path, extension):
+    image = RNG.integers(0, 256, (6, 9, 3)).astype(np.uint8)
+    path = tmp_path / f"x{extension}"
+    Image.fromarray(image).save(path, **({"lossless": True} if extension == ".webp" else {}))
+    np.testing.assert_array_equal(io.read_image(path), image)
+
+
+def test_read_image_jpeg(tmp_path):
+    image = np.zeros((16, 32, 3), np.uint8)
+    image[:, :16] = (200, 40, 30)  # flat colours on JPEG's 16x16 blocks: within a few levels away from the edge
+    image[:, 16:] = (20, 90, 220)
+    io.write_image(tmp_path / "x.jpg", image)
+    back = io.read_image(tmp_path / "x.jpg")
+    assert back.shape == (16, 32, 3) and back.dtype == np.uint8
+    error = np.abs(back.astype(int) - image)
+    assert error[:, :12].max() <= 6 and error[:, 20:].max() <= 6
+
+
+def test_read_gray_is_pillows_luma(tmp_path):
+    mask = np.array([[0, 128, 255], [255, 0, 128]], np.uint8)
+    io.write_image(tmp_path / "m.png", mask)
+    np.testing.assert_array_equal(io.read_gray(tmp_path / "m.png"), mask)
+    io.write_image(tmp_path / "rgb.png", np.repeat(mask[..., None], 3, axis=2))  # a mask saved as RGB
+    np.testing.assert_array_equal(io.read_gray(tmp_path / "rgb.png"), mask)
+
+
+def test_image_errors(tmp_path):
+    (tmp_path / "not.png").write_bytes(b"GIF89a no image")
+    with pytest.raises(OSError, match="not.png"):
+        io.read_image(tmp_path / "not.png")
+    with pytest.raises(OSError):
+        io.read_image(tmp_path / "missing.png")
+    with pytest.raises(TypeError, match="uint8, uint16 or bool"):
+        io.write_image(tmp_path / "x.png", np.zeros((2, 2), np.float32))
+    with pytest.raises(ValueError, match="array must be"):
+        io.write_image(tmp_path / "x.png", np.zeros((2, 2, 5), np.uint8))
+    with pytest.raises(ValueError, match="16-bit grey"):
+        io.write_image(tmp_path / "x.png", np.zeros((2, 2, 3), np.uint16))
+    Image.fromarray(np.zeros((2, 3), np.float32)).save(tmp_path / "f.tif")
+    with pytest.raises(ValueError, match="float samples"):
+        io.read_image(tmp_path / "f.tif")
+
+
+def test_without_pillow_the_message_names_the_extra(tmp_path, monkeypatch):
+    io.write_image(tmp_path / "x.png", np.zeros((2, 2), np.uint8))
+    for name in ("PIL", "PIL.Image"):
+        monkeypatch.setitem(sys.modules, name, None)  # as if Pillow were not installed
+    for call in (lambda: io.read_image(tmp_path / "x.png"), lambda: io.write_image(tmp_path / "y.png", np.zeros((2, 2), np.uint8)),
+                 lambda: io.read_kitti_disparity(tmp_path / "x.png")):
+        with pytest.raises(MissingExtraError, match=r"needs Pillow, which is not installed: pip install "
+                                                     r"'igev_ext\[tools\]' \(or pip install Pillow\)"):
+            call()
+    np.testing.assert_array_equal(io.read_pfm(_pfm(tmp_path)), [[1.0]])  # PFM needs no Pillow
+
+
+def _pfm(tmp_path):
+    (tmp_path / "one.pfm").write_bytes(b"Pf\n1 1\n-1\n" + np.float32(1.0).tobytes())
+    return tmp_path / "one.pfm"
 
 
 # ---------------------------------------------------------------------------------------------- PFM
@@ -187,7 +149,8 @@ def test_read_disparity_by_extension(tmp_path):
 def test_kitti_disparity_round_trip(tmp_path):
     disp = np.array([[0.0, 1.25, 100.5], [np.nan, -3.0, 1e-4], [300.0, 255.99609375, 1000.0]], np.float32)
     io.write_kitti_disparity(tmp_path / "k.png", disp)
-    stored = io.read_png(tmp_path / "k.png")
+    with Image.open(tmp_path / "k.png") as image:
+        stored = np.asarray(image)
     assert stored.dtype == np.uint16
     np.testing.assert_array_equal(stored, [[0, 320, 25728], [0, 0, 1], [65535, 65535, 65535]])
     back, valid = io.read_kitti_disparity(tmp_path / "k.png")
@@ -196,30 +159,9 @@ def test_kitti_disparity_round_trip(tmp_path):
     assert back[2, 1] == 255.99609375
     io.write_kitti_disparity(tmp_path / "m.png", np.full((2, 2), 4.0), valid=np.eye(2, dtype=bool))
     np.testing.assert_array_equal(io.read_kitti_disparity(tmp_path / "m.png")[0], 4.0 * np.eye(2))
-    io.write_png(tmp_path / "rgb.png", np.zeros((2, 2, 3), np.uint16))
-    with pytest.raises(ValueError, match="16-bit grayscale"):
+    io.write_image(tmp_path / "rgb.png", np.zeros((2, 2, 3), np.uint8))
+    with pytest.raises(ValueError, match="16-bit grayscale PNG, got Pillow mode RGB"):
         io.read_kitti_disparity(tmp_path / "rgb.png")
-
-
-# ---------------------------------------------------------------------------------- colourisation
-
-def test_colorize_disparity():
-    disp = torch.tensor([[[0.0, 5.0, 10.0], [float("nan"), 20.0, 7.5]]])
-    image = io.colorize_disparity(disp, vmax=10.0)
-    assert image.shape == (2, 3, 3) and image.dtype == np.uint8
-    np.testing.assert_array_equal(image[0, 0], io.COLORMAP[0])
-    np.testing.assert_array_equal(image[0, 2], io.COLORMAP[255])
-    np.testing.assert_array_equal(image[1, 1], io.COLORMAP[255])  # clipped
-    np.testing.assert_array_equal(image[1, 0], [0, 0, 0])  # invalid
-    masked = io.colorize_disparity(disp[0], valid=np.array([[True, False, True], [True, True, True]]),
-                                   invalid_color=(255, 255, 255))
-    np.testing.assert_array_equal(masked[0, 1], [255, 255, 255])
-    np.testing.assert_array_equal(masked[1, 1], io.COLORMAP[255])  # default range: valid min..max
-    assert io.COLORMAP.shape == (256, 3) and io.COLORMAP[0, 2] > io.COLORMAP[0, 0]  # blue end, then red end
-    assert io.COLORMAP[255, 0] > io.COLORMAP[255, 2]
-    assert io.colorize_disparity(np.full((2, 2), np.nan)).sum() == 0
-    with pytest.raises(ValueError, match="one"):
-        io.colorize_disparity(np.zeros((2, 2, 2)))
 
 
 # ----------------------------------------------------------------------------------------- metrics

@@ -55,8 +55,8 @@ def test_folder_dataset(tmp_path):
         right = (torch.rand(40, 72, 3, generator=generator) * 255).to(torch.uint8)
         disp = torch.rand(40, 72, generator=generator) * 50
         disp[0, 0] = float("inf")
-        igev_io.write_png(tmp_path / "left" / f"{name}.png", left)
-        igev_io.write_png(tmp_path / "right" / f"{name}.png", right)
+        igev_io.write_image(tmp_path / "left" / f"{name}.png", left)
+        igev_io.write_image(tmp_path / "right" / f"{name}.png", right)
         igev_io.write_pfm(tmp_path / "disp" / f"{name}.pfm", disp)
         images[name] = left, right, disp
     dataset = FolderStereo(str(tmp_path))

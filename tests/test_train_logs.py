@@ -26,7 +26,7 @@ from igevpp.training.validation import combine
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 needs_tensorboard = pytest.mark.skipif(importlib.util.find_spec("tensorboard") is None,
-                                       reason="the TensorBoard curves need tensorboard: pip install .[train]")
+                                       reason="the TensorBoard curves need tensorboard: pip install .[tools]")
 
 
 def rows(path, split="train"):
@@ -62,7 +62,7 @@ def test_without_tensorboard_the_curves_are_json_lines_and_the_extra_is_named(tm
     curves = CurveLog(str(tmp_path), "run", 0)
     curves.write("train", 5, {"loss": 1.5, "epe": float("nan")})
     curves.close()
-    assert curves.writer is None and "pip install .[train]" in curves.note and curves.path in curves.note
+    assert curves.writer is None and "pip install 'igev_ext[tools]' (or pip install tensorboard)" in curves.note and curves.path in curves.note
     assert [json.loads(line) for line in open(curves.path)] == [{"split": "train", "step": 5, "loss": 1.5, "epe": None}]
     assert os.listdir(tmp_path) == ["run_curves.jsonl"]
 

@@ -6,7 +6,10 @@ peak memory (CUDA) and the largest difference between the two results. On CUDA,
 forward rows also give the byte floor: inputs read once plus output written once
 at the device-to-device copy bandwidth measured in this run, and each side is
 event-timed on its own (one side's memory alive at a time); on the CPU the two
-sides are called in turn, at least three rounds, so a drifting machine slows both.
+sides are called in turn, so a drifting machine slows both: rounds within a 2 s
+budget after a warm-up round, at least three in the full sweep, at least one in
+the default and quick ones, where a reference call of more than 2 s is timed once
+(:data:`TIMINGS`).
 """
 
 from __future__ import annotations
@@ -15,15 +18,16 @@ import dataclasses
 import datetime
 import json
 import statistics
-import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import torch
 from torch.autograd.profiler import record_function
 
 import igev_ext
 from igev_ext import reference
+
+from .extras import Progress, require
 
 
 def _randn(shape, generator, device, dtype, requires_grad=False):
@@ -192,7 +196,7 @@ class LookupCase:
         return None
 
     def describe(self) -> str:
-        work = "1 iteration of a built encoding" if self.per_iteration else f"build + {self.iterations} iterations"
+        work = "1 iteration, built" if self.per_iteration else f"build + {self.iterations} iters"
         return f"B{self.batch} {self.height}x{self.width}, {work}" + (
             ", corr from features" if self.corr_mode == "features" else "")
 
@@ -300,28 +304,68 @@ class ModelCase:
         return None
 
     def describe(self) -> str:
-        work = "train step" if self.train_step else "CUDA-graph inference" if self.captured else "inference"
-        return f"{self.model} B{self.batch} {self.height}x{self.width}, {work}, {self.iters} iters"
+        """The network and its input (the table's pass column says inference or training step)."""
+        return f"{self.model} B{self.batch} {self.height}x{self.width}, {self.iters} iters" + (
+            ", CUDA graph" if self.captured else "")
+
+    def title(self) -> str:
+        """:meth:`describe` and the work (training step or inference), for headings outside the table."""
+        return f"{self.describe()}, {'train step' if self.train_step else 'inference'}"
 
 
-def cases(device: str, quick: bool) -> list:
-    """Every benchmarked (op, working point) for ``device``; ``quick``: small shapes only."""
-    if quick:
+SWEEPS = ("quick", "default", "full")
+OPS = ("gwc_volume", "multi_range_volumes", "geometry_lookup", "context_upsample", "network")  # --ops names
+
+
+class Timing(NamedTuple):
+    """How a sweep times the CPU sides (:func:`time_interleaved_ms`).
+
+    Attributes:
+        min_rounds: The fewest timed rounds after the warm-up round.
+        slow_reference_once: A reference call that outlasts the 2 s budget is timed by its first call and not
+            repeated. Its one-time costs are within its call-to-call noise (kitti forward+backward on this
+            2-core machine with other jobs running, first call then two more: gwc 49.2 s / 33.7 / 48.6, multi-range 45.7 / 48.9 / 46.0,
+            lookups 26.6 / 23.8 / 19.9 s), while the native side's first call is 3-4x its later ones (gwc
+            1.1 s / 0.31, lookups 10.2 / 2.8 s), so the native side keeps its warm-up. The reference's kitti
+            backwards take 10-20 s each on a quiet machine (benchmarks/results/2026-12-18-cpu-session7/): a
+            warm-up and three rounds of them would take the default run past 3 minutes.
+    """
+
+    min_rounds: int
+    slow_reference_once: bool
+
+
+TIMINGS = {"quick": Timing(1, True), "default": Timing(1, True), "full": Timing(3, False)}
+
+
+def cases(device: str, sweep: str = "default") -> list:
+    """The benchmarked (op, working point) pairs of ``sweep`` for ``device``.
+
+    Args:
+        device: ``"cpu"`` or ``"cuda"``.
+        sweep: ``"quick"`` (small shapes: CI's smoke run), ``"default"`` (every op at the networks'
+            working points: kitti on the CPU; training, kitti and Middlebury-F on CUDA) or ``"full"``
+            (those, plus small shapes on the CPU and the whole networks).
+    """
+    if sweep not in SWEEPS:
+        raise ValueError(f"cases: sweep must be one of {', '.join(SWEEPS)}, got {sweep!r}")
+    if sweep == "quick":
         return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
                 MultiRangeCase("small", 2, 32, 16, 64, torch.float32),
                 LookupCase("small", 1, 16, 48, 2),
                 ModelCase("small", "rt-igev", 1, 64, 128, 2)]
+    full = sweep == "full"
     if device == "cpu":
-        return [GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32),
-                GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
-                MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
-                LookupCase("kitti", 1, 96, 312, 32),
-                LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
-                ContextUpsampleCase("kitti", 1, 96, 312),
-                ModelCase("small", "igev++", 1, 128, 256, 4), ModelCase("small", "rt-igev", 1, 128, 256, 4),
-                ModelCase("small", "igev-stereo", 1, 128, 256, 4),
-                ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True),
-                ModelCase("small", "igev-stereo", 1, 128, 256, 4, train_step=True)]
+        return ([GwcCase("small", 2, 32, 16, 64, 48, 8, torch.float32)] if full else []) + [
+            GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32),
+            MultiRangeCase("kitti", 1, 96, 96, 312, torch.float32),
+            LookupCase("kitti", 1, 96, 312, 32),
+            LookupCase("kitti", 1, 96, 312, 1, per_iteration=True, backward=(False,)),
+            ContextUpsampleCase("kitti", 1, 96, 312),
+        ] + ([ModelCase("small", "igev++", 1, 128, 256, 4), ModelCase("small", "rt-igev", 1, 128, 256, 4),
+              ModelCase("small", "igev-stereo", 1, 128, 256, 4),
+              ModelCase("small", "igev++", 1, 128, 256, 4, train_step=True),
+              ModelCase("small", "igev-stereo", 1, 128, 256, 4, train_step=True)] if full else [])
     networks = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
                 ModelCase("train", "igev-stereo", 8, 320, 736, 22, train_step=True, dtype=torch.bfloat16),
                 ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
@@ -343,7 +387,7 @@ def cases(device: str, quick: bool) -> list:
         MultiRangeCase("train", 8, 96, 64, 192, torch.bfloat16),
         MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,)),
         ContextUpsampleCase("train", 8, 64, 192),
-    ] + (lookups + networks if native_lookup else [])  # without CUDA lookup kernels there is nothing to compare
+    ] + (lookups + (networks if full else []) if native_lookup else [])  # without CUDA lookup kernels: nothing to compare
 
 
 def _sync(device: str):
@@ -375,21 +419,40 @@ def time_ms(fn: Callable[[], object], device: str, budget_s: float = 1.0, max_re
     return statistics.median(samples)
 
 
-def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, min_reps: int = 3) -> dict:
+def time_interleaved_ms(fns: dict, budget_s: float = 2.0, max_reps: int = 50, min_reps: int = 3,
+                        once: Sequence[str] = ()) -> tuple:
     """CPU: the median wall time in ms of each callable in ``fns``, called in turn (one call of each per round,
     after a warm-up round), so that a machine whose speed drifts, as a shared 2-core VM does by up to 2x
-    within minutes, slows every side alike and their ratio holds."""
-    start = time.perf_counter()
-    for fn in fns.values():
-        fn()
-    rounds = max(min_reps, min(max_reps, int(budget_s / max(time.perf_counter() - start, 1e-6))))
-    samples = {name: [] for name in fns}
+    within minutes, slows every side alike and their ratio holds.
+
+    Args:
+        fns: ``{name: callable}``.
+        budget_s: Rounds fill about this many seconds (one round's time from the warm-up round) ...
+        max_reps, min_reps: ... within these bounds.
+        once: Names whose warm-up call, when it outlasts ``budget_s``, is their one sample (they are not
+            called again; :class:`Timing`).
+
+    Returns:
+        tuple: ``{name: median ms}`` and ``{name: what its last call returned}`` (so the caller compares
+        results without another call of the slow side).
+    """
+    results, first = {}, {}
+    for name, fn in fns.items():
+        start = time.perf_counter()
+        results[name] = fn()
+        first[name] = time.perf_counter() - start
+    timed = {name for name in once if first[name] > budget_s}
+    samples = {name: [first[name] * 1e3] if name in timed else [] for name in fns}
+    others = {name: fn for name, fn in fns.items() if name not in timed}
+    round_s = sum(first[name] for name in others)
+    rounds = max(min_reps, min(max_reps, int(budget_s / max(round_s, 1e-6)))) if others else 0
     for _ in range(rounds):
-        for name, fn in fns.items():
+        for name, fn in others.items():
+            results[name] = None  # the previous result freed before the call, as a lone call would run
             start = time.perf_counter()
-            fn()
+            results[name] = fn()
             samples[name].append((time.perf_counter() - start) * 1e3)
-    return {name: statistics.median(times) for name, times in samples.items()}
+    return {name: statistics.median(times) for name, times in samples.items()}, results
 
 
 def saved_for_backward(fn: Callable[[], object], exclude=(), where: Callable[[], object] = lambda: None):
@@ -442,12 +505,15 @@ def _flat(result) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in parts])
 
 
-def _measure_interleaved(case, backward: bool, row: dict) -> dict:
-    """CPU: both sides timed in turn (:func:`time_interleaved_ms`); no peak memory. Returns their results."""
+def _measure_interleaved(case, backward: bool, row: dict, timing: Timing) -> dict:
+    """CPU: both sides timed in turn (:func:`time_interleaved_ms` as ``timing`` says); no peak memory. Returns
+    their results."""
     fns = {implementation: case.runner(implementation, backward, "cpu") for implementation in ("reference", "native")}
-    for implementation, ms in time_interleaved_ms(fns).items():
+    times, results = time_interleaved_ms(fns, min_reps=timing.min_rounds,
+                                         once=("reference",) if timing.slow_reference_once else ())
+    for implementation, ms in times.items():
         row[f"{implementation}_peak_mib"], row[f"{implementation}_ms"] = None, ms
-    return {implementation: _flat(fn()) for implementation, fn in fns.items()}
+    return {implementation: _flat(result) for implementation, result in results.items()}
 
 
 def _measure_each(case, backward: bool, device: str, row: dict) -> dict:
@@ -470,17 +536,37 @@ def _measure_each(case, backward: bool, device: str, row: dict) -> dict:
     return results
 
 
-def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
-    rows = []
-    for backward in getattr(case, "backward", (False, True)):
-        row = {"op": case.op, "case": case.name, "shape": case.describe(),
-               "dtype": str(case.dtype).replace("torch.", ""), "pass": "fwd+bwd" if backward else "fwd"}
-        if case.op == "network":
-            row["pass"] = "step" if backward else "infer"
-        results = _measure_interleaved(case, backward, row) if device == "cpu" else _measure_each(
+def passes(case) -> list:
+    """``[(backward, label)]``: the passes ``case`` is timed in (``fwd``/``fwd+bwd``; ``infer``/``step`` for networks)."""
+    labels = ("step", "infer") if case.op == "network" else ("fwd+bwd", "fwd")
+    return [(backward, labels[0] if backward else labels[1]) for backward in getattr(case, "backward", (False, True))]
+
+
+def _row_head(case, label: str) -> dict:
+    return {"op": case.op, "case": case.name, "shape": case.describe(),
+            "dtype": str(case.dtype).replace("torch.", ""), "pass": label}
+
+
+def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIMINGS["full"]):
+    """Times ``case`` in each of its :func:`passes`; yields one row per pass as it finishes.
+
+    Args:
+        case: A case of :func:`cases`.
+        device: ``"cpu"`` or ``"cuda"``.
+        bandwidth: The copy bandwidth in GB/s (CUDA: the byte floors), or ``None``.
+        timing: CPU: how the sides are timed (:data:`TIMINGS`).
+
+    Yields:
+        dict: ``op``, ``case``, ``shape``, ``dtype``, ``pass``, ``reference_ms``, ``native_ms``, ``speedup``,
+        ``reference_peak_mib``/``native_peak_mib``/``memory_ratio`` (CUDA), ``max_abs_err``, ``floor_ms`` and
+        ``native_over_floor`` (CUDA forwards) or ``note``.
+    """
+    for backward, label in passes(case):
+        row = _row_head(case, label)
+        results = _measure_interleaved(case, backward, row, timing) if device == "cpu" else _measure_each(
             case, backward, device, row)
         if len(results) < 2:
-            rows.append(row)
+            yield row
             continue
         row["speedup"] = row["reference_ms"] / row["native_ms"]
         if row["reference_peak_mib"] is not None and row["native_peak_mib"] is not None:
@@ -489,31 +575,57 @@ def run_case(case, device: str, bandwidth: Optional[float]) -> list[dict]:
         if bandwidth is not None and not backward and case.floor_bytes() is not None:
             row["floor_ms"] = case.floor_bytes() / (bandwidth * 1e9) * 1e3
             row["native_over_floor"] = row["native_ms"] / row["floor_ms"]
-        rows.append(row)
         del results
         if device == "cuda":
             torch.cuda.empty_cache()
-    return rows
+        yield row
 
 
-COLUMNS = [  # (header, key, format)
-    ("op", "op", "{}"), ("case", "case", "{}"), ("shape", "shape", "{}"), ("dtype", "dtype", "{}"),
-    ("pass", "pass", "{}"), ("ref ms", "reference_ms", "{:.3f}"), ("native ms", "native_ms", "{:.3f}"),
-    ("speedup", "speedup", "{:.1f}x"), ("ref MiB", "reference_peak_mib", "{:.0f}"),
-    ("native MiB", "native_peak_mib", "{:.0f}"), ("mem ratio", "memory_ratio", "{:.2f}"), ("max abs err", "max_abs_err", "{:.1e}"),
-    ("floor ms", "floor_ms", "{:.3f}"), ("x floor", "native_over_floor", "{:.2f}"), ("note", "note", "{}"),
+class Column(NamedTuple):
+    header: str
+    key: str
+    format: str
+    width: int = 0  # numbers: the widest value expected (text columns fit their cases)
+    cuda_only: bool = False  # peak memory and byte floors are measured on CUDA only
+
+
+COLUMNS = [
+    Column("op", "op", "{}"), Column("case", "case", "{}"), Column("shape", "shape", "{}"),
+    Column("dtype", "dtype", "{}"), Column("pass", "pass", "{}"),
+    Column("ref ms", "reference_ms", "{:.3f}", 9), Column("native ms", "native_ms", "{:.3f}", 9),
+    Column("speedup", "speedup", "{:.1f}x", 6), Column("ref MiB", "reference_peak_mib", "{:.0f}", 5, True),
+    Column("native MiB", "native_peak_mib", "{:.0f}", 5, True), Column("mem ratio", "memory_ratio", "{:.2f}", 4, True),
+    Column("max |err|", "max_abs_err", "{:.1e}", 7), Column("floor ms", "floor_ms", "{:.3f}", 7, True),
+    Column("x floor", "native_over_floor", "{:.2f}", 5, True), Column("note", "note", "{}", 0, True),
 ]
+_TEXT_COLUMNS = 5  # op, case, shape, dtype, pass: left-aligned, the rest right-aligned
 
 
-def format_table(rows: list[dict]) -> str:
-    cells = [[header for header, _, _ in COLUMNS]]
-    for row in rows:
-        cells.append([fmt.format(row[key]) if row.get(key) is not None else "-" for _, key, fmt in COLUMNS])
-    widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]
-    lines = ["  ".join(c.rjust(w) if i >= 5 else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in cells]
-    lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
+class Table:
+    """The printed table, a row at a time: column widths fixed up front from the cases to run, so each row is
+    printed as it finishes (the CPU table, without the CUDA-only columns, fits 120 characters).
+
+    Args:
+        selected: The cases that will be run.
+        device: ``"cpu"`` drops the CUDA-only columns (peak memory, byte floor, notes).
+    """
+
+    def __init__(self, selected: Sequence, device: str):
+        self.columns = [c for c in COLUMNS if device == "cuda" or not c.cuda_only]
+        heads = [_row_head(case, label) for case in selected for _, label in passes(case)]
+        self.widths = [max([len(c.header), c.width] + [len(str(h[c.key])) for h in heads if c.key in h])
+                       for c in self.columns]
+
+    def line(self, cells: Sequence[str]) -> str:
+        return "  ".join(cell.ljust(width) if i < _TEXT_COLUMNS else cell.rjust(width)
+                         for i, (cell, width) in enumerate(zip(cells, self.widths))).rstrip()
+
+    def header(self) -> str:
+        head = self.line([c.header for c in self.columns])
+        return head + "\n" + "-" * len(head)
+
+    def row(self, row: dict) -> str:
+        return self.line([c.format.format(row[c.key]) if row.get(c.key) is not None else "-" for c in self.columns])
 
 
 def environment(device: str, bandwidth: Optional[float]) -> dict:
@@ -526,29 +638,73 @@ def environment(device: str, bandwidth: Optional[float]) -> dict:
     return info
 
 
-def main(device: str = "auto", json_path: Optional[str] = None, quick: bool = False,
-         threads: Optional[int] = None, ops: Optional[list] = None) -> int:
+def _write_json(path: str, report: dict) -> None:
+    with open(path, "w") as f:
+        f.write(json.dumps(report, indent=2) + "\n")
+
+
+def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "default",
+         threads: Optional[int] = None, ops: Optional[Sequence[str]] = None, plot: Optional[str] = None) -> int:
+    """``igev bench``: see ``igev bench --help``. Returns the exit status.
+
+    Args:
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        json_path: Also write the rows as JSON here (rewritten after every case; ``"-"``: stdout at the end).
+        sweep: ``"quick"``, ``"default"`` or ``"full"`` (:func:`cases`).
+        threads: CPU threads (``torch.set_num_threads``), at least 1.
+        ops: Only the cases of these ops (:data:`OPS`).
+        plot: Also draw the speed-up and memory chart here (:func:`igevpp.figures.save_bench_chart`).
+
+    Raises:
+        UsageError: A bad argument (checked before anything runs), or CUDA asked for without a GPU.
+        igevpp.extras.MissingExtraError: ``plot`` without matplotlib.
+    """
+    from .demo import UsageError, check_output_path
+
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda" and not torch.cuda.is_available():
-        print("igev bench: --device cuda asked for, but torch sees no CUDA GPU", file=sys.stderr)
-        return 2
+        raise UsageError("--device cuda asked for, but torch sees no CUDA GPU")
+    if threads is not None and threads < 1:
+        raise UsageError(f"--threads must be an int >= 1, got {threads}")
+    unknown = sorted(set(ops or ()) - set(OPS))
+    if unknown:
+        raise UsageError(f"--ops: unknown op {', '.join(unknown)} (choose from {', '.join(OPS)})")
+    selected = [case for case in cases(device, sweep) if not ops or case.op in ops]
+    if not selected:
+        offered = sorted({case.op for case in cases(device, sweep)})
+        raise UsageError(f"--ops {' '.join(ops)}: the {sweep} sweep has no case of these ops on {device} (it has "
+                         f"{', '.join(offered)})")
+    if json_path and json_path != "-":
+        check_output_path(json_path, "--json")
+    if plot:
+        check_output_path(plot, "--plot")
+        require("matplotlib.figure", "--plot")  # fails now, not after minutes of benchmarks
     if threads is not None:
         torch.set_num_threads(threads)
     bandwidth = copy_bandwidth_gbs(device)
-    env = environment(device, bandwidth)
-    print(" | ".join(f"{k}: {v:.0f}" if isinstance(v, float) else f"{k}: {v}" for k, v in env.items()))
-    selected = [case for case in cases(device, quick) if not ops or case.op in ops]
-    if not selected:
-        print(f"igev bench: no benchmark matches --ops {' '.join(ops)}", file=sys.stderr)
-        return 2
+    env = dict(environment(device, bandwidth), sweep=sweep)
+    print(" | ".join(f"{k}: {v:.0f}" if isinstance(v, float) else f"{k}: {v}" for k, v in env.items()), flush=True)
+    table = Table(selected, device)
+    if device == "cpu":
+        print("(CPU: no peak-memory or byte-floor columns; both are measured on CUDA only)")
     rows = []
-    for case in selected:
-        rows += run_case(case, device, bandwidth)
-        if json_path and json_path != "-":  # rewritten after every case: a run cut short keeps its rows
-            with open(json_path, "w") as f:
-                f.write(json.dumps({"environment": env, "rows": rows}, indent=2) + "\n")
-    print(format_table(rows))
+    with Progress(sum(len(passes(case)) for case in selected), "igev bench") as progress:
+        progress.write(table.header())
+        for case in selected:
+            progress.status(f"{case.op} {case.name}")
+            for row in run_case(case, device, bandwidth, TIMINGS[sweep]):
+                rows.append(row)
+                progress.write(table.row(row))
+                progress.step()
+            if json_path and json_path != "-":  # rewritten after every case: a run cut short keeps its rows
+                _write_json(json_path, {"environment": env, "rows": rows})
     if json_path == "-":
         print(json.dumps({"environment": env, "rows": rows}, indent=2))
+    if plot:
+        from .figures import save_bench_chart
+
+        where = env.get("device_name") or f"{env['cpu_threads']} threads"
+        save_bench_chart(plot, rows, f"igev bench, native vs reference: {device} ({where}), {sweep} sweep, {env['date']}")
+        print(f"wrote {plot}")
     return 0

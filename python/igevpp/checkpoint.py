@@ -2,6 +2,7 @@
 
 import dataclasses
 import os
+import pickle
 from collections import OrderedDict
 from typing import List, Mapping, Tuple, Union
 
@@ -83,6 +84,46 @@ def _strip_prefix(state: Mapping[str, torch.Tensor], model_keys) -> Tuple[Mappin
     return state, prefix
 
 
+def _describe(head: bytes) -> str:
+    """What a file that is not a checkpoint looks like, from its first bytes: empty, text (its first line) or
+    binary."""
+    if not head:
+        return "an empty file"
+    try:
+        text = head.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        return f"binary data starting {head[:8]!r}"
+    return f"a text file (first line {text.splitlines()[0][:60] if text else ''!r})"
+
+
+def _load_file(path: str, map_location):
+    """``torch.load(path, weights_only=True)``, failing with one line that says what the file is.
+
+    Raises:
+        OSError: The file cannot be opened.
+        ValueError: It is no ``torch.save`` file, or holds Python objects besides tensors and plain containers
+            (which ``weights_only=True`` refuses, rightly: unpickling them could run code).
+    """
+    not_a_checkpoint = f"{path} is not a PyTorch checkpoint (a torch.save .pth file): it is"
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    # torch.save writes a zip archive (a legacy file: a pickle, whose protocol 2+ header starts with 0x80)
+    if not head.startswith((b"PK\x03\x04", b"\x80")):
+        raise ValueError(f"{not_a_checkpoint} {_describe(head)}")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except OSError:
+        raise
+    except Exception as error:  # noqa: BLE001 - torch.load fails on foreign files with several exception types
+        if isinstance(error, pickle.UnpicklingError) and "Weights only load failed" in str(error):
+            raise ValueError(f"{path} holds Python objects besides tensors, which torch.load(weights_only=True) "
+                             f"refuses (unpickling them could run code): save the model's state_dict() instead") \
+                from None
+        kind = "a zip archive without torch.save's layout" if head.startswith(b"PK") else "a pickle torch.load cannot read"
+        raise ValueError(f"{not_a_checkpoint} {kind} ({type(error).__name__}: {str(error).splitlines()[0][:100]})") \
+            from None
+
+
 def load_checkpoint(model: nn.Module, path_or_state_dict: Union[str, os.PathLike, Mapping], strict: bool = True,
                     map_location: Union[str, torch.device] = "cpu") -> LoadReport:
     """Loads a checkpoint into ``model``: an official IGEV++ / RT-IGEV ``.pth`` or any state dict.
@@ -107,7 +148,7 @@ def load_checkpoint(model: nn.Module, path_or_state_dict: Union[str, os.PathLike
     target = model.module if isinstance(model, (nn.DataParallel, nn.parallel.DistributedDataParallel)) else model
     if isinstance(path_or_state_dict, (str, os.PathLike)):
         source = os.fspath(path_or_state_dict)
-        obj = torch.load(source, map_location=map_location, weights_only=True)
+        obj = _load_file(source, map_location)
     else:
         source, obj = "the given object", path_or_state_dict
     own = target.state_dict()

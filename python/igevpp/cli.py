@@ -6,21 +6,56 @@ import sys
 from .registry import DEFAULT_MODEL, MODEL_NAMES, MODELS
 
 
-def _bench(args) -> int:
-    from . import bench
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line: what is wrong, and where the usage is (``--help``)."""
 
-    return bench.main(device=args.device, json_path=args.json, quick=args.quick, threads=args.threads,
-                      ops=args.ops)
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _run_tool(name: str, run, args, keys) -> int:
+    """Runs a tool; a bad argument (status 2) or a missing optional package (status 1) ends it with one line."""
     from .demo import UsageError
+    from .extras import MissingExtraError
 
     try:
         return run(**{key: getattr(args, key) for key in keys})
     except UsageError as error:
         print(f"igev {name}: {error}", file=sys.stderr)
         return 2
+    except MissingExtraError as error:
+        print(f"igev {name}: {error}", file=sys.stderr)
+        return 1
+
+
+def _bench(args) -> int:
+    from . import bench
+
+    args.sweep = "quick" if args.quick else "full" if args.full else "default"
+    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot"))
+
+
+def _add_bench(commands) -> None:
+    from .bench import OPS
+
+    bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference",
+                                description="Times every op at the networks' working points, native kernels "
+                                            "against the pure-torch reference, one table row per op, case and "
+                                            "pass as it finishes.")
+    bench.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
+                       help="device to benchmark (auto: cuda when available, else cpu)")
+    bench.add_argument("--json", dest="json_path", metavar="PATH",
+                       help="also write the results as JSON to PATH ('-' for stdout)")
+    sweep = bench.add_mutually_exclusive_group()
+    sweep.add_argument("--quick", action="store_true", help="small shapes only (CI's smoke run, under a minute)")
+    sweep.add_argument("--full", action="store_true",
+                       help="the whole sweep: also small shapes (CPU), the networks, at least three rounds per side")
+    bench.add_argument("--threads", type=int, default=None, help="CPU threads, >= 1 (default: torch's default)")
+    bench.add_argument("--ops", nargs="+", metavar="OP", help=f"only these ops: {', '.join(OPS)}")
+    bench.add_argument("--plot", metavar="PATH",
+                       help="also draw native's speed-up and memory ratio per op and pass (.png, .svg, .pdf; "
+                            "needs matplotlib)")
+    bench.set_defaults(run=_bench)
 
 
 def _add_model_choice(parser: argparse.ArgumentParser) -> None:
@@ -57,14 +92,17 @@ def _add_demo(commands) -> None:
     demo = commands.add_parser("demo", help="run a network on one stereo pair, write its disparity (.png, .pfm)",
                                description="Runs IGEV++, RT-IGEV or IGEV-Stereo on a stereo pair (default: "
                                            "scikit-image's Middlebury Motorcycle pair, with ground truth, when "
-                                           "scikit-image is installed), writes a colourised disparity PNG and a "
-                                           "PFM, prints the runtime and, with ground truth, EPE and Bad-2.")
-    demo.add_argument("--left", metavar="PATH", help="left image (PNG; other formats need Pillow)")
+                                           "scikit-image is installed), writes the disparity with a colour bar "
+                                           "(.png), its values "
+                                           "(.pfm) and a sheet of the left image, the disparity and with ground "
+                                           "truth the error map (_sheet.png), prints the runtime and, with ground "
+                                           "truth, EPE and Bad-2.")
+    demo.add_argument("--left", metavar="PATH", help="left image (any format Pillow reads)")
     demo.add_argument("--right", metavar="PATH", help="right image")
     demo.add_argument("--gt", metavar="PATH", help="ground-truth disparity (.pfm or KITTI 16-bit .png)")
     demo.add_argument("--out", default="demo_output/",
-                      help="directory (existing or ending in /: <left stem>_disp.png/.pfm) or file prefix "
-                           "(<prefix>.png/.pfm); default demo_output/")
+                      help="directory (existing or ending in /: <left stem>_disp.png/.pfm/_sheet.png) or file "
+                           "prefix (<prefix>.png/.pfm/_sheet.png); default demo_output/")
     demo.add_argument("--cuda-graph", action="store_true",
                       help="record the forward as one CUDA graph (igevpp.compile_for_inference) and time a replay")
     _add_model_arguments(demo, f"GRU iterations (default {_per_model('demo_iters')}, as the official demos)")
@@ -75,7 +113,8 @@ def _eval(args) -> int:
     from . import evaluate
 
     return _run_tool("eval", evaluate.main, args,
-                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose", "submit") + _MODEL_KEYS)
+                     ("dataset", "root", "limit", "resolution", "max_disp", "verbose", "submit", "save")
+                     + _MODEL_KEYS)
 
 
 def _add_eval(commands) -> None:
@@ -104,6 +143,8 @@ def _add_eval(commands) -> None:
                                "(disparity x 256) to DIR/disp_0/<id>_10.png (KITTI 2015) or DIR/<id>_10.png "
                                "(KITTI 2012), ready to zip; no metrics")
     evaluate.add_argument("--verbose", action="store_true", help="print every pair's metrics")
+    evaluate.add_argument("--save", metavar="DIR",
+                          help="write a sheet per pair into DIR (left image, disparity, error map; needs matplotlib)")
     _add_model_arguments(evaluate, f"GRU iterations (default {_per_model('eval_iters')}, as the official scripts)")
     evaluate.set_defaults(run=_eval)
 
@@ -177,16 +218,9 @@ def _add_export(commands) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference")
-    bench.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
-                       help="device to benchmark (auto: cuda when available, else cpu)")
-    bench.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH ('-' for stdout)")
-    bench.add_argument("--quick", action="store_true", help="small shapes only (a few seconds)")
-    bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: torch's default)")
-    bench.add_argument("--ops", nargs="+", metavar="OP", help="only these ops (e.g. gwc_volume multi_range_volumes)")
-    bench.set_defaults(run=_bench)
+    parser = _Parser(prog="igev", description="IGEV++ stereo networks on the igev_ext ops.")
+    commands = parser.add_subparsers(dest="command", required=True)  # subcommands' parsers are _Parser too
+    _add_bench(commands)
     _add_demo(commands)
     _add_eval(commands)
     _add_verify(commands)

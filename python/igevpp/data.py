@@ -16,8 +16,8 @@ import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from . import io as _io
+from .extras import require
 
-IMAGE_EXTENSIONS = (".png",)
 DISPARITY_EXTENSIONS = (".pfm", ".png")
 MAX_VALID_DISP = 1024.0  # the official loaders' ``valid = |disp| < 1024`` for dense ground truth
 
@@ -43,6 +43,16 @@ def read_disparity(path: str) -> Tuple[torch.Tensor, torch.Tensor]:
             disp = disp[..., 0]
         valid = disp.abs() < MAX_VALID_DISP
     return torch.where(valid, disp, torch.zeros_like(disp)).contiguous(), valid.float()
+
+
+def image_extensions() -> Tuple[str, ...]:
+    """The file extensions of every image format Pillow opens, ``.png`` first (it wins over another format of
+    the same name); ``.pfm`` left out, as PFM files here are disparities."""
+    image_module = require("PIL.Image", "reading folder datasets")
+    image_module.init()  # registers every plugin, not only the common ones
+    opened = sorted(ext for ext, kind in image_module.registered_extensions().items()
+                    if kind in image_module.OPEN and ext != ".pfm")
+    return (".png",) + tuple(ext for ext in opened if ext != ".png")
 
 
 def _stems(folder: str, extensions: Sequence[str]) -> dict:
@@ -71,8 +81,8 @@ def _random_crop_offsets(height: int, width: int, crop: Sequence[int], what: str
 class FolderStereo(Dataset):
     """Stereo pairs with ground truth in a folder, matched by file name::
 
-        root/left/NAME.png    left image (8-bit grey, RGB or RGBA)
-        root/right/NAME.png   right image, same size
+        root/left/NAME.png    left image (8-bit grey, RGB or RGBA; .jpg or any format Pillow reads)
+        root/right/NAME.png   right image, same size (any format Pillow reads)
         root/disp/NAME.pfm    left-view disparity in pixels, same size (or NAME.png: KITTI 16-bit)
 
     Every ``NAME`` must be in all three folders (a disparity ``.pfm`` is preferred to a ``.png`` of
@@ -86,17 +96,19 @@ class FolderStereo(Dataset):
 
     def __init__(self, root: str, crop_size: Optional[Sequence[int]] = None):
         self.root, self.crop_size = root, None if crop_size is None else tuple(crop_size)
-        lefts = _stems(os.path.join(root, "left"), IMAGE_EXTENSIONS)
-        rights = _stems(os.path.join(root, "right"), IMAGE_EXTENSIONS)
+        extensions = image_extensions()
+        lefts = _stems(os.path.join(root, "left"), extensions)
+        rights = _stems(os.path.join(root, "right"), extensions)
         disps = _stems(os.path.join(root, "disp"), DISPARITY_EXTENSIONS)
         names = sorted(set(lefts) | set(rights) | set(disps))
         incomplete = [n for n in names if not (n in lefts and n in rights and n in disps)]
         if incomplete:
             shown = ", ".join(incomplete[:5]) + (" ..." if len(incomplete) > 5 else "")
-            raise ValueError(f"FolderStereo: {len(incomplete)} name(s) in {root} lack a left .png, right .png or "
+            raise ValueError(f"FolderStereo: {len(incomplete)} name(s) in {root} lack a left image, right image or "
                              f"disp .pfm/.png: {shown}")
         if not names:
-            raise ValueError(f"FolderStereo: no samples in {root} (expected left/*.png, right/*.png, disp/*.pfm)")
+            raise ValueError(f"FolderStereo: no samples in {root} (expected left/*.png, right/*.png (or any image "
+                             f"format Pillow reads), disp/*.pfm)")
         self.samples: List[Tuple[str, str, str]] = [(lefts[n], rights[n], disps[n]) for n in names]
 
     def __len__(self) -> int:

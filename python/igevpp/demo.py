@@ -6,6 +6,8 @@ Also the inference helpers ``igev eval`` shares: :class:`InputPadder`, :func:`re
 """
 
 import os
+import sys
+import tempfile
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
@@ -14,7 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from . import io, metrics
+from . import figures, io, metrics
+from .extras import require
 from .registry import MODEL_NAMES, MODELS
 
 BACKENDS = ("native", "reference")
@@ -23,6 +26,31 @@ PRECISIONS = ("float32", "float16", "bfloat16")
 
 class UsageError(ValueError):
     """A bad command-line argument or input file; the CLI prints the message and exits with status 2."""
+
+
+def check_output_path(path: str, argument: str, folder: bool = False) -> None:
+    """Checks, before any work, that a tool can write ``path``: its folder exists or can be made, and a file
+    can be created in it.
+
+    Args:
+        path: The file to be written (``folder``: the folder files will be written into; it is made).
+        argument: The option that named it, for the message (``"--out"``).
+        folder: Whether ``path`` is a folder.
+
+    Raises:
+        UsageError: ``path`` is a folder where a file is expected (or the other way round), or its folder
+            cannot be made or written (e.g. ``/proc``, a read-only mount, a missing permission).
+    """
+    if not folder and os.path.isdir(path):
+        raise UsageError(f"{argument} {path} is a directory, expected a file to write")
+    if folder and os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{argument} {path} is a file, expected a directory to write into")
+    target = path if folder else os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(target, exist_ok=True)
+        tempfile.TemporaryFile(dir=target).close()
+    except OSError as error:
+        raise UsageError(f"{argument} {path}: cannot write to {target} ({error.strerror or error})") from None
 
 
 class InputPadder:
@@ -94,6 +122,11 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
                                   ("--precision", precision, PRECISIONS)):
         if value not in allowed:
             raise UsageError(f"{label} must be one of {', '.join(allowed)}, got {value!r}")
+    if precision == "float16" and device.type == "cpu":
+        # said once per run: nothing else shows why the run crawls (README, Demo and evaluation: measured)
+        print("igev: note: --precision float16 on the CPU is slow: torch's CPU convolutions have no fast float16 "
+              "path (RT-IGEV at 256x384: 30x the time of bfloat16 on a 2-core machine, IGEV++ more); --precision "
+              "bfloat16 is the CPU's fast half precision", file=sys.stderr)
     cls = MODELS[name].cls
     torch.manual_seed(0)
     model = cls(backend=backend, mixed_precision=precision != "float32", precision_dtype=precision)
@@ -103,7 +136,7 @@ def build_model(name: str, backend: str = "native", checkpoint: Optional[str] = 
         try:
             report = load_checkpoint(model, checkpoint)
         except (OSError, ValueError, RuntimeError) as error:
-            raise UsageError(f"--checkpoint {checkpoint}: {error}") from None
+            raise UsageError(f"--checkpoint: {error}") from None  # every message names the file
         log(f"weights: {checkpoint} ({report.loaded} tensors)")
     return model.to(device).eval()
 
@@ -172,14 +205,19 @@ def _default_pair():
     return left, right, disp, np.isfinite(disp), "motorcycle"
 
 
-def _output_paths(out: str, stem: str) -> Tuple[str, str]:
-    """``--out`` as a directory (existing, or ending in a separator) or a file prefix."""
+def _output_paths(out: str, stem: str) -> Tuple[str, str, str]:
+    """``--out`` as a directory (existing, or ending in a separator) or a file prefix: the disparity picture,
+    its values and the sheet, ``<prefix>.png``, ``<prefix>.pfm`` and ``<prefix>_sheet.png``; checked writable.
+
+    Raises:
+        UsageError: They cannot be written there.
+    """
     if out.endswith(("/", os.sep)) or os.path.isdir(out):
         prefix = os.path.join(out, f"{stem}_disp")
     else:
         prefix = out[:-4] if out.lower().endswith((".png", ".pfm")) else out
-    os.makedirs(os.path.dirname(prefix) or ".", exist_ok=True)
-    return prefix + ".png", prefix + ".pfm"
+    check_output_path(prefix + ".png", "--out")
+    return prefix + ".png", prefix + ".pfm", prefix + "_sheet.png"
 
 
 def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[str] = None,
@@ -219,6 +257,8 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
             raise UsageError(f"--gt {gt}: {error}") from None
     if gt_disp is not None and gt_disp.shape != left_image.shape[:2]:
         raise UsageError(f"the ground truth is {gt_disp.shape}, the images {left_image.shape[:2]}")
+    png_path, pfm_path, sheet_path = _output_paths(out, stem)
+    require("matplotlib.figure", "drawing the disparity and the sheet")  # fails now, not after the forward
 
     print(f"igev demo: {model}, backend {backend}, device {torch_device}, iters {iters}, {precision}"
           + (", CUDA graph" if cuda_graph else ""))
@@ -233,13 +273,15 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
     if cuda_graph:
         timing = "a CUDA-graph replay, " + timing
     print(f"  runtime: {seconds * 1e3:.1f} ms per forward ({timing})")
+    mask = scores = None
     if gt_disp is not None:
         mask = metrics.valid_mask(gt_disp, gt_valid, positive=True)
         scores = metrics.stereo_metrics(disp, gt_disp, mask)
         print(f"  EPE {scores['epe']:.3f} px, Bad-2 {scores['bad2']:.2f} % ({scores['pixels']} pixels with "
               f"ground truth)")
-    png_path, pfm_path = _output_paths(out, stem)
-    io.write_png(png_path, io.colorize_disparity(disp))
     io.write_pfm(pfm_path, disp)
-    print(f"  wrote {png_path} (colourised) and {pfm_path}")
+    figures.save_sheet(png_path, [figures.disparity_panel(disp)])
+    figures.save_sheet(sheet_path, figures.pair_panels(left_image, disp, gt_disp, mask, scores, name=stem))
+    print(f"  wrote {png_path} (disparity, colour bar), {pfm_path} (values) and {sheet_path} (left image, "
+          f"disparity" + (", error map)" if gt_disp is not None else ")"))
     return 0

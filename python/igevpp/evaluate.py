@@ -31,10 +31,11 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import io, metrics
+from . import figures, io, metrics
 from .datasets import layouts
 from .datasets.layouts import StereoPair as Sample
-from .demo import UsageError, build_model, predict, resolve_device
+from .demo import UsageError, build_model, check_output_path, predict, resolve_device
+from .extras import Progress, require
 from .registry import MODEL_NAMES, MODELS
 
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
@@ -111,8 +112,7 @@ def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarra
     """
     disp, finite = io.read_disparity(sample.disparity)
     if dataset in ("middlebury", "eth3d"):
-        mask = io.read_png(sample.nonocc)
-        mask = mask[..., 0] if mask.ndim == 3 else mask
+        mask = io.read_gray(sample.nonocc)
         if mask.shape != disp.shape:
             raise UsageError(f"{dataset}: {sample.nonocc} is {mask.shape}, {sample.disparity} {disp.shape}")
         valid = finite & (mask == 255)
@@ -125,7 +125,8 @@ def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarra
 
 
 def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
-             max_disp: Optional[float], log: Callable[[str], None] = print, verbose: bool = False) -> Dict[str, float]:
+             max_disp: Optional[float], log: Optional[Callable[[str], None]] = None, verbose: bool = False,
+             save: Optional[str] = None) -> Dict[str, float]:
     """Scores ``predict_fn`` on ``samples``.
 
     Args:
@@ -133,8 +134,9 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         samples: From :func:`find_samples`.
         predict_fn: ``(left, right) -> disparity``: ``uint8`` ``[H, W, 3]`` images to ``[H, W]``.
         max_disp: Only ``|gt| < max_disp`` counts (``None``: no bound).
-        log: Where progress goes.
+        log: Where progress lines go (default: stdout, flushed, under a tqdm bar on a terminal).
         verbose: Log every image (else about ten progress lines).
+        save: A folder to write each pair's sheet into (:func:`igevpp.figures.pair_panels`), or ``None``.
 
     Returns:
         dict: :meth:`igevpp.metrics.MetricAccumulator.summary` per region of :data:`REGIONS`, its keys
@@ -151,7 +153,10 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         return {_key(k, region): v for region, a in accumulators.items() for k, v in a.summary().items()}
 
     every = max(1, len(samples) // 10)
+    progress = Progress(len(samples), f"igev eval {dataset}")
+    log = log or progress.write
     for i, sample in enumerate(samples, 1):
+        progress.status(sample.name)
         left, right = io.read_image(sample.left), io.read_image(sample.right)
         truths = load_ground_truth(dataset, sample)
         for gt, _ in truths.values():
@@ -162,8 +167,13 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
             raise UsageError(f"{dataset}: the prediction for {sample.name} is {disp.shape}, expected {left.shape[:2]}")
         scores = {}
         for region, (gt, valid) in truths.items():
-            image = accumulators[region].update(disp, gt, metrics.valid_mask(gt, valid, max_disp))
+            mask = metrics.valid_mask(gt, valid, max_disp)
+            image = accumulators[region].update(disp, gt, mask)
             scores.update({_key(k, region): v for k, v in image.items()})
+        if save is not None:  # the sheet of the last region: all ground truth where there are several
+            figures.save_sheet(os.path.join(save, figures.sheet_name(sample.name)),
+                               figures.pair_panels(left, disp, gt, mask, image, name=sample.name))
+        progress.step()
         if verbose:
             line = ", ".join(f"{_label(k)} {scores[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] {sample.name}: {line}")
@@ -171,6 +181,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
             running = summary()
             line = ", ".join(f"{_label(k)} {running[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] so far: {line}")
+    progress.close()
     return summary()
 
 
@@ -222,7 +233,7 @@ def write_submission(dataset: str, samples: Sequence[Sample],
 def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str = "igev++",
          iters: Optional[int] = None, backend: str = "native", device: str = "auto", limit: Optional[int] = None,
          resolution: str = "F", max_disp: Optional[float] = None, precision: str = "float32",
-         verbose: bool = False, submit: Optional[str] = None) -> int:
+         verbose: bool = False, submit: Optional[str] = None, save: Optional[str] = None) -> int:
     """``igev eval``: see ``igev eval --help``. Returns the exit status.
 
     Raises:
@@ -239,7 +250,12 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
     if submit is not None and dataset not in SUBMISSION_FOLDERS:
         raise UsageError(f"--submit writes KITTI benchmark files: --dataset must be kitti or kitti2012, got "
                          f"{dataset!r}")
+    if submit is not None and save is not None:
+        raise UsageError("--save draws the training pairs' error maps: it cannot be used with --submit")
     samples = find_samples(dataset, root, resolution, "training" if submit is None else "testing")[:limit]
+    if save is not None:
+        check_output_path(save, "--save", folder=True)
+        require("matplotlib.figure", "--save")
     if max_disp is None:
         max_disp = MODELS[model].eval_max_disp[dataset]
     torch_device = resolve_device(device)
@@ -258,7 +274,9 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
         return disp
 
     if submit is None:
-        print(format_summary(dataset, evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose)))
+        print(format_summary(dataset, evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose, save=save)))
+        if save is not None:
+            print(f"  wrote {len(samples)} sheets (left image, disparity, error map) into {save}")
     else:
         paths = write_submission(dataset, samples, predict_fn, submit)
         print(f"  wrote {len(paths)} disparity PNGs (16-bit, disparity x 256) to {os.path.dirname(paths[0])}")

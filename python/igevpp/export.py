@@ -33,7 +33,8 @@ import torch
 from torch import nn
 
 from . import export_ops
-from .demo import InputPadder, UsageError, build_model
+from .demo import InputPadder, UsageError, build_model, check_output_path
+from .extras import require
 from .registry import MODEL_NAMES, MODELS, network_classes
 
 # torch.onnx (dynamo) translates to opset 18 and version-converts upwards; it cannot go lower (ONNX's
@@ -60,14 +61,6 @@ class InferenceNetwork(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         return self.network(left, right, iters=self.iters, test_mode=True)
-
-
-def _require(module: str):
-    try:
-        return __import__(module)
-    except ImportError:
-        raise ImportError(f"ONNX export needs the optional package {module!r}: pip install onnx onnxscript "
-                          f"onnxruntime (or pip install .[export])") from None
 
 
 def _check_size(name: str, value) -> None:
@@ -130,13 +123,13 @@ def export_onnx(model: nn.Module, path: str, height: int, width: int, iters: int
     Raises:
         TypeError: ``model`` is not one of the networks.
         ValueError: A bad ``height``, ``width``, ``iters`` or ``opset``, or a mixed-precision model.
-        ImportError: ``onnx`` or ``onnxscript`` is not installed.
+        igevpp.extras.MissingExtraError: ``onnx`` or ``onnxscript`` is not installed (an ``ImportError``).
         RuntimeError: The compiled igev_ext library is not loaded.
     """
     _check_model(model)
     _check_options(height, width, iters, dynamic, opset)
     for module in ("onnx", "onnxscript"):
-        _require(module)
+        require(module, "exporting to ONNX")
     formulations = export_ops.Formulations()
     network = copy.deepcopy(model).cpu().eval()
     network.backend = "native"
@@ -203,7 +196,7 @@ def _name_dynamic_axes(model) -> None:
 
 def onnxruntime_disparity(path: str, left: torch.Tensor, right: torch.Tensor) -> np.ndarray:
     """Runs an exported graph with onnxruntime on CPU; returns the ``[B, 1, H, W]`` disparity."""
-    ort = _require("onnxruntime")
+    ort = require("onnxruntime", "checking an ONNX export")
     session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
     feeds = {name: image.detach().cpu().float().numpy() for name, image in zip(INPUT_NAMES, (left, right))}
     return session.run([OUTPUT_NAME], feeds)[0]
@@ -267,17 +260,19 @@ def main(height: int, width: int, model: str = "igev++", checkpoint: Optional[st
             on a random pair; fail above :data:`VERIFY_TOLERANCE`.
 
     Raises:
-        UsageError: Bad arguments, an unreadable checkpoint or a missing optional package.
+        UsageError: Bad arguments (checked first, the output path included) or an unreadable checkpoint.
+        igevpp.extras.MissingExtraError: onnx, onnxscript or (``verify``) onnxruntime is not installed.
     """
     if model not in MODEL_NAMES:
         raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
     iters = MODELS[model].demo_iters if iters is None else iters
     try:
         _check_options(height, width, iters, dynamic, opset)
-        for module in ("onnx", "onnxscript") + (("onnxruntime",) if verify else ()):
-            _require(module)
-    except (ValueError, ImportError) as error:
+    except ValueError as error:
         raise UsageError(str(error)) from None
+    check_output_path(out, "--out")
+    for module in ("onnx", "onnxscript") + (("onnxruntime",) if verify else ()):
+        require(module, "--verify" if module == "onnxruntime" else "exporting to ONNX")
     net = build_model(model, "native", checkpoint, torch.device("cpu"), "float32",
                       log=lambda line: print("  " + line))
     kind = "dynamic H, W (multiples of 32, >= 64)" if dynamic else f"fixed {height}x{width}"

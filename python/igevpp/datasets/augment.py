@@ -35,16 +35,11 @@ from typing import Optional, Sequence, Tuple
 import torch
 import torch.nn.functional as F
 
-from .readers import EXTRA_HINT
+from ..extras import require
 
 
 def _kornia_augmentation():
-    try:
-        import kornia.augmentation
-    except ImportError:
-        raise ImportError(f"igevpp.datasets' augmentation needs kornia, which is not installed ({EXTRA_HINT}, "
-                          f"or pip install kornia)") from None
-    return kornia.augmentation
+    return require("kornia.augmentation", "the official colour augmentation (igevpp.datasets.augment)")
 
 
 def _uniform(low: float, high: float) -> float:

@@ -1,5 +1,5 @@
-"""File readers of the training sets: images and KITTI disparities through Pillow, PFM through
-:func:`igevpp.io.read_pfm`, as tensors.
+"""File readers of the training sets as tensors: images, KITTI disparities and masks through
+:mod:`igevpp.io` (Pillow), PFM disparities through :func:`igevpp.io.read_pfm`.
 
 Images come as the official loaders read them: ``uint8`` RGB (grey repeated, alpha dropped).
 """
@@ -9,43 +9,26 @@ import torch
 
 from .. import io as _io
 
-EXTRA_HINT = "pip install 'igev_ext[datasets]'"
-
-
-def _pillow():
-    try:
-        from PIL import Image
-    except ImportError:
-        raise ImportError(f"igevpp.datasets reads images with Pillow, which is not installed ({EXTRA_HINT}, or "
-                          f"pip install pillow)") from None
-    return Image
-
 
 def read_image(path: str) -> torch.Tensor:
-    """An image as ``uint8`` ``[3, H, W]`` RGB.
+    """An image as ``uint8`` ``[3, H, W]`` RGB (:func:`igevpp.io.read_image`).
 
     Raises:
-        ImportError: Pillow is not installed.
+        igevpp.extras.MissingExtraError: Pillow is not installed.
         OSError: ``path`` cannot be read as an image.
     """
-    with _pillow().open(path) as image:
-        rgb = np.asarray(image.convert("RGB"))
-    return torch.from_numpy(rgb.copy()).permute(2, 0, 1).contiguous()
+    return torch.from_numpy(_io.read_image(path)).permute(2, 0, 1).contiguous()
 
 
 def read_kitti_disparity(path: str) -> torch.Tensor:
     """A KITTI disparity PNG (16-bit grey, disparity = value / 256, 0 = no ground truth) as ``float32``
-    ``[H, W]``.
+    ``[H, W]`` (:func:`igevpp.io.read_kitti_disparity`).
 
     Raises:
-        ImportError: Pillow is not installed.
+        igevpp.extras.MissingExtraError: Pillow is not installed.
         ValueError: The file is not a 16-bit single-channel PNG.
     """
-    with _pillow().open(path) as image:
-        mode, value = image.mode, np.asarray(image)
-    if not mode.startswith("I;16"):
-        raise ValueError(f"read_kitti_disparity: {path} must be a 16-bit grey PNG, Pillow reads it as mode {mode}")
-    return torch.from_numpy(value.astype(np.float32) / 256.0)
+    return torch.from_numpy(_io.read_kitti_disparity(path)[0])
 
 
 def read_mask(path: str) -> torch.Tensor:
@@ -53,10 +36,9 @@ def read_mask(path: str) -> torch.Tensor:
     (non-occluded; 128 marks occluded pixels, 0 unknown ones).
 
     Raises:
-        ImportError: Pillow is not installed.
+        igevpp.extras.MissingExtraError: Pillow is not installed.
     """
-    with _pillow().open(path) as image:
-        return torch.from_numpy(np.asarray(image.convert("L")) == 255)
+    return torch.from_numpy(_io.read_gray(path) == 255)
 
 
 def read_pfm_disparity(path: str) -> torch.Tensor:

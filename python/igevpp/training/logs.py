@@ -10,11 +10,11 @@ from typing import Dict, List, Optional
 
 import torch
 
+from ..extras import install_hint
 from .distributed import Distributed
 from .step import NonFiniteSteps
 
 TRAIN_KEYS = ("loss", "epe", "1px", "3px", "5px")
-TRAIN_EXTRA = ".[train]"  # setup.py's extra with tqdm and tensorboard, as the README installs extras
 
 
 def _duration(seconds: float) -> str:
@@ -50,7 +50,7 @@ class CurveLog:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
             self.writer, self.note = None, (f"TensorBoard curves are off: the tensorboard package is missing "
-                                            f"(pip install tensorboard, or the extra: pip install {TRAIN_EXTRA}); "
+                                            f"({install_hint('tensorboard')}); "
                                             f"the curves are in {self.path}")
         else:
             self.writer, self.note = SummaryWriter(log_dir=logdir, purge_step=start + 1), None

@@ -1,0 +1,112 @@
+"""Every bad usage of the tools ends in one line naming the argument and what is expected (exit status 2; 1
+for a missing optional package), never a traceback or a vacuous pass; and igev_ext imports without the
+tools' optional packages."""
+
+import argparse
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from igevpp import cli, io
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def refusal(capsys, argv, status=2) -> str:
+    """Runs ``igev ARGV``, checks the exit status and that stderr is one line without a traceback; returns it."""
+    try:
+        code = cli.main(argv)
+    except SystemExit as exit_:  # argparse's own refusals
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == status, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err.strip()
+
+
+def tiny_pair(tmp_path):
+    image = np.random.default_rng(0).integers(0, 256, (40, 70, 3)).astype(np.uint8)
+    for name in ("l.png", "r.png"):
+        io.write_image(tmp_path / name, image)
+    return ["--left", str(tmp_path / "l.png"), "--right", str(tmp_path / "r.png"), "--model", "rt-igev", "--iters",
+            "1", "--device", "cpu", "--out", str(tmp_path / "out") + "/"]
+
+
+def test_a_file_that_is_no_checkpoint(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("my notes on the run\nsecond line\n")
+    line = refusal(capsys, ["demo", "--checkpoint", str(tmp_path / "notes.txt")] + tiny_pair(tmp_path))
+    assert line == (f"igev demo: --checkpoint: {tmp_path / 'notes.txt'} is not a PyTorch checkpoint (a torch.save "
+                    f".pth file): it is a text file (first line 'my notes on the run')")
+    (tmp_path / "empty.pth").write_bytes(b"")
+    assert refusal(capsys, ["demo", "--checkpoint", str(tmp_path / "empty.pth")] + tiny_pair(tmp_path)).endswith(
+        "it is an empty file")
+    torch.save({"args": argparse.Namespace(lr=1e-4), "weights": torch.zeros(2)}, tmp_path / "objects.pth")
+    assert refusal(capsys, ["demo", "--checkpoint", str(tmp_path / "objects.pth")] + tiny_pair(tmp_path)) == (
+        f"igev demo: --checkpoint: {tmp_path / 'objects.pth'} holds Python objects besides tensors, which "
+        f"torch.load(weights_only=True) refuses (unpickling them could run code): save the model's state_dict() "
+        f"instead")
+
+
+def test_export_checks_its_output_path_first(capsys):
+    line = refusal(capsys, ["export", "--height", "64", "--width", "64", "--out", "/proc/x.onnx"])
+    assert line.startswith("igev export: --out /proc/x.onnx: cannot write to /proc (")
+    assert capsys.readouterr().out == ""  # refused before the network was built
+
+
+def test_bench_threads_ops_and_outputs(tmp_path, capsys):
+    assert refusal(capsys, ["bench", "--threads", "0"]) == "igev bench: --threads must be an int >= 1, got 0"
+    assert refusal(capsys, ["bench", "--ops", "foo", "gwc_volume"]) == (
+        "igev bench: --ops: unknown op foo (choose from gwc_volume, multi_range_volumes, geometry_lookup, "
+        "context_upsample, network)")
+    assert refusal(capsys, ["bench", "--quick", "--ops", "context_upsample"]) == (
+        "igev bench: --ops context_upsample: the quick sweep has no case of these ops on cpu (it has "
+        "geometry_lookup, gwc_volume, multi_range_volumes, network)")
+    assert refusal(capsys, ["bench", "--json", str(tmp_path)]).endswith("is a directory, expected a file to write")
+    assert refusal(capsys, ["bench", "--quick", "--full"]) == (
+        "igev bench: argument --full: not allowed with argument --quick (see igev bench --help)")
+
+
+def test_verify_refuses_zero_cases_and_takes_every_op(capsys):
+    line = refusal(capsys, ["verify", "--cases", "0"])
+    assert line == ("igev verify: argument --cases: must be a whole number >= 1 (cases per op and device), got '0' "
+                    "(see igev verify --help)")
+    from igev_ext import verify
+
+    with pytest.raises(SystemExit):
+        verify.main(["--cases", "-3"])
+    assert "--cases: must be a whole number >= 1" in capsys.readouterr().err
+    args = cli.build_parser().parse_args(["verify", "--ops", "geometry_lookup", "gwc_volume"])
+    assert args.ops == ["geometry_lookup", "gwc_volume"] and "geometry_lookup" in verify.OPS
+
+
+def test_float16_on_the_cpu_is_said_once(tmp_path, capsys):
+    assert cli.main(["demo", "--precision", "float16"] + tiny_pair(tmp_path)) == 0
+    err = capsys.readouterr().err
+    assert err.count("--precision float16 on the CPU is slow") == 1 and "--precision bfloat16" in err
+    assert cli.main(["demo", "--precision", "bfloat16"] + tiny_pair(tmp_path)) == 0
+    assert "float16 on the CPU" not in capsys.readouterr().err
+
+
+def test_a_tool_without_its_extra_names_it(tmp_path, capsys, monkeypatch):
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")] + ["matplotlib"]:
+        monkeypatch.setitem(sys.modules, name, None)  # as if matplotlib were not installed
+    line = refusal(capsys, ["bench", "--quick", "--plot", str(tmp_path / "chart.png")], status=1)
+    assert line == ("igev bench: --plot needs matplotlib, which is not installed: pip install 'igev_ext[tools]' "
+                    "(or pip install matplotlib)")
+    line = refusal(capsys, ["demo"] + tiny_pair(tmp_path), status=1)
+    assert line == ("igev demo: drawing the disparity and the sheet needs matplotlib, which is not installed: "
+                    "pip install 'igev_ext[tools]' (or pip install matplotlib)")
+
+
+def test_igev_ext_imports_without_the_tools_extras():
+    blocked = ("PIL", "tqdm", "matplotlib", "tensorboard", "onnx", "onnxscript", "onnxruntime", "skimage")
+    script = (f"import sys\nfor name in {blocked!r}:\n    sys.modules[name] = None\n"
+              "import igev_ext, igev_ext.verify, igevpp, igevpp.cli, igevpp.bench, igevpp.io\n"
+              "print(igev_ext.backend().active)")
+    result = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() in ("native", "reference")
