@@ -84,6 +84,26 @@ def test_eval_eth3d_scores_non_occluded_pixels_per_image(tmp_path, monkeypatch, 
     assert f"(3 images, {sum(int(((w.nonocc == 255) & (w.disp < 1024)).sum()) for w in written)} pixels" in head
 
 
+@pytest.mark.parametrize("model,bound", [("rt-igev", 1024), ("igev-stereo", 512)])
+def test_eval_eth3d_counts_below_the_models_loader_bound(tmp_path, monkeypatch, capsys, model, bound):
+    """IGEV++'s and RT-IGEV's loaders count ETH3D ground truth below 1024, IGEV-Stereo's below 512."""
+    from igevpp import io
+
+    written = make_eth3d(str(tmp_path), height=16, width=24)
+    scene = sorted(os.listdir(tmp_path / "two_view_training_gt"))[0]
+    first = next(w for w in written if np.array_equal(w.left, io.read_image(tmp_path / "two_view_training" / scene
+                                                                            / "im0.png")))
+    ys, xs = np.nonzero((first.nonocc == 255) & np.isfinite(first.disp) & (first.disp < 512))
+    first.disp[ys[0], xs[0]] = 700.0  # between the two bounds
+    io.write_pfm(tmp_path / "two_view_training_gt" / scene / "disp0GT.pfm", first.disp)
+    _fake_network(monkeypatch, written, lambda w: w.disp)
+    assert cli.main(["eval", "--dataset", "eth3d", "--root", str(tmp_path), "--device", "cpu", "--model",
+                     model]) == 0
+    head = [line for line in capsys.readouterr().out.splitlines() if line.startswith("eth3d:")][0]
+    pixels = sum(int(((w.nonocc == 255) & (w.disp < bound)).sum()) for w in written)
+    assert f"(3 images, {pixels} pixels" in head
+
+
 @pytest.mark.parametrize("dataset,year,folder", [("kitti", 2015, "disp_0"), ("kitti2012", 2012, "")])
 def test_eval_submit_writes_the_benchmarks_files(tmp_path, monkeypatch, capsys, dataset, year, folder):
     written = make_kitti(str(tmp_path), year, n=3, split="testing", height=10, width=16)

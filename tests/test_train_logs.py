@@ -12,7 +12,7 @@ import sys
 import pytest
 import torch
 
-from dataset_files import make_kitti
+from dataset_files import make_eth3d, make_kitti
 from helpers import TINY_TRAIN, one_thread, parse_train  # noqa: F401 (one_thread: a fixture)
 from igevpp import evaluate
 from igevpp import load_checkpoint
@@ -122,6 +122,57 @@ def test_validation_on_an_igev_eval_set(tmp_path):
     assert row["step"] == 2 and row["images"] == 2
     for key in ("epe", "bad1", "bad3", "d1"):
         assert row[key] == pytest.approx(expected[key], rel=1e-6), key
+
+
+@pytest.mark.parametrize("dataset", ["kitti2012", "eth3d"])
+def test_validation_on_kitti2012_and_eth3d_scores_as_igev_eval(tmp_path, dataset):
+    """--val-dataset takes every igev eval set: KITTI 2012 per region (noc, all), ETH3D per image, the line
+    naming the metrics igev eval reports first."""
+    if dataset == "kitti2012":
+        make_kitti(str(tmp_path / "data"), 2012, n=3, height=40, width=70)
+    else:
+        make_eth3d(str(tmp_path / "data"), height=40, width=70)
+    out = io.StringIO()
+    result = train(parse_train(*TINY_TRAIN, "--batch-size", "1", "--num-steps", "2", "--val-dataset", dataset,
+                               "--val-root", str(tmp_path / "data"), "--validate-every", "2", "--valid-iters", "1",
+                               "--log-every", "2", "--logdir", str(tmp_path / "run")), stream=out)
+    (row,) = rows(result["curves"], "val")
+    model = RTIGEV()
+    load_checkpoint(model, result["weights"])
+    model.eval()
+    with torch.no_grad():
+        expected = evaluate.evaluate(dataset, evaluate.find_samples(dataset, str(tmp_path / "data")),
+                                     lambda left, right: predict(model, left, right, 1)[0], None, log=lambda _: None)
+    assert row["step"] == 2
+    for key, value in expected.items():
+        assert row[key] == pytest.approx(value, rel=1e-6, nan_ok=True), key
+    line = next(text for text in out.getvalue().splitlines() if "validation on" in text)
+    assert line.split(": ", 3)[-1].split(", ")[0].split(" ")[:-1] == evaluate.metric_label(
+        evaluate.HEADLINE[dataset][0]).split(" ")
+
+
+def test_validation_shards_combine_per_region_as_one_accumulator():
+    """KITTI 2012's summaries hold two regions' metrics (keys suffixed -noc, -all): each combines on its own."""
+    from igevpp.metrics import MetricAccumulator
+
+    generator = torch.Generator().manual_seed(1)
+    whole = {region: MetricAccumulator(False) for region in ("noc", "all")}
+    shards = [{region: MetricAccumulator(False) for region in ("noc", "all")} for _ in range(3)]
+    for i, size in enumerate((30, 50, 20, 70, 40)):
+        gt = torch.rand(size, generator=generator) * 10
+        pred = gt + torch.randn(size, generator=generator) * 2
+        for region, keep in (("noc", 0.5), ("all", 0.2)):
+            valid = torch.rand(size, generator=generator) > keep
+            whole[region].update(pred, gt, valid)
+            shards[i % 3][region].update(pred, gt, valid)
+
+    def suffixed(accumulators):
+        return {evaluate.region_key(k, r): v for r, a in accumulators.items() for k, v in a.summary().items()}
+
+    combined, expected = combine([suffixed(s) for s in shards], False, ("noc", "all")), suffixed(whole)
+    assert combined.keys() == expected.keys()
+    for key in expected:
+        assert combined[key] == pytest.approx(expected[key], rel=1e-12), key
 
 
 @pytest.mark.parametrize("pool_pixels", [True, False])

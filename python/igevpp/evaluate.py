@@ -39,7 +39,7 @@ from .extras import Progress, require
 from .registry import MODEL_NAMES, MODELS
 
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
-DENSE_VALID_BOUND = 1024  # the official loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D)
+DENSE_VALID_BOUND = 1024  # IGEV++'s loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D); IGEV-Stereo's: 512
 POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True, "kitti2012": False, "eth3d": False}
 THRESHOLDS = {"kitti2012": (1.0, 2.0, 3.0, 4.0, 5.0)}  # the devkit's; the others metrics.BAD_THRESHOLDS
 REGIONS = {"kitti2012": ("noc", "all")}  # scored separately, their keys suffixed "-noc", "-all"; others one, ""
@@ -53,11 +53,12 @@ HEADLINE = {  # the metrics the paper reports, first
 SUBMISSION_FOLDERS = {"kitti": "disp_0", "kitti2012": ""}  # below --submit, as each benchmark's zip wants them
 
 
-def _key(metric: str, region: str) -> str:
+def region_key(metric: str, region: str) -> str:
+    """A metric's key in a summary: ``metric`` suffixed ``-region`` (``bad2-noc``), unsuffixed for ``""``."""
     return f"{metric}-{region}" if region else metric
 
 
-def _label(key: str) -> str:
+def metric_label(key: str) -> str:
     """``epe`` -> ``EPE``, ``bad0.5`` -> ``Bad-0.5``, ``d1`` -> ``D1``; a region suffix follows: ``Bad-2 noc``."""
     metric, _, region = key.partition("-")
     name = {"epe": "EPE", "d1": "D1"}.get(metric) or f"Bad-{metric[3:]}"
@@ -66,7 +67,7 @@ def _label(key: str) -> str:
 
 def _metric_keys(dataset: str) -> List[str]:
     thresholds = THRESHOLDS.get(dataset, metrics.BAD_THRESHOLDS)
-    return [_key(metric, region) for region in REGIONS.get(dataset, ("",))
+    return [region_key(metric, region) for region in REGIONS.get(dataset, ("",))
             for metric in ["epe"] + [f"bad{t:g}" for t in thresholds] + ["d1"]]
 
 
@@ -101,13 +102,20 @@ def find_samples(dataset: str, root: str, resolution: str = "F", split: str = "t
         raise UsageError(str(error)) from None
 
 
-def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+def load_ground_truth(dataset: str, sample: Sample,
+                      dense_bound: float = DENSE_VALID_BOUND) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
     """A sample's ground truth as the official loaders give it, per scored region.
+
+    Args:
+        dataset: One of :data:`DATASETS`.
+        sample: From :func:`find_samples`.
+        dense_bound: The loaders' bound on dense (Scene Flow) and ETH3D ground truth: the model's
+            ``igevpp.registry`` ``train.dense_valid_bound`` (1024 for IGEV++ and RT-IGEV, 512 for IGEV-Stereo).
 
     Returns:
         dict: region (:data:`REGIONS`; ``""`` for a dataset scored once) to ``float32`` ``[H, W]``
         disparity and ``bool`` ``[H, W]`` valid mask: Middlebury ``mask0nocc == 255``; ETH3D also
-        ``gt < 1024``; Scene Flow ``|gt| < 1024`` (dense); KITTI ``gt > 0`` (KITTI 2012: ``noc`` from
+        ``gt < dense_bound``; Scene Flow ``|gt| < dense_bound``; KITTI ``gt > 0`` (KITTI 2012: ``noc`` from
         ``disp_noc``, ``all`` from ``disp_occ``).
     """
     disp, finite = io.read_disparity(sample.disparity)
@@ -116,9 +124,9 @@ def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarra
         if mask.shape != disp.shape:
             raise UsageError(f"{dataset}: {sample.nonocc} is {mask.shape}, {sample.disparity} {disp.shape}")
         valid = finite & (mask == 255)
-        return {"": (disp, valid & (disp < DENSE_VALID_BOUND) if dataset == "eth3d" else valid)}
+        return {"": (disp, valid & (disp < dense_bound) if dataset == "eth3d" else valid)}
     if dataset == "sceneflow":
-        return {"": (disp, finite & (np.abs(disp) < DENSE_VALID_BOUND))}
+        return {"": (disp, finite & (np.abs(disp) < dense_bound))}
     if dataset == "kitti2012":
         return {"noc": io.read_disparity(sample.disparity_noc), "all": (disp, finite)}
     return {"": (disp, finite)}
@@ -126,7 +134,7 @@ def load_ground_truth(dataset: str, sample: Sample) -> Dict[str, Tuple[np.ndarra
 
 def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
              max_disp: Optional[float], log: Optional[Callable[[str], None]] = None, verbose: bool = False,
-             save: Optional[str] = None) -> Dict[str, float]:
+             save: Optional[str] = None, dense_bound: float = DENSE_VALID_BOUND) -> Dict[str, float]:
     """Scores ``predict_fn`` on ``samples``.
 
     Args:
@@ -137,6 +145,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         log: Where progress lines go (default: stdout, flushed, under a tqdm bar on a terminal).
         verbose: Log every image (else about ten progress lines).
         save: A folder to write each pair's sheet into (:func:`igevpp.figures.pair_panels`), or ``None``.
+        dense_bound: The loaders' bound on Scene Flow and ETH3D ground truth (:func:`load_ground_truth`).
 
     Returns:
         dict: :meth:`igevpp.metrics.MetricAccumulator.summary` per region of :data:`REGIONS`, its keys
@@ -150,7 +159,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
                     for region in REGIONS.get(dataset, ("",))}
 
     def summary() -> Dict[str, float]:
-        return {_key(k, region): v for region, a in accumulators.items() for k, v in a.summary().items()}
+        return {region_key(k, region): v for region, a in accumulators.items() for k, v in a.summary().items()}
 
     every = max(1, len(samples) // 10)
     progress = Progress(len(samples), f"igev eval {dataset}")
@@ -158,7 +167,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
     for i, sample in enumerate(samples, 1):
         progress.status(sample.name)
         left, right = io.read_image(sample.left), io.read_image(sample.right)
-        truths = load_ground_truth(dataset, sample)
+        truths = load_ground_truth(dataset, sample, dense_bound)
         for gt, _ in truths.values():
             if gt.shape != left.shape[:2]:
                 raise UsageError(f"{dataset}: {sample.disparity} is {gt.shape}, {sample.left} {left.shape[:2]}")
@@ -169,17 +178,17 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         for region, (gt, valid) in truths.items():
             mask = metrics.valid_mask(gt, valid, max_disp)
             image = accumulators[region].update(disp, gt, mask)
-            scores.update({_key(k, region): v for k, v in image.items()})
+            scores.update({region_key(k, region): v for k, v in image.items()})
         if save is not None:  # the sheet of the last region: all ground truth where there are several
             figures.save_sheet(os.path.join(save, figures.sheet_name(sample.name)),
                                figures.pair_panels(left, disp, gt, mask, image, name=sample.name))
         progress.step()
         if verbose:
-            line = ", ".join(f"{_label(k)} {scores[k]:.4f}" for k in HEADLINE[dataset])
+            line = ", ".join(f"{metric_label(k)} {scores[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] {sample.name}: {line}")
         elif i % every == 0 or i == len(samples):
             running = summary()
-            line = ", ".join(f"{_label(k)} {running[k]:.4f}" for k in HEADLINE[dataset])
+            line = ", ".join(f"{metric_label(k)} {running[k]:.4f}" for k in HEADLINE[dataset])
             log(f"  [{i}/{len(samples)}] so far: {line}")
     progress.close()
     return summary()
@@ -187,14 +196,14 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
 
 def format_summary(dataset: str, summary: Dict[str, float]) -> str:
     """The result lines: the paper's metrics first, then all of them."""
-    head = ", ".join(f"{_label(k)} {summary[k]:.4f}" for k in HEADLINE[dataset])
+    head = ", ".join(f"{metric_label(k)} {summary[k]:.4f}" for k in HEADLINE[dataset])
     counts = []
     for region in REGIONS.get(dataset, ("",)):
-        skipped = summary[_key("skipped", region)]
-        counts.append(f"{region + ': ' if region else ''}{summary[_key('images', region)]} images, "
-                      f"{summary[_key('pixels', region)]} pixels"
+        skipped = summary[region_key("skipped", region)]
+        counts.append(f"{region + ': ' if region else ''}{summary[region_key('images', region)]} images, "
+                      f"{summary[region_key('pixels', region)]} pixels"
                       + (f", {skipped} skipped (no pixel counted)" if skipped else ""))
-    rest = "  ".join(f"{_label(k)} {summary[k]:.4f}" for k in _metric_keys(dataset))
+    rest = "  ".join(f"{metric_label(k)} {summary[k]:.4f}" for k in _metric_keys(dataset))
     return f"{dataset}: {head}  ({'; '.join(counts)}; EPE in px, rates in %)\n  all: {rest}"
 
 
@@ -274,7 +283,8 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
         return disp
 
     if submit is None:
-        print(format_summary(dataset, evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose, save=save)))
+        print(format_summary(dataset, evaluate(dataset, samples, predict_fn, max_disp, verbose=verbose, save=save,
+                                                    dense_bound=MODELS[model].train.dense_valid_bound)))
         if save is not None:
             print(f"  wrote {len(samples)} sheets (left image, disparity, error map) into {save}")
     else:

@@ -4,6 +4,7 @@ import argparse
 import sys
 
 from ..datasets import MIX_STAGES
+from ..evaluate import DATASETS as EVAL_DATASETS
 from ..registry import DEFAULT_MODEL, MODEL_NAMES
 from .recipe import PRECISIONS, TrainError, checkpoint_name, multi_level
 
@@ -82,7 +83,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                      help="validate every N steps (default: never), on --val-holdout or --val-dataset")
     val.add_argument("--val-holdout", type=int, default=0, metavar="N",
                      help="hold the last N samples of the training set out of training, to validate on")
-    val.add_argument("--val-dataset", choices=("middlebury", "sceneflow", "kitti"), default=None,
+    val.add_argument("--val-dataset", choices=EVAL_DATASETS, default=None,
                      help="validate on this igev eval set (official masks and averaging) under --val-root")
     val.add_argument("--val-root", metavar="DIR", help="the folder of --val-dataset (as igev eval --root)")
     val.add_argument("--val-limit", type=int, default=None, metavar="N", help="only the first N pairs of --val-dataset")

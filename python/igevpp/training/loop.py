@@ -10,6 +10,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from ..evaluate import metric_label
 from ..pretrained import RANDOM_BACKBONE_WARNING
 from ..registry import TrainDefaults
 from . import checkpoint, data, memory
@@ -19,10 +20,7 @@ from .logs import CurveLog, Progress
 from .loss import describe_limits, loss_limits
 from .recipe import OFFICIAL, TrainError, build_model, build_optimizer, checkpoint_name, training_convolutions
 from .step import NonFiniteSteps, forward_loss, optimizer_step
-from .validation import REPORTED, build_validation
-
-_LABELS = {"epe": "EPE", "bad1": "Bad-1", "bad3": "Bad-3", "d1": "D1"}
-
+from .validation import build_validation
 
 def _warn(ddp: Distributed, text: str) -> None:
     if ddp.is_main:
@@ -243,7 +241,7 @@ def train(args, stream=None) -> dict:
                     if curves is not None:
                         curves.write("val", step, summary)
                     progress.message(f"igev train: step {step}: validation on {validation.label}: " + ", ".join(
-                        f"{_LABELS[k]} {summary[k]:.4f}" for k in REPORTED))
+                        f"{metric_label(k)} {summary[k]:.4f}" for k in validation.reported))
                 if step == stop:
                     break
             epoch += 1

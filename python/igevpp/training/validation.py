@@ -18,22 +18,29 @@ VALID_ITERS = 32  # the official train scripts' valid_iters (both)
 REPORTED = ("epe", "bad1", "bad3", "d1")  # the line's metrics; every metric goes to the curves
 
 
-def combine(summaries: Sequence[Dict[str, float]], pool_pixels: bool) -> Dict[str, float]:
+def combine(summaries: Sequence[Dict[str, float]], pool_pixels: bool, regions: Sequence[str] = ("",)) -> Dict[str, float]:
     """One summary of several :meth:`igevpp.metrics.MetricAccumulator.summary` (the processes' shares of
     one set), as one accumulator over all their images would give: EPE weighted by images, rates by pixels
-    (``pool_pixels``) or by images."""
-    images = sum(s["images"] for s in summaries)
-    pixels = sum(s["pixels"] for s in summaries)
-    result = {"images": images, "pixels": pixels, "skipped": sum(s["skipped"] for s in summaries)}
-    counted = [s for s in summaries if s["images"]]
-    for key in summaries[0]:
-        if key in result:
-            continue
-        if not counted:
-            result[key] = math.nan
-            continue
-        weight = "pixels" if pool_pixels and key != "epe" else "images"
-        result[key] = sum(s[key] * s[weight] for s in counted) / sum(s[weight] for s in counted)
+    (``pool_pixels``) or by images; each of ``regions`` (a summary's keys suffixed ``-region``, as
+    :func:`igevpp.evaluate.evaluate` gives KITTI 2012's ``noc`` and ``all``; ``""``: unsuffixed) on its own."""
+    result = {}
+    for region in regions:
+        def key(metric: str, region: str = region) -> str:
+            return evaluate.region_key(metric, region)
+
+        images = sum(s[key("images")] for s in summaries)
+        pixels = sum(s[key("pixels")] for s in summaries)
+        result.update({key("images"): images, key("pixels"): pixels,
+                       key("skipped"): sum(s[key("skipped")] for s in summaries)})
+        counted = [s for s in summaries if s[key("images")]]
+        for name in summaries[0]:
+            if name in result or (region and not name.endswith(f"-{region}")):
+                continue  # a count, or another region's metric
+            if not counted:
+                result[name] = math.nan
+                continue
+            weight = key("pixels") if pool_pixels and name != key("epe") else key("images")
+            result[name] = sum(s[name] * s[weight] for s in counted) / sum(s[weight] for s in counted)
     return result
 
 
@@ -44,8 +51,10 @@ class Validation:
     """
 
     def __init__(self, label: str, count: int, pool_pixels: bool,
-                 score: Callable[[nn.Module, Sequence[int], int], Dict[str, float]]):
+                 score: Callable[[nn.Module, Sequence[int], int], Dict[str, float]], regions: Sequence[str] = ("",),
+                 reported: Sequence[str] = REPORTED):
         self.label, self.count, self.pool_pixels, self._score = label, count, pool_pixels, score
+        self.regions, self.reported = tuple(regions), tuple(reported)
 
     @classmethod
     def holdout(cls, dataset: Dataset, indices: Sequence[int], max_disp: float, seed: int) -> "Validation":
@@ -73,8 +82,9 @@ class Validation:
 
     @classmethod
     def named(cls, dataset: str, root: str, model_name: str, limit: Optional[int] = None) -> "Validation":
-        """An ``igev eval`` set (``middlebury``, ``sceneflow``, ``kitti``) under ``root``, its first
-        ``limit`` pairs, scored as ``igev eval`` scores it (:func:`igevpp.evaluate.evaluate`).
+        """An ``igev eval`` set (:data:`igevpp.evaluate.DATASETS`) under ``root``, its first ``limit`` pairs,
+        scored as ``igev eval`` scores it (:func:`igevpp.evaluate.evaluate`; KITTI 2012 per region), the line
+        reporting the metrics ``igev eval`` puts first (:data:`igevpp.evaluate.HEADLINE`).
 
         Raises:
             TrainError: No such set or no sample under ``root``.
@@ -91,9 +101,10 @@ class Validation:
         def score(model: nn.Module, shard: Sequence[int], iters: int) -> Dict[str, float]:
             return evaluate.evaluate(dataset, [samples[i] for i in shard],
                                      lambda left, right: predict(model, left, right, iters)[0], max_disp,
-                                     log=lambda line: None)
+                                     log=lambda line: None, dense_bound=MODELS[model_name].train.dense_valid_bound)
 
-        return cls(f"{dataset} ({len(samples)} pairs)", len(samples), evaluate.POOL_PIXELS[dataset], score)
+        return cls(f"{dataset} ({len(samples)} pairs)", len(samples), evaluate.POOL_PIXELS[dataset], score,
+                   evaluate.REGIONS.get(dataset, ("",)), evaluate.HEADLINE[dataset])
 
     def run(self, model: nn.Module, iters: int, ddp: Distributed) -> Dict[str, float]:
         """Scores ``model`` (the bare network, not a DDP wrapper) in eval mode, no gradients; every process
@@ -106,7 +117,7 @@ class Validation:
         if ddp.enabled:
             summaries = [None] * ddp.world_size
             dist.all_gather_object(summaries, summary)
-        return combine(summaries, self.pool_pixels)
+        return combine(summaries, self.pool_pixels, self.regions)
 
 
 def build_validation(args, dataset: Dataset, holdout: Sequence[int], max_disp: float) -> Optional[Validation]:
