@@ -232,6 +232,28 @@ def test_a_sparse_crop_keeps_the_disparities_and_reaches_the_borders():
     assert (True, True) in corners and (False, False) in corners
 
 
+def test_sparse_yjitter_moves_only_the_right_views_rows_inside_the_image():
+    """Off (the official): the views share the window (above). On: the right view's rows move by -2..2, clamped
+    to the image; the columns, the disparities and the valid mask stay the left view's."""
+    height, width, crop = 30, 50, (10, 20)
+    left, right = _coordinate_views(height, width)
+    generator = torch.Generator().manual_seed(2)
+    disp = torch.rand(height, width, generator=generator) * 40
+    valid = torch.rand(height, width, generator=generator) < 0.4
+    augmentor = SparseAugmentor(AugmentConfig(crop, scale_range=None, sparse_yjitter=True))
+    shifts = set()
+    for seed in range(60):
+        torch.manual_seed(seed)
+        l, r, d, v = augmentor.spatial(left, right, disp, valid)
+        x0, y0, x1, y1 = int(l[0, 0, 0]), int(l[1, 0, 0]), int(r[0, 0, 0]), int(r[1, 0, 0])
+        window = (slice(y0, y0 + 10), slice(x0, x0 + 20))
+        assert torch.equal(l, left[(slice(None),) + window]) and torch.equal(d, disp[window])
+        assert torch.equal(v, valid[window]) and x1 == x0
+        assert torch.equal(r, right[:, y1:y1 + 10, x0:x0 + 20]) and 0 <= y1 <= height - 10
+        shifts.add(y1 - y0)
+    assert shifts == {-2, -1, 0, 1, 2}
+
+
 def _ramp_views(height, width, disparity, slope=4):
     """A left view that grows linearly along x and the right view it implies for a constant
     ``disparity`` (the point at left x is at right x - d): right(u) = left(u + d)."""

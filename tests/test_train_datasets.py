@@ -117,6 +117,29 @@ def test_dataset_errors_name_the_option(tmp_path, capsys):
     assert "--stage goes with --dataset mix, not --dataset kitti" in capsys.readouterr().err
 
 
+def test_the_official_augmentation_options_reach_the_set(tmp_path, monkeypatch, capsys):
+    """--spatial-scale, --saturation-range, --img-gamma, --noyjitter (the official script's options) and
+    --sparse-yjitter go to build_training_set; the defaults are the model's script's; other sets refuse them."""
+    import igevpp.datasets
+
+    seen = []
+    monkeypatch.setattr(igevpp.datasets, "build_training_set", lambda *a, **k: seen.append(k))
+    common = TRAIN[1:] + ["--dataset", "kitti", "--data-root", str(tmp_path)]
+    DATASETS["kitti"](parse_train(*common))
+    DATASETS["kitti"](parse_train(*common, "--spatial_scale", "-0.2", "0.4", "--saturation-range", "0.5", "1.2",
+                                  "--img-gamma", "0.9", "1.1", "0.8", "1.2", "--noyjitter", "--sparse-yjitter"))
+    assert seen[0] == {"model": "rt-igev", "stage": None, "seed": 666, "yjitter": True, "sparse_yjitter": False}
+    assert seen[1] == dict(seen[0], yjitter=False, sparse_yjitter=True, scale_range=(-0.2, 0.4),
+                           saturation=(0.5, 1.2), gamma=(0.9, 1.1, 0.8, 1.2))
+    for extra, message in ((["--dataset", "synthetic", "--sparse-yjitter"],
+                            "--sparse-yjitter: the official augmentation is for the official sets"),
+                           (common[-4:] + ["--spatial-scale", "0.5", "0.1"],
+                            "--spatial-scale must be LO HI with LO <= HI, got 0.5 0.1"),
+                           (common[-4:] + ["--img-gamma", "1", "0.5", "1", "1"], "--img-gamma must be GAMMA_LO")):
+        assert run_train(parse_train(*TRAIN[1:], "--logdir", str(tmp_path / "run"), *extra)) == 2
+        assert message in capsys.readouterr().err
+
+
 def test_each_epoch_reaches_the_augmentation_in_the_workers(tmp_path):
     """Sample i of epoch e, from the trainer's loader in a worker process, is that of an independently
     built set at epoch e; epochs draw differently."""

@@ -17,7 +17,9 @@ applies with probability 0.8 (always when the image is smaller than the crop) an
 moves pixel by pixel (:func:`resize_sparse`: no invalid pixel is interpolated into a valid one); the
 crop's corner is drawn up to 20 rows / 50 columns past the edges and clamped, so crops touch the
 image borders more often. Neither flips (the official default, ``do_flip=False``); the official
-sparse augmentor takes ``yjitter`` but does not use it, nor does this one.
+sparse augmentor takes ``yjitter`` but does not use it, nor does this one unless
+``AugmentConfig.sparse_yjitter`` asks (``igev train --sparse-yjitter``): then the right view's crop moves
+by -2..2 rows as the dense one's, kept inside the image.
 
 Where this differs from the official code, on purpose: the disparity is scaled by the resize's
 actual width ratio (``round(W * sx) / W``, the ratio the bilinear resize maps by) rather than by
@@ -62,7 +64,9 @@ class AugmentConfig:
         saturation: The colour jitter's saturation factor range (``--saturation_range``).
         gamma: ``(gamma_lo, gamma_hi, gain_lo, gain_hi)`` of the random gamma (``--img_gamma``; the
             default changes nothing).
-        yjitter: Shift the right view's crop by up to 2 rows (not ``--noyjitter``; dense only).
+        yjitter: Shift the right view's crop by up to 2 rows (not ``--noyjitter``; dense only, as officially).
+        sparse_yjitter: The same for the sparse augmentor (KITTI, Middlebury, ETH3D). Off by default: the
+            official ``SparseFlowAugmentor`` takes ``yjitter`` but never applies it.
     """
 
     crop_size: Tuple[int, int]
@@ -70,6 +74,7 @@ class AugmentConfig:
     saturation: Tuple[float, float] = (0.0, 1.4)
     gamma: Tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     yjitter: bool = True
+    sparse_yjitter: bool = False
 
     def __post_init__(self):
         if len(self.crop_size) != 2 or min(self.crop_size) < 1:
@@ -252,7 +257,8 @@ class SparseAugmentor:
     """The official ``SparseFlowAugmentor`` (see the module docstring).
 
     Args:
-        config: The crop, scale and colour settings (``yjitter`` is not used, as in the official).
+        config: The crop, scale and colour settings (``yjitter`` is not used, as in the official;
+            ``sparse_yjitter`` moves the right view's crop by -2..2 rows).
     """
 
     scale_probability = 0.8
@@ -299,5 +305,7 @@ class SparseAugmentor:
         y0 = min(_randint(0, height - crop_h + over_y), height - crop_h)
         x0 = min(max(_randint(-over_x, width - crop_w + over_x), 0), width - crop_w)
         window = (slice(y0, y0 + crop_h), slice(x0, x0 + crop_w))
-        return (left[(slice(None),) + window].contiguous(), right[(slice(None),) + window].contiguous(),
+        y1 = min(max(y0 + _randint(-2, 3), 0), height - crop_h) if self.config.sparse_yjitter else y0
+        right_window = (slice(y1, y1 + crop_h), window[1])
+        return (left[(slice(None),) + window].contiguous(), right[(slice(None),) + right_window].contiguous(),
                 disp[window].contiguous(), valid[window].contiguous())

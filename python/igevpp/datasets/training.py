@@ -200,7 +200,7 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
                        stage: Optional[str] = None, seed: int = 0, sceneflow_pass: str = "finalpass",
                        middlebury_resolution: str = "H", scale_range: Optional[Sequence[float]] = None,
                        saturation: Sequence[float] = (0.0, 1.4), gamma: Sequence[float] = (1.0, 1.0, 1.0, 1.0),
-                       yjitter: bool = True) -> TrainingSet:
+                       yjitter: bool = True, sparse_yjitter: bool = False) -> TrainingSet:
     """A training set in its published layout, with the official augmentation of ``model``'s script.
 
     Names and roots (the folder rules of :mod:`igevpp.datasets.layouts`):
@@ -232,6 +232,7 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         saturation: ``--saturation_range``.
         gamma: ``--img_gamma`` as ``(gamma_lo, gamma_hi, gain_lo, gain_hi)``.
         yjitter: ``not --noyjitter`` (Scene Flow only, as the official).
+        sparse_yjitter: Y-jitter the sparse sets' right views too (not official; :class:`AugmentConfig`).
 
     Returns:
         TrainingSet: A ``Dataset`` of ``(left, right, disp, valid)`` (:meth:`TrainingSet.__getitem__`);
@@ -262,7 +263,7 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         if crop_size is None:
             return None
         config = AugmentConfig(tuple(int(s) for s in crop_size), tuple(scale_range or recipe.spatial_scale)
-                               if scaled else None, tuple(saturation), tuple(gamma), yjitter)
+                               if scaled else None, tuple(saturation), tuple(gamma), yjitter, sparse_yjitter)
         return DenseAugmentor(config) if dense else SparseAugmentor(config)
 
     parts = []

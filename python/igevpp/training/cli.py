@@ -48,6 +48,20 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                            "middlebury, eth3d)")
     data.add_argument("--image-size", "--image_size", type=int, nargs=2, metavar=("H", "W"), default=None,
                       help="random crop, multiples of 32 (default: the official 256 768 / 320 768)")
+    data.add_argument("--spatial-scale", "--spatial_scale", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                      help="the official sets' random scale 2**U(LO, HI) (default: --model's script's, -0.4 0.8 or "
+                           "-0.2 0.4)")
+    data.add_argument("--saturation-range", "--saturation_range", type=float, nargs=2, metavar=("LO", "HI"),
+                      default=None, help="the official sets' colour jitter saturation (default 0 1.4, the official)")
+    data.add_argument("--img-gamma", "--img_gamma", type=float, nargs=4, default=None,
+                      metavar=("GAMMA_LO", "GAMMA_HI", "GAIN_LO", "GAIN_HI"),
+                      help="the official sets' random gamma (default: none, as the official)")
+    data.add_argument("--noyjitter", action="store_true",
+                      help="no y-jitter of Scene Flow's right views (imperfect rectification; on by default, "
+                           "as the official)")
+    data.add_argument("--sparse-yjitter", action="store_true",
+                      help="y-jitter the sparse sets' right views too (KITTI, Middlebury, ETH3D; the official "
+                           "sparse augmentor never does)")
     data.add_argument("--synthetic-length", type=int, default=10000, metavar="N",
                       help="synthetic samples per epoch (default %(default)s)")
     data.add_argument("--synthetic-max-disp", type=float, default=64.0, metavar="D",
@@ -144,6 +158,22 @@ def check_args(args) -> None:
                          + ", ".join(MIX_STAGES) + ")")
     if args.stage is not None and args.dataset != "mix":
         raise TrainError(f"--stage goes with --dataset mix, not --dataset {args.dataset}")
+    augmentation = [f"--{name.replace('_', '-')}" for name in ("spatial_scale", "saturation_range", "img_gamma")
+                    if getattr(args, name) is not None] + [f"--{name.replace('_', '-')}" for name in
+                                                          ("noyjitter", "sparse_yjitter") if getattr(args, name)]
+    if augmentation and args.dataset in ("synthetic", "folder"):
+        raise TrainError(f"{' '.join(augmentation)}: the official augmentation is for the official sets "
+                         f"(igevpp.datasets); --dataset {args.dataset} is not augmented")
+    for name in ("spatial_scale", "saturation_range"):
+        value = getattr(args, name)
+        if value is not None and not value[0] <= value[1]:
+            raise TrainError(f"--{name.replace('_', '-')} must be LO HI with LO <= HI, got {value[0]:g} {value[1]:g}")
+    if args.saturation_range is not None and args.saturation_range[0] < 0:
+        raise TrainError(f"--saturation-range must be >= 0, got {args.saturation_range[0]:g}")
+    if args.img_gamma is not None and not (0 < args.img_gamma[0] <= args.img_gamma[1]
+                                           and 0 < args.img_gamma[2] <= args.img_gamma[3]):
+        raise TrainError("--img-gamma must be GAMMA_LO GAMMA_HI GAIN_LO GAIN_HI, positive, each LO <= HI, got "
+                         + " ".join(f"{v:g}" for v in args.img_gamma))
     if args.pretrained_backbone is not None and args.restore_ckpt:
         raise TrainError("--pretrained-backbone and --restore-ckpt: the checkpoint replaces every weight, the "
                          "backbone's too; pass one of them")

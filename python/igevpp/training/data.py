@@ -39,8 +39,12 @@ def _training_set(name: str) -> Callable[[object], Dataset]:
         if not args.data_root:
             raise TrainError(f"--dataset {name} needs --data-root DIR (the dataset's folder"
                              + (", holding sceneflow/, kitti/, middlebury/, eth3d/" if name == "mix" else "") + ")")
+        augmentation = {key: tuple(value) for key, value in (("scale_range", args.spatial_scale),
+                                                              ("saturation", args.saturation_range),
+                                                              ("gamma", args.img_gamma)) if value is not None}
         return build_training_set(name, args.data_root, args.image_size, model=args.model, stage=args.stage,
-                                  seed=args.seed)
+                                  seed=args.seed, yjitter=not args.noyjitter, sparse_yjitter=args.sparse_yjitter,
+                                  **augmentation)
 
     return build
 
