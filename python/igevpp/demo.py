@@ -53,6 +53,21 @@ def check_output_path(path: str, argument: str, folder: bool = False) -> None:
         raise UsageError(f"{argument} {path}: cannot write to {target} ({error.strerror or error})") from None
 
 
+def model_iters(model: str, iters: Optional[int], default: str) -> int:
+    """``--model`` checked, and ``--iters`` or, when ``None``, the model's official count ``default`` (an
+    attribute of :class:`igevpp.registry.ModelSpec`: ``"demo_iters"`` or ``"eval_iters"``).
+
+    Raises:
+        UsageError: An unknown model, or fewer than one iteration.
+    """
+    if model not in MODEL_NAMES:
+        raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
+    iters = getattr(MODELS[model], default) if iters is None else iters
+    if iters < 1:
+        raise UsageError(f"--iters must be >= 1, got {iters}")
+    return iters
+
+
 class InputPadder:
     """Pads images to multiples of ``multiple`` by replicating their edges, as the official
     ``InputPadder(dims, divis_by=32)``: half the padding (rounded down) left and top, the rest right and
@@ -231,12 +246,7 @@ def main(left: Optional[str] = None, right: Optional[str] = None, gt: Optional[s
     """
     if (left is None) != (right is None):
         raise UsageError("give both --left and --right (or neither, for the scikit-image Motorcycle pair)")
-    if model not in MODEL_NAMES:
-        raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
-    if iters is None:
-        iters = MODELS[model].demo_iters
-    if iters < 1:
-        raise UsageError(f"--iters must be >= 1, got {iters}")
+    iters = model_iters(model, iters, "demo_iters")
     torch_device = resolve_device(device)
     if cuda_graph and torch_device.type != "cuda":
         raise UsageError(f"--cuda-graph needs a CUDA device, got --device {device} ({torch_device})")

@@ -34,9 +34,9 @@ import numpy as np
 from . import figures, io, metrics
 from .datasets import layouts
 from .datasets.layouts import StereoPair as Sample
-from .demo import UsageError, build_model, check_output_path, predict, resolve_device
+from .demo import UsageError, build_model, check_output_path, model_iters, predict, resolve_device
 from .extras import Progress, require
-from .registry import MODEL_NAMES, MODELS
+from .registry import MODELS
 
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
 DENSE_VALID_BOUND = 1024  # IGEV++'s loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D); IGEV-Stereo's: 512
@@ -248,12 +248,7 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
     Raises:
         UsageError: Bad arguments or dataset files.
     """
-    if model not in MODEL_NAMES:
-        raise UsageError(f"--model must be one of {', '.join(MODEL_NAMES)}, got {model!r}")
-    if iters is None:
-        iters = MODELS[model].eval_iters
-    if iters < 1:
-        raise UsageError(f"--iters must be >= 1, got {iters}")
+    iters = model_iters(model, iters, "eval_iters")
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
     if submit is not None and dataset not in SUBMISSION_FOLDERS:
