@@ -12,9 +12,12 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from dataset_files import make_eth3d, make_kitti, make_middeval3, make_middlebury2014, make_sceneflow, write_pfm
-from igevpp.datasets import (AugmentConfig, DatasetNotFoundError, DenseAugmentor, SparseAugmentor,
-                             build_training_set, resize_sparse)
+from dataset_files import (OFFICIAL_MIX_STAGES, make_carla, make_crestereo, make_eth3d, make_fallingthings,
+                           make_instereo2k, make_kitti, make_middeval3, make_middlebury2014, make_middlebury2021,
+                           make_middlebury_views, make_mix_parts, make_sceneflow, make_sintel, make_tartanair,
+                           make_vkitti2, sintel_rgb, write_pfm)
+from igevpp.datasets import (MIX_STAGES, SOURCES, AugmentConfig, DatasetNotFoundError, DenseAugmentor,
+                             SparseAugmentor, build_training_set, resize_sparse)
 from igevpp.datasets.augment import erase, resize_dense, resize_image
 
 
@@ -38,6 +41,33 @@ def _eth3d_valid(w):
     return np.isfinite(w.disp) & (w.disp < 1024)
 
 
+def _dense_valid(w):  # the official sparse=False sets: |disp| < 1024 whatever the reader's mask
+    return np.abs(w.disp) < 1024
+
+
+def _positive_valid(w):
+    return w.disp > 0
+
+
+def _sintel_valid(w):
+    return (w.occlusion == 0) & (w.disp > 0)
+
+
+# The datasets read only as parts of a mix or alone: maker (root -> written pairs) and valid rule.
+NEW_LAYOUTS = {
+    "tartanair": (make_tartanair, _dense_valid),
+    "sintel": (make_sintel, _sintel_valid),
+    "instereo2k": (make_instereo2k, _positive_valid),
+    "crestereo": (make_crestereo, _dense_valid),
+    "fallingthings": (make_fallingthings, _dense_valid),
+    "carla": (make_carla, _dense_valid),
+    "middlebury2005": (lambda root: make_middlebury_views(root, 2005), _positive_valid),
+    "middlebury2006": (lambda root: make_middlebury_views(root, 2006), _positive_valid),
+    "middlebury2021": (make_middlebury2021, _middlebury2014_valid),
+    "vkitti2": (make_vkitti2, _dense_valid),
+}
+
+
 def _layout(name, root):
     """Writes ``name``'s layout below ``root``; returns the pairs in order, each with its valid rule."""
     root = str(root)
@@ -54,6 +84,9 @@ def _layout(name, root):
     if name == "middlebury":
         return ([(w, _middlebury2014_valid) for w in make_middlebury2014(root)]
                 + [(w, _middeval3_valid) for w in make_middeval3(root, "H")])
+    if name in NEW_LAYOUTS:
+        make, rule = NEW_LAYOUTS[name]
+        return [(w, rule) for w in make(root)]
     return [(w, _eth3d_valid) for w in make_eth3d(root)]
 
 
@@ -72,7 +105,7 @@ def _check_sample(sample, written, rule):
 
 
 @pytest.mark.parametrize("name", ["sceneflow", "kitti", "kitti2012", "kitti2015", "middlebury", "middlebury2014",
-                                  "middeval3", "eth3d"])
+                                  "middeval3", "eth3d", *NEW_LAYOUTS])
 def test_each_layout_loads_what_was_written(tmp_path, name):
     pairs = _layout(name, tmp_path)
     dataset = build_training_set(name, str(tmp_path), None)
@@ -109,6 +142,16 @@ def test_eth3d_counts_below_the_models_bound(tmp_path):
     ("middlebury", ["*/im0.png"]),
     ("middeval3", ["trainingH/*/im0.png"]),
     ("eth3d", ["two_view_training/*/im0.png"]),
+    ("tartanair", ["*/*/*/*/image_left/*.png"]),
+    ("sintel", ["training/*_left/*/frame_*.png"]),
+    ("instereo2k", ["train/*/*/left.png", "test/*/left.png"]),
+    ("crestereo", ["*/*_left.jpg"]),
+    ("fallingthings", ["*/*/*left.jpg"]),
+    ("carla", ["trainingF/*/im0.png"]),
+    ("middlebury2005", ["*/view1.png"]),
+    ("middlebury2006", ["*/view1.png"]),
+    ("middlebury2021", ["data/*/im0.png"]),
+    ("vkitti2", ["Scene*/*/frames/rgb/Camera_0/rgb*.jpg"]),
 ])
 def test_a_folder_without_the_layout_names_what_was_looked_for(tmp_path, name, patterns):
     (tmp_path / "unrelated.txt").write_text("x")
@@ -133,24 +176,119 @@ def test_a_pair_missing_a_file_is_named(tmp_path):
         build_training_set("middeval3", str(tmp_path), None, middlebury_resolution="F")
 
 
-def test_mix_stages_repeat_their_parts_by_the_official_weights(tmp_path):
-    flow = make_sceneflow(str(tmp_path / "sceneflow"))
-    eth = make_eth3d(str(tmp_path / "eth3d"))
-    dataset = build_training_set("mix", str(tmp_path), None, stage="eth3d_train")
-    assert len(dataset) == len(flow) + 1000 * len(eth)
-    _check_sample(dataset[2], flow[2], _sceneflow_valid)
-    _check_sample(dataset[len(flow) + 7 * len(eth) + 1], eth[1], _eth3d_valid)  # the 8th repeat of pair 1
-    text = dataset.describe()
-    assert f"mix eth3d_train: {len(dataset)} samples" in text and f"eth3d: {len(eth)} pairs x 1000" in text
-    assert "left out of the official eth3d_train: TartanAir" in text
+@pytest.mark.parametrize("name,remove,message", [
+    ("sintel", "training/occlusions/bamboo_2/frame_0002.png", r"occlusions/bamboo_2/frame_0002.png \(the occlusion"),
+    ("sintel", "training/final_right/alley_1/frame_0001.png", r"final_right/alley_1/frame_0001.png \(the right"),
+    ("fallingthings", "mixed/temple_3/_camera_settings.json", r"temple_3/_camera_settings.json \(the camera"),
+    ("tartanair", "amusement/amusement/Hard/P002/depth_left/000000_left_depth.npy",
+     r"000000_left_depth.npy \(the disparity"),
+    ("middlebury2005", "2005/Books/Illum2/Exp1/view1.png", r"Books/Illum2/Exp1/view1.png \(the left file of"),
+    ("middlebury2021", "2021/data/artroom1/ambient/L0/im1e2.png", r"ambient/L0/im1e2.png \(the right"),
+    ("instereo2k", "test/000050/left_disp.png", r"test/000050/left_disp.png \(the disparity"),
+    ("crestereo", "tree/0001_right.jpg", r"tree/0001_right.jpg \(the right"),
+    ("carla", "trainingF/Town02_0003/disp0GT.pfm", r"Town02_0003/disp0GT.pfm \(the disparity"),
+    ("vkitti2", "Scene02/clone/frames/depth/Camera_0/depth_00000.png", r"Camera_0/depth_00000.png \(the disparity"),
+])
+def test_a_pair_of_the_mix_datasets_missing_a_file_is_named(tmp_path, name, remove, message):
+    NEW_LAYOUTS[name][0](str(tmp_path))
+    os.remove(tmp_path / remove)
+    with pytest.raises(DatasetNotFoundError, match=f"{name}: missing .*{message}"):
+        build_training_set(name, str(tmp_path), None)
 
-    mb2014 = make_middlebury2014(str(tmp_path / "middlebury"))
-    half = make_middeval3(str(tmp_path / "middlebury"), "H")
-    full = make_middeval3(str(tmp_path / "middlebury"), "F", n=3, seed=1)
-    dataset = build_training_set("mix", str(tmp_path), None, stage="middlebury_finetune")
-    assert len(dataset) == 200 * (len(mb2014) + len(half) + len(full))
-    _check_sample(dataset[200 * (len(mb2014) + len(half)) + 4], full[1], _middeval3_valid)
-    assert "middeval3 F: 3 pairs x 200" in dataset.describe()
+
+def test_the_mix_datasets_pair_their_files_in_the_official_order(tmp_path):
+    def names(name, make):
+        root = str(tmp_path / name)
+        make(root)
+        return [pair.name for pair in build_training_set(name, root, None).parts[0].pairs]
+
+    assert names("sintel", make_sintel) == [  # the sorted *_left folders: clean, then final
+        f"training/{p}_left/{scene}/frame_000{i}.png" for p in ("clean", "final") for scene in ("alley_1", "bamboo_2")
+        for i in (1, 2)]
+    assert names("instereo2k", make_instereo2k) == ["test/000050", "train/part1/000001", "train/part2/000000"]
+    assert names("crestereo", make_crestereo) == ["hole/0a1b_left.jpg", "tree/0000_left.jpg", "tree/0001_left.jpg"]
+    assert names("fallingthings", make_fallingthings) == [  # single/ lies below the official pattern
+        "mixed/kitchen_0/000000.left.jpg", "mixed/kitchen_0/000001.left.jpg", "mixed/temple_3/000000.left.jpg"]
+    assert names("middlebury2021", make_middlebury2021) == [
+        "data/artroom1", "data/artroom1/ambient/L0/im0e0.png", "data/artroom1/ambient/L0/im0e2.png", "data/bandsaw1"]
+    views = names("middlebury2006", lambda root: make_middlebury_views(root, 2006))
+    assert views[:3] == ["Art/view5.png", "Art/Illum1/Exp0/view5.png", "Art/Illum1/Exp1/view5.png"]
+    assert len(views) == 20 and views[10] == "Books/view5.png" and views[-1] == "Books/Illum3/Exp2/view5.png"
+    def pairs(name, make):
+        root = str(tmp_path / f"{name}_pairs")
+        make(root)
+        return [(os.path.relpath(pair.right, root), os.path.relpath(pair.disparity, root))
+                for pair in build_training_set(name, root, None).parts[0].pairs]
+
+    assert pairs("vkitti2", make_vkitti2) == [
+        (f"{variation}/frames/rgb/Camera_1/rgb_{frame}.jpg", f"{variation}/frames/depth/Camera_0/depth_{frame}.png")
+        for variation, frame in (("Scene01/15-deg-left", "00000"), ("Scene01/15-deg-left", "00001"),
+                                 ("Scene02/clone", "00000"))]
+    assert [disparity for _, disparity in pairs("tartanair", make_tartanair)] == [
+        "abandonedfactory/abandonedfactory/Easy/P000/depth_left/000000_left_depth.npy",
+        "abandonedfactory/abandonedfactory/Easy/P000/depth_left/000001_left_depth.npy",
+        "amusement/amusement/Hard/P002/depth_left/000000_left_depth.npy"]
+
+
+def test_sintel_disparities_of_256_and_more_decode_without_wrapping(tmp_path):
+    """R * 4 in uint8, as the official readDispSintelStereo computes it, would wrap at 256; the SDK's
+    float decoding does not."""
+    make_sintel(str(tmp_path))
+    disp = np.full((12, 20), 700.5, np.float32)
+    disp[0, 0] = 255.99993896484375  # R = 63, G = B = 255
+    from PIL import Image
+    Image.fromarray(sintel_rgb(disp)).save(tmp_path / "training" / "disparities" / "alley_1" / "frame_0001.png")
+    sample = build_training_set("sintel", str(tmp_path), None)[0]
+    visible = sample[3].numpy() > 0
+    np.testing.assert_array_equal(sample[2][0].numpy()[visible], disp[visible])
+
+
+# Each mix part's valid rule, by its label.
+MIX_RULES = {"sceneflow": _sceneflow_valid, "eth3d": _eth3d_valid, "middlebury2014": _middlebury2014_valid,
+             "middeval3 H": _middeval3_valid, "middeval3 F": _middeval3_valid,
+             **{name: rule for name, (_, rule) in NEW_LAYOUTS.items()}}
+
+
+def write_mix_parts(root):
+    """Every part of every stage (:func:`dataset_files.make_mix_parts`), each pair with its valid rule."""
+    return {label: [(w, MIX_RULES[label]) for w in pairs] for label, pairs in make_mix_parts(str(root)).items()}
+
+
+def test_mix_stages_repeat_their_parts_by_the_official_weights(tmp_path):
+    written = write_mix_parts(tmp_path)
+    assert set(MIX_STAGES) == set(OFFICIAL_MIX_STAGES)
+    for stage, official in OFFICIAL_MIX_STAGES.items():
+        dataset = build_training_set("mix", str(tmp_path), None, stage=stage)
+        assert [(part.label, part.weight) for part in dataset.parts] == official, stage
+        assert len(dataset) == sum(len(written[label]) * weight for label, weight in official)
+        lines = dataset.describe().splitlines()
+        assert lines[0] == f"mix {stage}: {len(dataset)} samples"
+        start = 0
+        for (label, weight), line in zip(official, lines[1:]):
+            pairs = written[label]
+            assert line.startswith(f"  {label}: {len(pairs)} pairs x {weight} ("), line
+            _check_sample(dataset[start], *pairs[0])  # the first repeat's first pair
+            # the last repeat's second pair (a one-weight part: its last pair)
+            last = 1 if weight > 1 else len(pairs) - 1
+            _check_sample(dataset[start + (weight - 1) * len(pairs) + last], *pairs[last])
+            start += weight * len(pairs)
+        assert len(lines) == 1 + len(official) and start == len(dataset)
+
+
+def test_mix_parts_get_the_official_sparse_or_dense_augmentation(tmp_path):
+    write_mix_parts(tmp_path)
+    dense = {"sceneflow", "tartanair", "crestereo", "fallingthings", "carla"}  # the official sparse=False
+    seen = set()
+    for stage in MIX_STAGES:
+        for part in build_training_set("mix", str(tmp_path), (8, 16), stage=stage).parts:
+            kind = DenseAugmentor if part.dataset in dense else SparseAugmentor
+            assert type(part.augmentor) is kind, (stage, part.label)
+            assert part.augmentor.config.scale_range == (-0.4, 0.8)  # every part scales in a mix
+            seen.add(part.dataset)
+    assert seen == set(SOURCES) - {"kitti2012", "kitti2015", "vkitti2"}
+    make_vkitti2(str(tmp_path / "vkitti2"))  # dense, and alone it scales (only Scene Flow's own stage does not)
+    alone = build_training_set("vkitti2", str(tmp_path / "vkitti2"), (8, 16)).parts[0].augmentor
+    assert type(alone) is DenseAugmentor and alone.config.scale_range == (-0.4, 0.8)
 
 
 def test_names_and_settings_are_checked(tmp_path):
@@ -158,8 +296,9 @@ def test_names_and_settings_are_checked(tmp_path):
         build_training_set("mix", str(tmp_path), None)
     with pytest.raises(ValueError, match="stage goes with mix"):
         build_training_set("eth3d", str(tmp_path), None, stage="eth3d_train")
-    with pytest.raises(ValueError, match="name must be one of sceneflow, kitti"):
-        build_training_set("sintel", str(tmp_path), None)
+    with pytest.raises(ValueError, match="name must be one of sceneflow, kitti.*mix, or a dataset alone: "
+                                         "middlebury2005, .*vkitti2; got 'flyingchairs'"):
+        build_training_set("flyingchairs", str(tmp_path), None)
     with pytest.raises(ValueError, match="model must be one of igev\\+\\+, rt-igev, igev-stereo"):
         build_training_set("eth3d", str(tmp_path), None, model="raft")
     with pytest.raises(ValueError, match="crop_size must be"):
@@ -167,8 +306,7 @@ def test_names_and_settings_are_checked(tmp_path):
 
 
 def test_each_set_gets_its_models_augmentation(tmp_path):
-    make_sceneflow(str(tmp_path / "sceneflow"))
-    make_eth3d(str(tmp_path / "eth3d"))
+    write_mix_parts(tmp_path)
     root = str(tmp_path / "sceneflow")
     igevpp = build_training_set("sceneflow", root, (8, 16)).parts[0].augmentor
     assert isinstance(igevpp, DenseAugmentor) and igevpp.config.scale_range is None  # the IGEV++ Scene Flow stage
@@ -176,8 +314,10 @@ def test_each_set_gets_its_models_augmentation(tmp_path):
     stereo = build_training_set("sceneflow", root, (8, 16), model="igev-stereo").parts[0].augmentor
     assert stereo.config.scale_range == (-0.2, 0.4)
     mix = build_training_set("mix", str(tmp_path), (8, 16), stage="eth3d_train").parts
-    assert mix[0].augmentor.config.scale_range == (-0.4, 0.8)  # Scene Flow scales in a mix
-    assert isinstance(mix[1].augmentor, SparseAugmentor) and mix[1].augmentor.config.saturation == (0.0, 1.4)
+    mix = {part.dataset: part for part in mix}
+    assert mix["sceneflow"].augmentor.config.scale_range == (-0.4, 0.8)  # Scene Flow scales in a mix
+    eth3d = mix["eth3d"].augmentor
+    assert isinstance(eth3d, SparseAugmentor) and eth3d.config.saturation == (0.0, 1.4)
     custom = build_training_set("eth3d", str(tmp_path / "eth3d"), (8, 16), scale_range=(0.0, 0.1),
                                 saturation=(0.5, 1.0), gamma=(0.9, 1.1, 1.0, 1.0)).parts[0].augmentor
     assert custom.config == AugmentConfig((8, 16), (0.0, 0.1), (0.5, 1.0), (0.9, 1.1, 1.0, 1.0), True)

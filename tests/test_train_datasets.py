@@ -10,7 +10,8 @@ import os
 import pytest
 import torch
 
-from dataset_files import make_eth3d, make_kitti, make_middeval3, make_middlebury2014, make_sceneflow
+from dataset_files import (OFFICIAL_MIX_STAGES, make_eth3d, make_kitti, make_middeval3, make_middlebury2014,
+                           make_mix_parts, make_sceneflow)
 from helpers import one_thread, parse_train  # noqa: F401 (one_thread: a fixture)
 from igevpp import cli, load_checkpoint
 from igevpp.datasets import MIX_STAGES, build_training_set
@@ -48,8 +49,18 @@ def eth3d(root):
     return len(make_eth3d(root, **SIZE))
 
 
+def mix(stage):
+    """Writes every mixture's parts below root/<the official /data/StereoDatasets folder>; returns the size of
+    ``stage``'s (the official weights)."""
+    def write(root):
+        parts = make_mix_parts(root, **SIZE)
+        return sum(len(parts[label]) * weight for label, weight in OFFICIAL_MIX_STAGES[stage])
+
+    return write
+
+
 # Per name: writes the layout below root and returns how many samples the set has (pairs x the official
-# fetch_dataloader's weights; mix parts below root/<the official /data/StereoDatasets folder>).
+# fetch_dataloader's weights).
 LAYOUTS = {
     "sceneflow": sceneflow,
     "kitti": lambda root: kitti(os.path.join(root, "2012"), 2012) + kitti(os.path.join(root, "2015"), 2015),
@@ -59,13 +70,7 @@ LAYOUTS = {
     "middlebury2014": middlebury2014,
     "middeval3": middeval3,
     "eth3d": eth3d,
-    "mix eth3d_train": lambda root: sceneflow(os.path.join(root, "sceneflow"))
-    + 1000 * eth3d(os.path.join(root, "eth3d")),
-    "mix eth3d_finetune": lambda root: 1000 * eth3d(os.path.join(root, "eth3d")),
-    "mix middlebury_train": lambda root: sceneflow(os.path.join(root, "sceneflow"))
-    + 200 * middlebury2014(os.path.join(root, "middlebury")) + 200 * middeval3(os.path.join(root, "middlebury")),
-    "mix middlebury_finetune": lambda root: 200 * middlebury2014(os.path.join(root, "middlebury"))
-    + 200 * middeval3(os.path.join(root, "middlebury")) + 200 * middeval3(os.path.join(root, "middlebury"), "F"),
+    **{f"mix {stage}": mix(stage) for stage in OFFICIAL_MIX_STAGES},
 }
 
 

@@ -11,7 +11,9 @@ The trainer calls one function::
 
 - :mod:`~igevpp.datasets.layouts`: where each dataset keeps its files (also used by ``igev eval``).
 - :mod:`~igevpp.datasets.augment`: the official ``FlowAugmentor`` / ``SparseFlowAugmentor``.
-- :mod:`~igevpp.datasets.training`: :func:`build_training_set`, the stage mixtures, the valid rules.
+- :mod:`~igevpp.datasets.readers`: each dataset's files as tensors (its official disparity decoding).
+- :mod:`~igevpp.datasets.training`: :func:`build_training_set`, the datasets read (:data:`SOURCES`), the
+  stage mixtures, the valid rules.
 
 Needs Pillow and kornia (``pip install 'igev_ext[datasets]'``); the error names the extra when one
 is missing.
@@ -19,7 +21,7 @@ is missing.
 
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor, resize_sparse
 from .layouts import DatasetNotFoundError, StereoPair
-from .training import MIX_STAGES, TRAINING_SETS, TrainingSet, build_training_set
+from .training import MIX_STAGES, SOURCES, TRAINING_SETS, Source, TrainingSet, build_training_set
 
-__all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "SparseAugmentor", "StereoPair",
-           "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]
+__all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "SOURCES", "Source",
+           "SparseAugmentor", "StereoPair", "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]

@@ -1,18 +1,22 @@
 """The official training sets, their stage mixtures and their ground-truth rules, behind one entry
 point: :func:`build_training_set`.
 
-Ground truth and what counts (the official loaders' rules): Scene Flow is dense, valid where
-``|disp| < 1024`` after augmentation (IGEV-Stereo: 512); KITTI where ``disp > 0``; Middlebury 2014
-where ``disp > 0`` and finite (the official keeps its ``inf`` as valid and its loss's ``|gt| <
-max_disp`` drops it: the same pixels); MiddEval3 where ``mask0nocc.png == 255`` (non-occluded only,
-as the official ``readDispMiddlebury``); ETH3D where ``disp < 1024`` (512) and finite. Invalid
-disparities are set to 0, so no ``inf`` or NaN reaches a loss.
+Ground truth and what counts (the official loaders' rules, :data:`SOURCES`): the dense sets (Scene
+Flow, TartanAir, CREStereo, FallingThings, CARLA, Virtual KITTI 2: the official ``sparse=False``) count
+where ``|disp| < 1024`` after augmentation (IGEV-Stereo: 512), whatever their reader's own mask, as the
+official ``StereoDataset``; the sparse sets keep their reader's mask through the sparse augmentation:
+KITTI, InStereo2K and Middlebury 2005/2006 where ``disp > 0``; Middlebury 2014 and 2021 where ``disp >
+0`` and finite (the official keeps their ``inf`` as valid and its loss's ``|gt| < max_disp`` drops it:
+the same pixels); MiddEval3 where ``mask0nocc.png == 255`` (non-occluded only, as the official
+``readDispMiddlebury``); Sintel Stereo where its ``occlusions/`` mask is 0 and ``disp > 0``; ETH3D
+where ``disp < 1024`` (512) and finite. Invalid disparities are set to 0, so no ``inf`` or NaN reaches
+a loss.
 """
 
 import bisect
 import dataclasses
 import os
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -22,11 +26,113 @@ from ..registry import MODEL_NAMES, MODELS
 from . import layouts, readers
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor
 
+Truth = Tuple[torch.Tensor, Optional[torch.Tensor]]
+
+
+def _kitti_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    disp = readers.read_kitti_disparity(pair.disparity)
+    return disp, disp > 0
+
+
+def _pfm_positive_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    disp = readers.read_pfm_disparity(pair.disparity)
+    return disp, torch.isfinite(disp) & (disp > 0)
+
+
+def _middeval3_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    disp = readers.read_pfm_disparity(pair.disparity)
+    return disp, torch.isfinite(disp) & readers.read_mask(pair.nonocc)
+
+
+def _eth3d_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    disp = readers.read_pfm_disparity(pair.disparity)
+    return disp, torch.isfinite(disp) & (disp < bound)
+
+
+def _png_positive_truth(divisor: float) -> Callable[[layouts.StereoPair, float], Truth]:
+    def truth(pair: layouts.StereoPair, bound: float) -> Truth:
+        disp = readers.read_scaled_disparity(pair.disparity, divisor)
+        return disp, disp > 0
+
+    return truth
+
+
+def _sintel_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    disp = readers.read_sintel_disparity(pair.disparity)
+    return disp, readers.read_visible(pair.occlusion) & (disp > 0)
+
+
+def _dense(read: Callable[[str], torch.Tensor]) -> Callable[[layouts.StereoPair, float], Truth]:
+    """The truth of a dense set whose disparity ``read(pair.disparity)`` decodes."""
+    def truth(pair: layouts.StereoPair, bound: float) -> Truth:
+        return read(pair.disparity), None
+
+    return truth
+
+
+def _fallingthings_truth(pair: layouts.StereoPair, bound: float) -> Truth:
+    return readers.read_fallingthings_disparity(pair.disparity, pair.camera), None
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """How one dataset is found and read.
+
+    Attributes:
+        folder: Its folder below a mix's root (the official ``/data/StereoDatasets/<folder>``).
+        layout: ``(root, sceneflow_pass, resolution) -> pairs`` (:mod:`igevpp.datasets.layouts`).
+        truth: ``(pair, bound) -> (disp, valid)``; ``valid`` is ``None`` for a dense set.
+        dense: The official ``sparse=False``: augmented with :class:`DenseAugmentor`, valid where
+            ``|disp| < bound`` after augmentation (its reader's own mask unused, as the official).
+        official: The official loader class and disparity reader it follows.
+    """
+
+    folder: str
+    layout: Callable[[str, str, str], List[layouts.StereoPair]]
+    truth: Callable[[layouts.StereoPair, float], Truth]
+    dense: bool
+    official: str
+
+
+SOURCES: Dict[str, Source] = {
+    "sceneflow": Source("sceneflow", lambda root, flow_pass, _: layouts.sceneflow(root, "TRAIN", flow_pass),
+                        _dense(readers.read_pfm_disparity), True, "SceneFlowDatasets: PFM"),
+    "kitti2012": Source("kitti", lambda root, *_: layouts.kitti(root, 2012), _kitti_truth, False,
+                        "KITTI: readDispKITTI"),
+    "kitti2015": Source("kitti", lambda root, *_: layouts.kitti(root, 2015), _kitti_truth, False,
+                        "KITTI: readDispKITTI"),
+    "middlebury2005": Source("middlebury", lambda root, *_: layouts.middlebury_views(root, 2005),
+                             _png_positive_truth(1), False, "Middlebury 2005: readDispMiddlebury (.png)"),
+    "middlebury2006": Source("middlebury", lambda root, *_: layouts.middlebury_views(root, 2006),
+                             _png_positive_truth(1), False, "Middlebury 2006: readDispMiddlebury (.png)"),
+    "middlebury2014": Source("middlebury", lambda root, *_: layouts.middlebury2014(root), _pfm_positive_truth,
+                             False, "Middlebury 2014: readDispMiddlebury (.pfm)"),
+    "middlebury2021": Source("middlebury", lambda root, *_: layouts.middlebury2021(root), _pfm_positive_truth,
+                             False, "Middlebury 2021: readDispMiddlebury (.pfm)"),
+    "middeval3": Source("middlebury", lambda root, _, resolution: layouts.middeval3(root, resolution),
+                        _middeval3_truth, False, "Middlebury MiddEval3: readDispMiddlebury (disp0GT.pfm)"),
+    "eth3d": Source("eth3d", lambda root, *_: layouts.eth3d(root), _eth3d_truth, False, "ETH3D: PFM"),
+    "tartanair": Source("tartanair", lambda root, *_: layouts.tartanair(root),
+                        _dense(readers.read_tartanair_disparity), True, "TartanAir: readDispTartanAir"),
+    "sintel": Source("sintelstereo", lambda root, *_: layouts.sintel_stereo(root), _sintel_truth, False,
+                     "SintelStereo: readDispSintelStereo"),
+    "instereo2k": Source("instereo2k", lambda root, *_: layouts.instereo2k(root), _png_positive_truth(100),
+                         False, "InStereo2K: readDispInStereo2K"),
+    "crestereo": Source("crestereo", lambda root, *_: layouts.crestereo(root),
+                        _dense(lambda path: readers.read_scaled_disparity(path, 32)), True,
+                        "CREStereoDataset: readDispCREStereo"),
+    "fallingthings": Source("fallingthings", lambda root, *_: layouts.fallingthings(root), _fallingthings_truth,
+                            True, "FallingThings: readDispFallingThings"),
+    "carla": Source("carla-highres", lambda root, *_: layouts.carla(root), _dense(readers.read_pfm_disparity),
+                    True, "CARLA: PFM"),
+    "vkitti2": Source("vkitti2", lambda root, *_: layouts.vkitti2(root), _dense(readers.read_vkitti2_disparity),
+                      True, "VKITTI2: readDispVKITTI2"),
+}
+"""Every dataset this package reads, by name: a part of :data:`TRAINING_SETS` and :data:`MIX_STAGES`, or
+a set of its own for :func:`build_training_set`."""
 
 # A part's weight repeats its pairs, as the official ``dataset * weight``; a mix's MiddEval3 parts name
-# their resolution after a colon. In a mix, each dataset is read from root/<its folder here>.
-_FOLDERS = {"sceneflow": "sceneflow", "kitti2012": "kitti", "kitti2015": "kitti", "middlebury2014": "middlebury",
-            "middeval3": "middlebury", "eth3d": "eth3d"}
+# their resolution after a colon.
 TRAINING_SETS = {
     "sceneflow": (("sceneflow", 1),),
     "kitti": (("kitti2012", 1), ("kitti2015", 1)),
@@ -37,43 +143,25 @@ TRAINING_SETS = {
     "middeval3": (("middeval3", 1),),
     "eth3d": (("eth3d", 1),),
 }
-"""Every name but ``mix``: its parts as ``(dataset, weight)``, all read below the one ``root``."""
+"""The ``igev train --dataset`` names but ``mix``: their parts as ``(dataset, weight)``, all read below
+the one ``root``."""
 
 MIX_STAGES = {
-    "eth3d_train": (("sceneflow", 1), ("eth3d", 1000)),
-    "eth3d_finetune": (("eth3d", 1000),),
-    "middlebury_train": (("sceneflow", 1), ("middlebury2014", 200), ("middeval3:H", 200)),
-    "middlebury_finetune": (("middlebury2014", 200), ("middeval3:H", 200), ("middeval3:F", 200)),
+    "eth3d_train": (("tartanair", 1), ("sceneflow", 1), ("sintel", 50), ("eth3d", 1000), ("instereo2k", 100),
+                    ("crestereo", 2)),
+    "eth3d_finetune": (("eth3d", 1000), ("instereo2k", 10), ("crestereo", 1)),
+    "middlebury_train": (("tartanair", 1), ("sceneflow", 1), ("fallingthings", 1), ("instereo2k", 50),
+                         ("carla", 50), ("crestereo", 1), ("middlebury2005", 200), ("middlebury2006", 200),
+                         ("middlebury2014", 200), ("middlebury2021", 200), ("middeval3:H", 200)),
+    "middlebury_finetune": (("crestereo", 1), ("instereo2k", 50), ("carla", 50), ("middlebury2005", 200),
+                            ("middlebury2006", 200), ("middlebury2014", 200), ("middlebury2021", 200),
+                            ("middeval3:H", 200), ("middeval3:F", 200), ("fallingthings", 10)),
 }
-"""``mix`` stages: the official ``fetch_dataloader`` mixtures with the parts this package reads, at
-their official weights. Each part is read from ``root/<folder>`` as the official
-``/data/StereoDatasets/<folder>``: ``sceneflow/``, ``eth3d/``, ``middlebury/`` (``2014/``,
-``MiddEval3/``), ``kitti/`` (``2012/``, ``2015/``)."""
-
-MIX_OMITTED = {  # the official mixtures' other parts (datasets without a loader here)
-    "eth3d_train": "TartanAir, Sintel Stereo x50, InStereo2K x100, CREStereo x2",
-    "eth3d_finetune": "InStereo2K x10, CREStereo",
-    "middlebury_train": "TartanAir, FallingThings, InStereo2K x50, CARLA x50, CREStereo, "
-                        "Middlebury 2005/2006/2021 x200",
-    "middlebury_finetune": "CREStereo, InStereo2K x50, CARLA x50, Middlebury 2005/2006/2021 x200, FallingThings x10",
-}
-_DENSE = ("sceneflow",)
-
-
-def _truth(dataset: str, pair: layouts.StereoPair, bound: float) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
-    """A pair's disparity and valid mask (``None`` for dense sets: decided after augmentation)."""
-    if dataset in ("kitti2012", "kitti2015"):
-        disp = readers.read_kitti_disparity(pair.disparity)
-        return disp, disp > 0
-    disp = readers.read_pfm_disparity(pair.disparity)
-    if dataset == "sceneflow":
-        return disp, None
-    finite = torch.isfinite(disp)
-    if dataset == "middlebury2014":
-        return disp, finite & (disp > 0)
-    if dataset == "middeval3":
-        return disp, finite & readers.read_mask(pair.nonocc)
-    return disp, finite & (disp < bound)  # eth3d
+"""``mix`` stages: the official ``fetch_dataloader`` mixtures, every part at its official weight and in
+the official order. Each part is read from ``root/<folder>`` (:attr:`Source.folder`) as the official
+``/data/StereoDatasets/<folder>``: ``sceneflow/``, ``tartanair/``, ``sintelstereo/``, ``eth3d/``,
+``instereo2k/``, ``crestereo/``, ``fallingthings/``, ``carla-highres/``, ``middlebury/`` (``2005/``,
+``2006/``, ``2014/``, ``2021/``, ``MiddEval3/``)."""
 
 
 @dataclasses.dataclass
@@ -81,13 +169,13 @@ class Part:
     """One dataset of a training set.
 
     Attributes:
-        dataset: ``sceneflow``, ``kitti2012``, ``kitti2015``, ``middlebury2014``, ``middeval3`` or ``eth3d``.
+        dataset: A name of :data:`SOURCES`.
         label: What logs call it (MiddEval3 with its resolution).
         root: The folder it was read from.
         pairs: Its pairs (:mod:`igevpp.datasets.layouts`).
         weight: How many times its pairs repeat.
         augmentor: :class:`DenseAugmentor` / :class:`SparseAugmentor`, or ``None`` (whole images).
-        bound: Dense and ETH3D ground truth counts below this.
+        bound: Dense and ETH3D ground truth counts below this (the model's ``dense_valid_bound``).
     """
 
     dataset: str
@@ -109,7 +197,7 @@ class Part:
         """
         pair = self.pairs[index % len(self.pairs)]
         left, right = readers.read_image(pair.left), readers.read_image(pair.right)
-        disp, valid = _truth(self.dataset, pair, self.bound)
+        disp, valid = SOURCES[self.dataset].truth(pair, self.bound)
         if left.shape != right.shape or left.shape[1:] != disp.shape:
             raise ValueError(f"{self.dataset}: sizes differ: {pair.left} {tuple(left.shape[1:])}, {pair.right} "
                              f"{tuple(right.shape[1:])}, {pair.disparity} {tuple(disp.shape)}")
@@ -142,13 +230,12 @@ class TrainingSet(Dataset):
         name: What :meth:`describe` calls it.
         parts: The datasets, in order.
         seed: Seed of the augmentation (>= 0).
-        note: Appended to :meth:`describe` (e.g. the official parts a mix leaves out).
     """
 
-    def __init__(self, name: str, parts: Sequence[Part], seed: int = 0, note: str = ""):
+    def __init__(self, name: str, parts: Sequence[Part], seed: int = 0):
         if seed < 0:
             raise ValueError(f"TrainingSet: seed must be >= 0, got {seed}")
-        self.name, self.parts, self.seed, self.note, self.epoch = name, list(parts), int(seed), note, 0
+        self.name, self.parts, self.seed, self.epoch = name, list(parts), int(seed), 0
         self._ends = np.cumsum([len(part) for part in self.parts]).tolist()
 
     def __len__(self) -> int:
@@ -179,21 +266,7 @@ class TrainingSet(Dataset):
         lines = [f"{self.name}: {len(self)} samples"]
         for part in self.parts:
             lines.append(f"  {part.label}: {len(part.pairs)} pairs x {part.weight} ({part.root})")
-        if self.note:
-            lines.append(f"  {self.note}")
         return "\n".join(lines)
-
-
-def _pairs(dataset: str, root: str, sceneflow_pass: str, resolution: str) -> List[layouts.StereoPair]:
-    if dataset == "sceneflow":
-        return layouts.sceneflow(root, "TRAIN", sceneflow_pass)
-    if dataset in ("kitti2012", "kitti2015"):
-        return layouts.kitti(root, int(dataset[5:]))
-    if dataset == "middlebury2014":
-        return layouts.middlebury2014(root)
-    if dataset == "middeval3":
-        return layouts.middeval3(root, resolution)
-    return layouts.eth3d(root)
 
 
 def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]], *, model: str = "igev++",
@@ -213,11 +286,15 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
       (``root`` holds ``2014/`` and ``MiddEval3/``); ``middlebury2014``, ``middeval3``: one of them.
     - ``eth3d``: ETH3D two-view training (``root`` holds ``two_view_training/`` and ``_gt/``).
     - ``mix``: the official ``stage`` mixture (:data:`MIX_STAGES`), parts below ``root/<folder>``.
+    - Any other dataset of :data:`SOURCES` alone (``tartanair``, ``sintel``, ``instereo2k``, ``crestereo``,
+      ``fallingthings``, ``carla``, ``middlebury2005``, ``middlebury2006``, ``middlebury2021``,
+      ``vkitti2``), ``root`` its folder (see the :mod:`~igevpp.datasets.layouts` function of each).
 
-    Scene Flow is augmented with :class:`DenseAugmentor`, the others with :class:`SparseAugmentor`.
+    The dense sets (:attr:`Source.dense`: Scene Flow, TartanAir, CREStereo, FallingThings, CARLA, Virtual
+    KITTI 2) are augmented with :class:`DenseAugmentor`, the others with :class:`SparseAugmentor`.
 
     Args:
-        name: One of :data:`TRAINING_SETS` or ``"mix"``.
+        name: One of :data:`TRAINING_SETS`, ``"mix"`` or a name of :data:`SOURCES`.
         root: The dataset folder (see above).
         crop_size: ``(height, width)`` of the random crops (the official ``--image_size``), or ``None``
             for whole, unaugmented images.
@@ -250,14 +327,15 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
     if name == "mix":
         if stage not in MIX_STAGES:
             raise ValueError(f"build_training_set: mix needs stage, one of {', '.join(MIX_STAGES)}; got {stage!r}")
-        specs, note = MIX_STAGES[stage], f"left out of the official {stage}: {MIX_OMITTED[stage]}"
-    elif name in TRAINING_SETS:
+        specs = MIX_STAGES[stage]
+    elif name in TRAINING_SETS or name in SOURCES:
         if stage is not None:
             raise ValueError(f"build_training_set: stage goes with mix, not {name!r}")
-        specs, note = TRAINING_SETS[name], ""
+        specs = TRAINING_SETS.get(name, ((name, 1),))
     else:
-        raise ValueError(f"build_training_set: name must be one of {', '.join(list(TRAINING_SETS) + ['mix'])}, got "
-                         f"{name!r}")
+        alone = [source for source in SOURCES if source not in TRAINING_SETS]
+        raise ValueError(f"build_training_set: name must be one of {', '.join(list(TRAINING_SETS) + ['mix'])}, or "
+                         f"a dataset alone: {', '.join(alone)}; got {name!r}")
 
     def augmentor(dense: bool, scaled: bool):
         if crop_size is None:
@@ -270,11 +348,11 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
     for spec, weight in specs:
         dataset, _, resolution = spec.partition(":")
         resolution = resolution or middlebury_resolution
-        folder = os.path.join(root, _FOLDERS[dataset]) if name == "mix" else root
+        source = SOURCES[dataset]
+        folder = os.path.join(root, source.folder) if name == "mix" else root
         # Only the IGEV++ / RT-IGEV Scene Flow stage leaves scaling off; in a mix Scene Flow scales too.
-        dense = dataset in _DENSE
-        scaled = not dense or recipe.sceneflow_scaling or name == "mix"
+        scaled = dataset != "sceneflow" or recipe.sceneflow_scaling or name == "mix"
         label = f"{dataset} {resolution}" if dataset == "middeval3" else dataset
-        parts.append(Part(dataset, label, folder, _pairs(dataset, folder, sceneflow_pass, resolution), weight,
-                          augmentor(dense, scaled), recipe.dense_valid_bound))
-    return TrainingSet(f"mix {stage}" if name == "mix" else name, parts, seed, note)
+        parts.append(Part(dataset, label, folder, source.layout(folder, sceneflow_pass, resolution), weight,
+                          augmentor(source.dense, scaled), recipe.dense_valid_bound))
+    return TrainingSet(f"mix {stage}" if name == "mix" else name, parts, seed)
