@@ -297,7 +297,7 @@ def test_names_and_settings_are_checked(tmp_path):
     with pytest.raises(ValueError, match="stage goes with mix"):
         build_training_set("eth3d", str(tmp_path), None, stage="eth3d_train")
     with pytest.raises(ValueError, match="name must be one of sceneflow, kitti.*mix, or a dataset alone: "
-                                         "middlebury2005, .*vkitti2; got 'flyingchairs'"):
+                                         "middlebury2005, .*carla.*; got 'flyingchairs'"):
         build_training_set("flyingchairs", str(tmp_path), None)
     with pytest.raises(ValueError, match="model must be one of igev\\+\\+, rt-igev, igev-stereo"):
         build_training_set("eth3d", str(tmp_path), None, model="raft")
