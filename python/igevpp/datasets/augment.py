@@ -7,11 +7,12 @@ step by step), an eraser that fills one or two 50-99 px boxes of the right image
 colour (occlusions), then a random scale and a random crop. Disparities are left-view and
 horizontal, so a scale ``sx`` in width multiplies them by ``sx``.
 
-:class:`DenseAugmentor` (Scene Flow): brightness and contrast 0.4, hue 0.5/3.14; with probability
-0.2 each view is jittered on its own (asymmetric), else both with one draw; the scale ``2**U(lo, hi)``
-is stretched with probability 0.8 by ``2**U(-0.2, 0.2)`` per axis, never below what keeps the crop
-plus 8 px, and the disparity map is resized bilinearly; the crop y-jitters the right view by up to
-2 rows (imperfect rectification). :class:`SparseAugmentor` (KITTI, Middlebury, ETH3D): brightness
+:class:`DenseAugmentor` (the dense sets: Scene Flow, TartanAir, CREStereo, FallingThings, CARLA,
+Virtual KITTI 2): brightness and contrast 0.4, hue 0.5/3.14; with probability 0.2 each view is
+jittered on its own (asymmetric), else both with one draw; the scale ``2**U(lo, hi)`` is stretched
+with probability 0.8 by ``2**U(-0.2, 0.2)`` per axis, never below what keeps the crop plus 8 px, and
+the disparity map is resized bilinearly; the crop y-jitters the right view by up to 2 rows (imperfect
+rectification). :class:`SparseAugmentor` (KITTI, Middlebury, ETH3D, Sintel, InStereo2K): brightness
 and contrast 0.3, hue 0.3/3.14, always symmetric; no stretch; the scale (at least crop + 1 px)
 applies with probability 0.8 (always when the image is smaller than the crop) and the ground truth
 moves pixel by pixel (:func:`resize_sparse`: no invalid pixel is interpolated into a valid one); the
@@ -65,8 +66,8 @@ class AugmentConfig:
         gamma: ``(gamma_lo, gamma_hi, gain_lo, gain_hi)`` of the random gamma (``--img_gamma``; the
             default changes nothing).
         yjitter: Shift the right view's crop by up to 2 rows (not ``--noyjitter``; dense only, as officially).
-        sparse_yjitter: The same for the sparse augmentor (KITTI, Middlebury, ETH3D). Off by default: the
-            official ``SparseFlowAugmentor`` takes ``yjitter`` but never applies it.
+        sparse_yjitter: The same for the sparse augmentor (KITTI, Middlebury, ETH3D, Sintel, InStereo2K).
+            Off by default: the official ``SparseFlowAugmentor`` takes ``yjitter`` but never applies it.
     """
 
     crop_size: Tuple[int, int]

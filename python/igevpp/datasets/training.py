@@ -308,7 +308,7 @@ def build_training_set(name: str, root: str, crop_size: Optional[Sequence[int]],
         scale_range: ``--spatial_scale``; default the model's.
         saturation: ``--saturation_range``.
         gamma: ``--img_gamma`` as ``(gamma_lo, gamma_hi, gain_lo, gain_hi)``.
-        yjitter: ``not --noyjitter`` (Scene Flow only, as the official).
+        yjitter: ``not --noyjitter`` (the dense sets only, as the official).
         sparse_yjitter: Y-jitter the sparse sets' right views too (not official; :class:`AugmentConfig`).
 
     Returns:
