@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from dataset_files import (OFFICIAL_MIX_STAGES, make_eth3d, make_kitti, make_middeval3, make_middlebury2014,
-                           make_mix_parts, make_sceneflow)
+                           make_mix_parts, make_sceneflow, make_vkitti2)
 from helpers import one_thread, parse_train  # noqa: F401 (one_thread: a fixture)
 from igevpp import cli, load_checkpoint
 from igevpp.datasets import MIX_STAGES, build_training_set
@@ -70,6 +70,7 @@ LAYOUTS = {
     "middlebury2014": middlebury2014,
     "middeval3": middeval3,
     "eth3d": eth3d,
+    "vkitti2": lambda root: len(make_vkitti2(root, **SIZE)),
     **{f"mix {stage}": mix(stage) for stage in OFFICIAL_MIX_STAGES},
 }
 

@@ -21,7 +21,8 @@ is missing.
 
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor, resize_sparse
 from .layouts import DatasetNotFoundError, StereoPair
-from .training import MIX_STAGES, SOURCES, TRAINING_SETS, Source, TrainingSet, build_training_set
+from .training import MIX_STAGES, SOURCES, TRAINING_SETS, Source, TrainingSet, build_training_set, mix_folders
 
 __all__ = ["AugmentConfig", "DatasetNotFoundError", "DenseAugmentor", "MIX_STAGES", "SOURCES", "Source",
-           "SparseAugmentor", "StereoPair", "TRAINING_SETS", "TrainingSet", "build_training_set", "resize_sparse"]
+           "SparseAugmentor", "StereoPair", "TRAINING_SETS", "TrainingSet", "build_training_set", "mix_folders",
+           "resize_sparse"]

@@ -142,6 +142,7 @@ TRAINING_SETS = {
     "middlebury2014": (("middlebury2014", 1),),
     "middeval3": (("middeval3", 1),),
     "eth3d": (("eth3d", 1),),
+    "vkitti2": (("vkitti2", 1),),  # the official fetch_dataloader's own choice (not in a mix)
 }
 """The ``igev train --dataset`` names but ``mix``: their parts as ``(dataset, weight)``, all read below
 the one ``root``."""
@@ -162,6 +163,12 @@ the official order. Each part is read from ``root/<folder>`` (:attr:`Source.fold
 ``/data/StereoDatasets/<folder>``: ``sceneflow/``, ``tartanair/``, ``sintelstereo/``, ``eth3d/``,
 ``instereo2k/``, ``crestereo/``, ``fallingthings/``, ``carla-highres/``, ``middlebury/`` (``2005/``,
 ``2006/``, ``2014/``, ``2021/``, ``MiddEval3/``)."""
+
+
+def mix_folders() -> List[str]:
+    """The folders below a ``mix`` root that the stages read (:attr:`Source.folder`), in first-use order."""
+    return list(dict.fromkeys(SOURCES[part.partition(":")[0]].folder
+                              for stage in MIX_STAGES.values() for part, _ in stage))
 
 
 @dataclasses.dataclass

@@ -3,7 +3,7 @@
 import argparse
 import sys
 
-from ..datasets import MIX_STAGES
+from ..datasets import MIX_STAGES, mix_folders
 from ..evaluate import DATASETS as EVAL_DATASETS
 from ..registry import DEFAULT_MODEL, MODEL_NAMES
 from .recipe import PRECISIONS, TrainError, checkpoint_name, multi_level
@@ -41,11 +41,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                            "the official sets in their published layouts under --data-root, with the official "
                            "augmentation (igevpp.datasets, pip install .[datasets]): sceneflow, kitti (2012/ and "
                            "2015/), kitti2012, kitti2015, middlebury (2014/ and MiddEval3/), middlebury2014, "
-                           "middeval3, eth3d, and mix (--stage)")
+                           "middeval3, eth3d, vkitti2, and mix (--stage)")
     data.add_argument("--data-root", metavar="DIR", help="the folder of --dataset (all but synthetic)")
     data.add_argument("--stage", choices=list(MIX_STAGES), default=None,
-                      help="the official mixture of --dataset mix (its parts below --data-root/sceneflow, kitti, "
-                           "middlebury, eth3d)")
+                      help="the official mixture of --dataset mix (its parts below --data-root/: "
+                           + ", ".join(mix_folders()) + ")")
     data.add_argument("--image-size", "--image_size", type=int, nargs=2, metavar=("H", "W"), default=None,
                       help="random crop, multiples of 32 (default: the official 256 768 / 320 768)")
     data.add_argument("--spatial-scale", "--spatial_scale", type=float, nargs=2, metavar=("LO", "HI"), default=None,

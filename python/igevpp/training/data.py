@@ -34,11 +34,11 @@ def _training_set(name: str) -> Callable[[object], Dataset]:
     published layout, ``--stage`` for ``mix``, the official augmentation of ``--model``'s script."""
 
     def build(args) -> Dataset:
-        from ..datasets import build_training_set
+        from ..datasets import build_training_set, mix_folders
 
         if not args.data_root:
             raise TrainError(f"--dataset {name} needs --data-root DIR (the dataset's folder"
-                             + (", holding sceneflow/, kitti/, middlebury/, eth3d/" if name == "mix" else "") + ")")
+                             + (", holding " + ", ".join(f"{f}/" for f in mix_folders()) if name == "mix" else "") + ")")
         augmentation = {key: tuple(value) for key, value in (("scale_range", args.spatial_scale),
                                                               ("saturation", args.saturation_range),
                                                               ("gamma", args.img_gamma)) if value is not None}

@@ -28,6 +28,7 @@ DATASET_GT_LIMITS = {
     "middeval3": "sceneflow",
     "middlebury_train": "sceneflow",
     "middlebury_finetune": "sceneflow",
+    "vkitti2": "kitti",  # the official rule: "kitti" is in "vkitti2"
     "synthetic": "sceneflow",  # our smoke-run sets: the official default branch
     "folder": "sceneflow",
 }
