@@ -28,7 +28,10 @@ endif()
 find_package(Torch REQUIRED)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
-file(GLOB IGEV_EXT_SOURCES CONFIGURE_DEPENDS csrc/ops.cpp csrc/geometry_lookup.cpp csrc/gradient_sum_buffers.cpp csrc/cpu/*.cpp)
+file(GLOB IGEV_EXT_SOURCES CONFIGURE_DEPENDS csrc/*.cpp csrc/cpu/*.cpp)
+# The op fronts (each declares its own schemas: no list here to extend) and the CPU kernels, without
+# the Python module stub (csrc/python_module.cpp: setup.py's build only).
+list(REMOVE_ITEM IGEV_EXT_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/csrc/python_module.cpp)
 if(IGEV_EXT_WITH_CUDA)
   file(GLOB IGEV_EXT_CUDA_SOURCES CONFIGURE_DEPENDS csrc/cuda/*.cu)
   list(APPEND IGEV_EXT_SOURCES ${IGEV_EXT_CUDA_SOURCES})

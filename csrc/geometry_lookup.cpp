@@ -1,4 +1,5 @@
-// geometry_lookup: everything one GRU iteration looks up (docs/ops.md §4), as one dispatcher call.
+// geometry_lookup: everything one GRU iteration looks up (docs/ops.md §4), as one dispatcher call: its
+// schemas and its one kernel for both devices (checks: geometry_lookup.h).
 //
 // It composes the lookup ops' kernels on either device, calling them through the dispatcher below
 // autograd: the fused op carries its own autograd (igev_ext/_registrations.py), so an iteration pays
@@ -12,7 +13,20 @@
 #include <tuple>
 #include <vector>
 
-#include "geometry_checks.h"
+#include "geometry_lookup.h"
+
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) {
+  // One call per GRU iteration: every volume lookup, then (with corr, or with left and right for the
+  // on-the-fly mode) the correlation lookup as the last output; the lookup kernels above composed in
+  // one op with one autograd step (csrc/geometry_lookup.cpp). Backward: grads of unused outputs may be
+  // None; returns the volumes' gradients and the source's ([corr], [left, right] or []).
+  m.def(
+      "geometry_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius, Tensor? corr, "
+      "Tensor? left, Tensor? right, int corr_levels) -> Tensor[]");
+  m.def(
+      "geometry_lookup_backward(Tensor?[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius, Tensor? corr, Tensor? left, Tensor? right, int corr_levels) -> (Tensor[], Tensor[])");
+}
 
 namespace igev_ext {
 namespace {
@@ -77,31 +91,31 @@ std::tuple<std::vector<at::Tensor>, std::vector<at::Tensor>> geometry_lookup_bac
   const size_t expected = volumes.size() + (source == Source::kNone ? 0 : 1);
   TORCH_CHECK(grads.size() == expected, "geometry_lookup_backward: expected ", expected,
               " gradients (one per output), got ", grads.size());
-  const int64_t taps = 2 * radius + 1;
-  // The gradient of output i, zeros of the output's shape [B, channels, H, W] (fp32) where it was unused.
-  const auto grad_of = [&](size_t i, int64_t channels, const at::Tensor& like) {
+  // The gradient of output i, zeros of the output's shape (fp32, fp64 for fp64 sources) where it was unused.
+  const auto grad_of = [&](size_t i, at::IntArrayRef shape, const at::Tensor& like) {
     const c10::optional<at::Tensor> grad = grads.get(i);
     if (grad.has_value() && grad->defined()) return *grad;
-    return at::zeros({disp.size(0), channels, disp.size(2), disp.size(3)},
-                     like.options().dtype(lookup_dtype(like)));
+    return at::zeros(shape, like.options().dtype(lookup_dtype(like)));
   };
   const at::AutoDispatchBelowADInplaceOrView below_autograd;
   std::vector<at::Tensor> grad_volumes, grad_sources;
   if (!volumes.empty()) {
     std::vector<at::Tensor> volume_grads;
     for (size_t i = 0; i < volumes.size(); ++i)
-      volume_grads.push_back(grad_of(i, levels[i] * volumes[i].size(1) * taps, volumes[i]));
+      volume_grads.push_back(grad_of(i, geo_volume_lookup_shape(volumes[i], levels[i], radius), volumes[i]));
     static const auto backward = component<GeoVolumeLookupBackward>("igev_ext::geo_volume_lookup_backward");
     grad_volumes = backward.call(volume_grads, volumes, disp, scales, levels, radius);
   }
   if (source == Source::kStored) {
     static const auto backward = component<CorrLookupBackward>("igev_ext::corr_lookup_backward");
     grad_sources.push_back(
-        backward.call(grad_of(volumes.size(), corr_levels * taps, *corr), *corr, disp, corr_levels, radius));
+        backward.call(grad_of(volumes.size(), corr_lookup_shape(*corr, corr_levels, radius), *corr), *corr, disp,
+                      corr_levels, radius));
   } else if (source == Source::kFeatures) {
     static const auto backward = component<FeatureCorrLookupBackward>("igev_ext::feature_corr_lookup_backward");
     auto [grad_left, grad_right] =
-        backward.call(grad_of(volumes.size(), corr_levels * taps, *left), *left, *right, disp, corr_levels, radius);
+        backward.call(grad_of(volumes.size(), feature_corr_lookup_shape(*left, corr_levels, radius), *left), *left,
+                      *right, disp, corr_levels, radius);
     grad_sources.push_back(grad_left);
     grad_sources.push_back(grad_right);
   }

@@ -1,13 +1,19 @@
-// gradient_sum_buffers: the zeroed buffers into which a training step's lookups add their sources'
-// gradients (the *_backward_accumulate ops): fp32, fp64 for fp64 sources, contiguous, of each source's
-// shape. Allocated here rather than with torch.zeros so that CPU buffers get huge pages
-// (empty_output): at kitti size each is ~46 MB of first-touch faults, as costly as a lookup iteration.
+// gradient_sum_buffers' front: its schema and its one kernel for every device. The zeroed buffers into
+// which a training step's lookups add their sources' gradients (the *_backward_accumulate ops): of each
+// source's shape, contiguous, in its lookup_dtype (lookup.h). Allocated here rather than with torch.zeros
+// so that CPU buffers get huge pages (empty_output): at kitti size each is ~46 MB of first-touch faults, as
+// costly as a lookup iteration.
 #include <torch/library.h>
 
 #include <vector>
 
-#include "geometry_checks.h"
+#include "lookup.h"
 #include "output_tensor.h"
+
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) {
+  // Zeroed buffers for those sums: fp32 (fp64 for fp64 sources), contiguous, one per source's shape.
+  m.def("gradient_sum_buffers(Tensor[] sources) -> Tensor[]");
+}
 
 namespace igev_ext {
 namespace {

@@ -7,7 +7,7 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
-#include "../context_upsample_checks.h"
+#include "../context_upsample.h"
 #include "../output_tensor.h"
 
 namespace igev_ext {
@@ -88,7 +88,7 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
 
 at::Tensor context_upsample_forward_cpu(const at::Tensor& disp_low, const at::Tensor& up_weights) {
   const int64_t f = check_context_upsample(disp_low, up_weights);
-  auto out = empty_output({up_weights.size(0), 1, up_weights.size(2), up_weights.size(3)}, up_weights.options());
+  auto out = empty_output(context_upsample_shape(up_weights), up_weights.options());
   if (out.numel() == 0) return out;
   const auto d = disp_low.contiguous();
   const auto wt = up_weights.contiguous();

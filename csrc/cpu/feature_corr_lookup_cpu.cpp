@@ -13,7 +13,7 @@
 #include <algorithm>
 #include <vector>
 
-#include "../geometry_checks.h"
+#include "../feature_corr_lookup.h"
 #include "../output_tensor.h"
 #include "linear_sampling.h"
 #include "row_buffers.h"
@@ -34,7 +34,7 @@ struct RowLines {
   std::vector<std::vector<acc_t>> right;
 
   RowLines(int64_t C_, int64_t W_, int64_t W2_, int64_t levels, int64_t radius)
-      : C(C_), W(W_), W2(W2_), slots(2 * radius + 2), left(C_ * W_), right(levels) {
+      : C(C_), W(W_), W2(W2_), slots(taps(radius) + 1), left(C_ * W_), right(levels) {
     for (int64_t l = 0; l < levels; ++l) right[l].assign(C * stride(l), acc_t(0));
   }
 
@@ -103,14 +103,14 @@ void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Te
                                             int64_t levels, int64_t radius, at::Tensor& out) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
-  const int64_t T = 2 * radius + 1;
+  const int64_t T = taps(radius);
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     RowLines<scalar_t, acc_t> row(C, W, W2, levels, radius);
     cpu::TapWindows<acc_t> windows(W, radius);
-    // window[k * W + w]: correlation bin first[w] + k of pixel w; taps: the row's taps before they are written.
-    std::vector<acc_t> window((T + 1) * W), taps(T * W);
+    // window[k * W + w]: correlation bin first[w] + k of pixel w; tap_rows: the row's taps before they are written.
+    std::vector<acc_t> window((T + 1) * W), tap_rows(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       row.load(left, right, b, h);
@@ -118,7 +118,7 @@ void feature_corr_lookup_forward_cpu_kernel(const at::Tensor& left, const at::Te
         cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
         row.correlate_windows(window.data(), l, windows);
         cpu::write_taps(Y + ((b * levels + l) * T * H + h) * W, H * W, window.data(), windows,
-                        taps.data());  // out[b, l*T + t, h, :]
+                        tap_rows.data());  // out[b, l*T + t, h, :]
       }
     }
     cpu::stream_fence();
@@ -131,7 +131,7 @@ void feature_corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::T
                                              at::Tensor& grad_left, at::Tensor& grad_right) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
-  const int64_t T = 2 * radius + 1;
+  const int64_t T = taps(radius);
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   scalar_t* GL = grad_left.mutable_data_ptr<scalar_t>();   // contiguous [B, C, H, W]
@@ -184,7 +184,7 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
                                                   int64_t radius, at::Tensor& grad_disp) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3), W2 = right.size(3);
-  const int64_t T = 2 * radius + 1;
+  const int64_t T = taps(radius);
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* GD = grad_disp.mutable_data_ptr<acc_t>();
@@ -210,7 +210,7 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
 at::Tensor feature_corr_lookup_forward_cpu(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
                                            int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  auto out = empty_output({left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)},
+  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius),
                           left.options().dtype(lookup_dtype(left)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(left)).contiguous();
@@ -226,8 +226,7 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Te
                                                                     const at::Tensor& right, const at::Tensor& disp,
                                                                     int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  check_lookup_grad("feature_corr_lookup_backward", grad,
-                    {left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)});
+  check_lookup_grad("feature_corr_lookup_backward", grad, feature_corr_lookup_shape(left, levels, radius));
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   if (grad_left.numel() == 0 || grad_right.numel() == 0) {

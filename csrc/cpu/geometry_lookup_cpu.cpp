@@ -19,7 +19,8 @@
 #include <algorithm>
 #include <vector>
 
-#include "../geometry_checks.h"
+#include "../corr_lookup.h"
+#include "../geo_volume_lookup.h"
 #include "../output_tensor.h"
 #include "linear_sampling.h"
 #include "row_buffers.h"
@@ -46,15 +47,15 @@ void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Te
                                           int64_t levels, int64_t radius, at::Tensor& out) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = volume.size(0), C = volume.size(1), D = volume.size(2), H = volume.size(3), W = volume.size(4);
-  const int64_t T = 2 * radius + 1, OC = out.size(1), HW = H * W;
+  const int64_t T = taps(radius), OC = out.size(1), HW = H * W;
   const auto s = volume.strides();
   const scalar_t* V = volume.const_data_ptr<scalar_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();  // [B, 1, H, W] contiguous, accumulation type
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     cpu::TapWindows<acc_t> windows(W, radius);
-    // window[k * W + w]: bin first[w] + k of pixel w; taps[t * W + w]: the row's taps before they are written.
-    std::vector<acc_t> window((T + 1) * W), taps(T * W);
+    // window[k * W + w]: bin first[w] + k of pixel w; tap_rows[t * W + w]: the row's taps before they are written.
+    std::vector<acc_t> window((T + 1) * W), tap_rows(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       for (int64_t l = 0; l < levels; ++l) {
@@ -64,7 +65,7 @@ void geo_volume_lookup_forward_cpu_kernel(const at::Tensor& volume, const at::Te
           // The line of pixel w is V[b, c, :, h, w]: plane + w * s[4], bins s[2] apart.
           cpu::gather_windows(window.data(), V + b * s[0] + c * s[1] + h * s[3], s[4], s[2], l, windows);
           cpu::write_taps(Y + ((b * OC + (l * C + c) * T) * H + h) * W, HW, window.data(), windows,
-                          taps.data());  // out[b, (l*C + c)*T + t, h, :]
+                          tap_rows.data());  // out[b, (l*C + c)*T + t, h, :]
         }
       }
     }
@@ -97,7 +98,7 @@ template <typename out_t, typename acc_t, bool kAccumulate>
 void geo_volume_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, double scale,
                                            int64_t levels, int64_t radius, at::Tensor& grad_volume) {
   const int64_t B = grad_volume.size(0), C = grad_volume.size(1), D = grad_volume.size(2);
-  const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = 2 * radius + 1, OC = grad.size(1);
+  const int64_t H = grad_volume.size(3), W = grad_volume.size(4), T = taps(radius), OC = grad.size(1);
   const int64_t HW = H * W, runs = (W + kGradientRun - 1) / kGradientRun;
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
@@ -146,21 +147,21 @@ template <typename scalar_t>
 void corr_lookup_forward_cpu_kernel(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius,
                                     at::Tensor& out) {
   using acc_t = at::opmath_type<scalar_t>;
-  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = 2 * radius + 1;
+  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = taps(radius);
   const auto s = corr.strides();
   const scalar_t* K = corr.const_data_ptr<scalar_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   acc_t* Y = out.mutable_data_ptr<acc_t>();
   at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
     cpu::TapWindows<acc_t> windows(W, radius);
-    std::vector<acc_t> window((T + 1) * W), taps(T * W);
+    std::vector<acc_t> window((T + 1) * W), tap_rows(T * W);
     for (int64_t bh = begin; bh < end; ++bh) {
       const int64_t b = bh / H, h = bh % H;
       for (int64_t l = 0; l < levels; ++l) {
         cpu::set_corr_windows(windows, X + bh * W, l, radius, W2 >> l);
         cpu::gather_windows(window.data(), K + b * s[0] + h * s[1], s[2], s[3], l, windows);  // line corr[b, h, w, :]
         cpu::write_taps(Y + ((b * levels + l) * T * H + h) * W, H * W, window.data(), windows,
-                        taps.data());  // out[b, l*T + t, h, :]
+                        tap_rows.data());  // out[b, l*T + t, h, :]
       }
     }
     cpu::stream_fence();
@@ -174,7 +175,7 @@ template <typename out_t, typename acc_t, bool kAccumulate>
 void corr_lookup_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp, int64_t levels, int64_t radius,
                                      at::Tensor& grad_corr) {
   const int64_t B = grad_corr.size(0), H = grad_corr.size(1), W = grad_corr.size(2), W2 = grad_corr.size(3);
-  const int64_t T = 2 * radius + 1;
+  const int64_t T = taps(radius);
   const acc_t* G = grad.const_data_ptr<acc_t>();
   const acc_t* X = disp.const_data_ptr<acc_t>();
   out_t* GK = grad_corr.mutable_data_ptr<out_t>();  // contiguous [B, H, W, W2]
@@ -212,7 +213,7 @@ void geo_volume_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at
                                                 at::Tensor& grad_disp) {
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = volume.size(0), C = volume.size(1), D = volume.size(2), H = volume.size(3), W = volume.size(4);
-  const int64_t T = 2 * radius + 1, OC = grad.size(1), HW = H * W;
+  const int64_t T = taps(radius), OC = grad.size(1), HW = H * W;
   const auto s = volume.strides();
   const scalar_t* V = volume.const_data_ptr<scalar_t>();
   const acc_t* G = grad.const_data_ptr<acc_t>();
@@ -246,7 +247,7 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cpu(at::TensorList volumes, co
   std::vector<at::Tensor> outputs;
   for (size_t i = 0; i < volumes.size(); ++i) {
     const auto& v = volumes[i];
-    auto out = empty_output({v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)},
+    auto out = empty_output(geo_volume_lookup_shape(v, levels[i], radius),
                             v.options().dtype(lookup_dtype(v)));
     const auto x = disp.to(lookup_dtype(v)).contiguous();
     if (out.numel() > 0)
@@ -305,7 +306,7 @@ at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorL
 
 at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  auto out = empty_output({corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)},
+  auto out = empty_output(corr_lookup_shape(corr, levels, radius),
                           corr.options().dtype(lookup_dtype(corr)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
@@ -318,7 +319,7 @@ at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& dis
 at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                     int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  check_corr_lookup_grad("corr_lookup_backward", grad, corr, levels, radius);
+  check_lookup_grad("corr_lookup_backward", grad, corr_lookup_shape(corr, levels, radius));
   auto grad_corr = empty_output(corr.sizes(), corr.options());
   if (grad_corr.numel() == 0) return grad_corr;
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
@@ -361,7 +362,7 @@ template <typename scalar_t>
 void corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                           int64_t levels, int64_t radius, at::Tensor& grad_disp) {
   using acc_t = at::opmath_type<scalar_t>;
-  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = 2 * radius + 1;
+  const int64_t B = corr.size(0), H = corr.size(1), W = corr.size(2), W2 = corr.size(3), T = taps(radius);
   const auto s = corr.strides();
   const scalar_t* K = corr.const_data_ptr<scalar_t>();
   const acc_t* G = grad.const_data_ptr<acc_t>();

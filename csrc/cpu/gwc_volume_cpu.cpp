@@ -12,7 +12,7 @@
 #include <algorithm>
 #include <vector>
 
-#include "../gwc_volume_checks.h"
+#include "../gwc_volume.h"
 #include "../output_tensor.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
@@ -105,7 +105,7 @@ void gwc_volume_backward_cpu_kernel(const at::Tensor& grad_volume, const at::Ten
 at::Tensor gwc_volume_forward_cpu(const at::Tensor& left, const at::Tensor& right, int64_t max_disp, int64_t num_groups) {
   check_gwc_volume_inputs(left, right, max_disp, num_groups);
   TORCH_CHECK(left.device().is_cpu(), "gwc_volume (CPU kernel): inputs must be CPU tensors, got ", left.device());
-  auto volume = empty_output({left.size(0), num_groups, max_disp, left.size(2), left.size(3)}, left.options());
+  auto volume = empty_output(gwc_volume_shape(left, max_disp, num_groups), left.options());
   if (volume.numel() == 0) return volume;
   const auto l = left.contiguous(), r = right.contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cpu", [&] {

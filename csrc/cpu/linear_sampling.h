@@ -18,6 +18,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "../taps.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
 
@@ -58,7 +59,7 @@ struct TapWindows {
   std::vector<Index> rel;
 
   TapWindows(int64_t width, int64_t radius)
-      : slots(2 * radius + 2), first(width), begin(width), end(width), weight(width), origin(width / kGroup + 2),
+      : slots(taps(radius) + 1), first(width), begin(width), end(width), weight(width), origin(width / kGroup + 2),
         low(origin.size()), high(origin.size()), rel(origin.size() * kGroup) {}
 
   int64_t width() const { return static_cast<int64_t>(first.size()); }

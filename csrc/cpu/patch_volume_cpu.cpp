@@ -12,8 +12,9 @@
 #include <algorithm>
 #include <vector>
 
+#include "../multi_range_volumes.h"
 #include "../output_tensor.h"
-#include "../patch_volume_checks.h"
+#include "../patch_volume.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
 
@@ -194,10 +195,9 @@ std::vector<at::Tensor> multi_range_volumes_forward_cpu(const at::Tensor& left, 
   check_multi_range_inputs(left, right, weights, ranges, num_groups);
   TORCH_CHECK(left.device().is_cpu(), "multi_range_volumes (CPU kernel): inputs must be CPU tensors, got ",
               left.device());
-  const int64_t B = left.size(0), H = left.size(2), W = left.size(3), J = ranges[0];
-  std::vector<at::Tensor> outputs{empty_output({B, num_groups, J, H, W}, left.options())};
-  for (const auto& weight : weights)
-    outputs.push_back(empty_output({B, patch_weight_3d(weight).size(0), J, H, W}, left.options()));
+  std::vector<at::Tensor> outputs;
+  for (size_t i = 0; i < ranges.size(); ++i)
+    outputs.push_back(empty_output(multi_range_volume_shape(left, weights, ranges, num_groups, i), left.options()));
   if (outputs[0].numel() == 0) return outputs;
   const auto l = left.contiguous(), r = right.contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cpu", [&] {
@@ -246,7 +246,7 @@ at::Tensor patch_volume_forward_cpu(const at::Tensor& left, const at::Tensor& ri
   TORCH_CHECK(left.device().is_cpu(), "patch_volume (CPU kernel): inputs must be CPU tensors, got ", left.device());
   const auto w3 = patch_weight_3d(weight);
   const int64_t O = w3.size(0), J = max_disp / w3.size(2);
-  auto out = empty_output({left.size(0), O, J, left.size(2), left.size(3)}, left.options());
+  auto out = empty_output(patch_volume_shape(left, weight, max_disp), left.options());
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cpu", [&] {

@@ -7,7 +7,7 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
-#include "../context_upsample_checks.h"
+#include "../context_upsample.h"
 #include "../output_tensor.h"
 #include "context_upsample_kernels.cuh"
 #include "grid_stride.cuh"
@@ -23,7 +23,7 @@ at::Tensor context_upsample_forward_cuda(const at::Tensor& disp_low, const at::T
   const int64_t f = check_context_upsample(disp_low, up_weights);
   const c10::cuda::CUDAGuard device_guard(disp_low.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output({up_weights.size(0), 1, up_weights.size(2), up_weights.size(3)}, up_weights.options());
+  auto out = empty_output(context_upsample_shape(up_weights), up_weights.options());
   if (out.numel() == 0) return out;
   const auto d = disp_low.contiguous();
   const auto wt = up_weights.contiguous();

@@ -7,7 +7,7 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
-#include "../geometry_checks.h"
+#include "../feature_corr_lookup.h"
 #include "../output_tensor.h"
 #include "feature_corr_lookup_kernels.cuh"
 #include "grid_stride.cuh"
@@ -28,7 +28,7 @@ at::Tensor feature_corr_lookup_forward_cuda(const at::Tensor& left, const at::Te
   check_corr_features(left, right, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output({left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)},
+  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius),
                           left.options().dtype(lookup_dtype(left)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(left)).contiguous();
@@ -49,8 +49,7 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
                                                                      const at::Tensor& right, const at::Tensor& disp,
                                                                      int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  check_lookup_grad("feature_corr_lookup_backward", grad,
-                    {left.size(0), levels * (2 * radius + 1), left.size(2), left.size(3)});
+  check_lookup_grad("feature_corr_lookup_backward", grad, feature_corr_lookup_shape(left, levels, radius));
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_left = empty_output(left.sizes(), left.options());
@@ -72,7 +71,7 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
             x.const_data_ptr<acc_t>(), levels, radius, grad_left.mutable_data_ptr<scalar_t>());
     C10_CUDA_KERNEL_LAUNCH_CHECK();
     const auto kernel = feature_corr_lookup_backward_right_cuda_kernel<scalar_t, acc_t>;
-    const size_t bytes = row_sort_bytes<acc_t>(levels, n.W, n.W2, 2 * radius + 1);
+    const size_t bytes = row_sort_bytes<acc_t>(levels, n.W, n.W2, taps(radius));
     int device_limit = 0;
     C10_CUDA_CHECK(cudaDeviceGetAttribute(&device_limit, cudaDevAttrMaxSharedMemoryPerBlockOptin, disp.get_device()));
     TORCH_CHECK(bytes <= static_cast<size_t>(device_limit), "feature_corr_lookup_backward: a row of W = ", n.W,

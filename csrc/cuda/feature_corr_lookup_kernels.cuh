@@ -75,7 +75,7 @@ __global__ void feature_corr_lookup_forward_cuda_kernel(const scalar_t* __restri
                                                         FeatureStrides sr, FeatureShape n,
                                                         const acc_t* __restrict__ disp, int64_t levels,
                                                         int64_t radius, acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {  // index decodes to (b, h, w)
     const int64_t p = index % HW, b = index / HW, h = p / n.W, w = p % n.W;
     const scalar_t* left_pixel = left + b * sl.b + h * sl.h + w * sl.w;
@@ -106,7 +106,7 @@ __global__ void feature_corr_lookup_backward_left_cuda_kernel(const acc_t* __res
                                                               FeatureShape n, const acc_t* __restrict__ disp,
                                                               int64_t levels, int64_t radius,
                                                               scalar_t* __restrict__ grad_left) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;  // blockIdx.y decodes to c, blockIdx.z to b
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(b, n.B) IGEV_EXT_GRID_Y_LOOP(c, n.C) {
@@ -165,7 +165,7 @@ inline size_t row_sort_bytes(int64_t levels, int64_t W, int64_t W2, int64_t T) {
 template <typename acc_t>
 __device__ void sort_row(unsigned char* smem, const acc_t* __restrict__ disp_row, int64_t levels, int64_t radius,
                          int64_t W, int64_t W2) {
-  const int64_t T = 2 * radius + 1;
+  const int64_t T = taps(radius);
   for (int64_t item = threadIdx.x; item < levels * W; item += blockDim.x) {
     const int64_t l = item / W, w = item % W;
     RowSort<acc_t> sort(smem, levels, W, W2, T, l);
@@ -220,7 +220,7 @@ __global__ void __launch_bounds__(kRightThreads)
                                                    FeatureStrides sl, FeatureShape n, const acc_t* __restrict__ disp,
                                                    int64_t levels, int64_t radius, scalar_t* __restrict__ grad_right) {
   unsigned char* smem = dynamic_shared_memory();
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t row = blockIdx.x, b = row / n.H, h = row % n.H;  // blockIdx.x decodes to (b, h)
   const int64_t c0 = int64_t(blockIdx.y) * kRightChannels, channels = min(kRightChannels, n.C - c0);
   sort_row<acc_t>(smem, disp + row * n.W, levels, radius, n.W, n.W2);
@@ -256,7 +256,7 @@ __global__ void feature_corr_lookup_disp_backward_cuda_kernel(const acc_t* __res
                                                               FeatureStrides sr, FeatureShape n,
                                                               const acc_t* __restrict__ disp, int64_t levels,
                                                               int64_t radius, acc_t* __restrict__ grad_disp) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {
     const int64_t p = index % HW, b = index / HW, h = p / n.W, w = p % n.W;
     const scalar_t* left_pixel = left + b * sl.b + h * sl.h + w * sl.w;

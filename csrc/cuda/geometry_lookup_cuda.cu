@@ -12,7 +12,8 @@
 
 #include <vector>
 
-#include "../geometry_checks.h"
+#include "../corr_lookup.h"
+#include "../geo_volume_lookup.h"
 #include "../output_tensor.h"
 #include "geometry_lookup_kernels.cuh"
 #include "grid_stride.cuh"
@@ -41,7 +42,7 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, c
   std::vector<at::Tensor> outputs;
   for (size_t i = 0; i < volumes.size(); ++i) {
     const auto& v = volumes[i];
-    auto out = empty_output({v.size(0), levels[i] * v.size(1) * (2 * radius + 1), v.size(3), v.size(4)},
+    auto out = empty_output(geo_volume_lookup_shape(v, levels[i], radius),
                             v.options().dtype(lookup_dtype(v)));
     outputs.push_back(out);
     if (out.numel() == 0) continue;
@@ -118,7 +119,7 @@ at::Tensor corr_lookup_forward_cuda(const at::Tensor& corr, const at::Tensor& di
   check_corr(corr, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output({corr.size(0), levels * (2 * radius + 1), corr.size(1), corr.size(2)},
+  auto out = empty_output(corr_lookup_shape(corr, levels, radius),
                           corr.options().dtype(lookup_dtype(corr)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(corr)).contiguous();
@@ -136,7 +137,7 @@ at::Tensor corr_lookup_forward_cuda(const at::Tensor& corr, const at::Tensor& di
 at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                      int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  check_corr_lookup_grad("corr_lookup_backward", grad, corr, levels, radius);
+  check_lookup_grad("corr_lookup_backward", grad, corr_lookup_shape(corr, levels, radius));
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_corr = empty_output(corr.sizes(), corr.options());

@@ -39,7 +39,7 @@ template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict__ volume, VolumeStrides s,
                                                       VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
                                                       int64_t levels, int64_t radius, acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   const int64_t pixel_offset = (p / n.W) * s.h + (p % n.W) * s.w;
@@ -49,19 +49,19 @@ __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict
       const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
       const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
       for (int64_t l = 0; l < levels; ++l) {
-        acc_t* taps = out + ((b * levels + l) * n.C + c) * T * HW + p;  // tap k at taps[k * HW]
+        acc_t* tap_out = out + ((b * levels + l) * n.C + c) * T * HW + p;  // tap k at tap_out[k * HW]
         const acc_t position = x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
         const auto window = tap_window(position);
         if (!window.valid) {
           const acc_t value = invalid_tap_value(position);
-          for (int64_t k = 0; k < T; ++k) taps[k * HW] = value;
+          for (int64_t k = 0; k < T; ++k) tap_out[k * HW] = value;
           continue;
         }
         const int64_t bins = n.D >> l;
         acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
         for (int64_t k = 0; k < T; ++k) {
           const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
-          taps[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
+          tap_out[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
           low = high;
         }
       }
@@ -82,7 +82,7 @@ template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
                                                        const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
                                                        int64_t radius, out_t* __restrict__ grad_volume) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1, chunks = bin_chunks(n.D);
+  const int64_t HW = n.H * n.W, T = taps(radius), chunks = bin_chunks(n.D);
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
@@ -128,7 +128,7 @@ __global__ void geo_volume_lookup_disp_backward_cuda_kernel(const acc_t* __restr
                                                             VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
                                                             int64_t levels, int64_t radius,
                                                             acc_t* __restrict__ grad_disp) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {  // index decodes to (b, h, w)
     const int64_t p = index % HW, b = index / HW;
     acc_t sum = acc_t(0);
@@ -168,7 +168,7 @@ template <typename scalar_t, typename acc_t>
 __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
                                                 const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
                                                 acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1, channels = levels * T;
+  const int64_t HW = n.H * n.W, T = taps(radius), channels = levels * T;
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   const int64_t w = p % n.W, pixel_offset = (p / n.W) * s.h + w * s.w;
@@ -200,7 +200,7 @@ template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kCorrGradThreads)
     corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n, const acc_t* __restrict__ disp,
                                      int64_t levels, int64_t radius, out_t* __restrict__ grad_corr) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
   const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
   for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
@@ -232,7 +232,7 @@ __global__ void corr_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ 
                                                       const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
                                                       const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
                                                       acc_t* __restrict__ grad_disp) {
-  const int64_t HW = n.H * n.W, T = 2 * radius + 1;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   IGEV_EXT_GRID_STRIDE_LOOP(index, n.B * HW) {
     const int64_t p = index % HW, b = index / HW, w = p % n.W;
     const scalar_t* line = corr + b * s.b + (p / n.W) * s.h + w * s.w;
@@ -260,7 +260,7 @@ __global__ void corr_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ 
 inline dim3 volume_forward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, n.C, n.B); }
 inline dim3 volume_backward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, bin_chunks(n.D), n.B * n.C); }
 inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
-  return pixel_grid(n.H * n.W, levels * (2 * radius + 1), n.B);
+  return pixel_grid(n.H * n.W, levels * (taps(radius)), n.B);
 }
 inline dim3 corr_backward_grid(const CorrShape& n) { return dim3(static_cast<unsigned int>(n.B * n.H * n.W)); }
 

@@ -7,7 +7,7 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
-#include "../gwc_volume_checks.h"
+#include "../gwc_volume.h"
 #include "../output_tensor.h"
 #include "correlation_gather_launch.cuh"
 #include "grid_check.h"
@@ -23,7 +23,7 @@ at::Tensor gwc_volume_forward_cuda(const at::Tensor& left, const at::Tensor& rig
   TORCH_CHECK(left.is_cuda(), "gwc_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3);
-  auto volume = empty_output({B, num_groups, max_disp, H, W}, left.options());
+  auto volume = empty_output(gwc_volume_shape(left, max_disp, num_groups), left.options());
   if (volume.numel() == 0) return volume;
   const auto l = left.contiguous(), r = right.contiguous();
   const TileGrid grid = gwc_forward_grid(B, num_groups, H, W);

@@ -7,6 +7,8 @@
 #include <cmath>
 #include <cstdint>
 
+#include "../taps.h"
+
 namespace igev_ext {
 namespace {
 

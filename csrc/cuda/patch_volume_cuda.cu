@@ -28,8 +28,9 @@
 #include <algorithm>
 #include <type_traits>
 
+#include "../multi_range_volumes.h"
 #include "../output_tensor.h"
-#include "../patch_volume_checks.h"
+#include "../patch_volume.h"
 #include "correlation_gather_launch.cuh"
 #include "grid_check.h"
 #include "patch_volume_kernels.cuh"
@@ -110,9 +111,7 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
   TORCH_CHECK(left.is_cuda(), "patch_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
-  const auto w3 = patch_weight_3d(weight);
-  auto out = empty_output({left.size(0), w3.size(0), max_disp / w3.size(2), left.size(2), left.size(3)},
-                          left.options());
+  auto out = empty_output(patch_volume_shape(left, weight, max_disp), left.options());
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
@@ -173,9 +172,8 @@ std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left,
                                      .typed<at::Tensor(const at::Tensor&, const at::Tensor&, int64_t, int64_t)>();
   const auto l = left.contiguous(), r = right.contiguous();
   std::vector<at::Tensor> outputs{gwc_volume.call(l, r, ranges[0], num_groups)};
-  for (const auto& weight : weights)
-    outputs.push_back(empty_output({l.size(0), patch_weight_3d(weight).size(0), ranges[0], l.size(2), l.size(3)},
-                                   l.options()));
+  for (size_t i = 1; i < ranges.size(); ++i)
+    outputs.push_back(empty_output(multi_range_volume_shape(l, weights, ranges, num_groups, i), l.options()));
   if (outputs[0].numel() == 0) return outputs;
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cuda", [&] {

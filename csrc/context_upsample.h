@@ -1,12 +1,19 @@
-// Preconditions of context_upsample (docs/ops.md §5), shared by the devices.
+// context_upsample (docs/ops.md §5): its output shape and preconditions, shared by the devices.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <array>
+
 #include "checks.h"
 
 namespace igev_ext {
+
+// The upsampled disparity [B, 1, H, W] of up_weights [B, 9, H, W].
+inline std::array<int64_t, 4> context_upsample_shape(const at::Tensor& up_weights) {
+  return {up_weights.size(0), 1, up_weights.size(2), up_weights.size(3)};
+}
 
 // Returns the upsampling factor f = up_weights.size(2) / disp_low.size(2) (1 for empty inputs).
 inline int64_t check_context_upsample(const at::Tensor& disp_low, const at::Tensor& up_weights) {
@@ -36,8 +43,7 @@ inline int64_t check_context_upsample(const at::Tensor& disp_low, const at::Tens
 }
 
 inline void check_context_upsample_grad(const at::Tensor& grad, const at::Tensor& up_weights) {
-  TORCH_CHECK(grad.dim() == 4 && grad.size(0) == up_weights.size(0) && grad.size(1) == 1 &&
-                  grad.size(2) == up_weights.size(2) && grad.size(3) == up_weights.size(3),
+  TORCH_CHECK(grad.sizes() == at::IntArrayRef(context_upsample_shape(up_weights)),
               "context_upsample_backward: grad must be [B, 1, H, W] for up_weights ", up_weights.sizes(), ", got ",
               grad.sizes());
 }

@@ -1,16 +1,21 @@
-// Preconditions of the gwc_volume ops, shared by the CPU and CUDA entries (and the patch volumes'): the
-// checks of igev_ext/_checks.py with its messages.
+// gwc_volume (docs/ops.md §1): its output shape and preconditions, shared by the CPU and CUDA entries (the
+// feature-pair checks also by the patch volumes'): the checks of igev_ext/_checks.py with its messages.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
+#include <array>
 #include <string>
-#include <vector>
 
 #include "checks.h"
 
 namespace igev_ext {
+
+// V [B, num_groups, max_disp, H, W] of left [B, C, H, W].
+inline std::array<int64_t, 5> gwc_volume_shape(const at::Tensor& left, int64_t max_disp, int64_t num_groups) {
+  return {left.size(0), num_groups, max_disp, left.size(2), left.size(3)};
+}
 
 // left / right: floating-point [B, C, H, W] tensors of one shape, dtype and device.
 inline void check_feature_pair(const char* op, const at::Tensor& left, const at::Tensor& right) {
@@ -38,13 +43,13 @@ inline void check_gwc_volume_inputs(const at::Tensor& left, const at::Tensor& ri
   check_feature_pair(op, left, right);
   check_int(op, "max_disp", max_disp, 1);
   check_groups(op, left, num_groups);
-  check_output_size(op, {left.size(0), num_groups, max_disp, left.size(2), left.size(3)}, left.element_size(),
+  check_output_size(op, gwc_volume_shape(left, max_disp, num_groups), left.element_size(),
                     "max_disp = " + std::to_string(max_disp));
 }
 
 inline void check_gwc_volume_grad(
     const at::Tensor& grad_volume, const at::Tensor& left, int64_t max_disp, int64_t num_groups) {
-  const std::vector<int64_t> expected{left.size(0), num_groups, max_disp, left.size(2), left.size(3)};
+  const auto expected = gwc_volume_shape(left, max_disp, num_groups);
   TORCH_CHECK_VALUE(grad_volume.sizes() == at::IntArrayRef(expected),
                     "gwc_volume_backward: grad_volume must have shape ", py(expected), ", got ", py(grad_volume));
   TORCH_CHECK_TYPE(grad_volume.scalar_type() == left.scalar_type(),
