@@ -27,6 +27,19 @@ constexpr int kGatherChannelsPerThread = 4;
 constexpr int kGatherChunkC = 16;                 // channels per block: blockDim.y <= 4 threads x 4 channels
 constexpr int kGatherSourceW = kGatherTileW + kGatherChunkD;
 
+// The gather's arguments besides the gradient: the other side's features (right for dL, left for dR) and
+// the gradient written, both [B, C, H, W] contiguous, over image rows [h_begin, h_begin + rows).
+template <typename scalar_t, typename acc_t>
+struct CorrelationGatherParams {
+  const scalar_t* __restrict__ source;
+  scalar_t* __restrict__ grad_out;
+  int64_t C, H, W, G, h_begin, rows;
+  acc_t inv_cg;  // 1 / (C / G): the group mean
+  // W % 4 == 0 and every row aligned: 4-wide access. A runtime flag, unlike the gwc forward's RowLayout: the
+  // kernel is already instantiated per dtype, direction and gradient functor (six of them).
+  bool vector;
+};
+
 // Gradient: `bins` (D of the implicit volume), `kRows` and `load4_rows(v, b, g, d, h, w, W)`, which sets
 // v[r][k] = gV[b,g,d+r,h,w+k] as acc_t for r < kRows, w + k < W (w % 4 == 0; d a multiple of kRows)
 // and leaves the rest.
@@ -34,14 +47,13 @@ constexpr int kGatherSourceW = kGatherTileW + kGatherChunkD;
 // gradient rows and, per channel, one aligned 8-wide window of the source (2 x 16-byte loads).
 template <typename scalar_t, typename acc_t, bool kGradRight, typename Gradient>
 __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannelsPerThread)
-    correlation_gather_cuda_kernel(Gradient gradient, const scalar_t* __restrict__ source,
-                                   scalar_t* __restrict__ grad_out, int64_t C, int64_t H, int64_t W, int64_t G,
-                                   int64_t h_begin, int64_t rows, acc_t inv_cg, bool vector) {
+    correlation_gather_cuda_kernel(const Gradient gradient, const CorrelationGatherParams<scalar_t, acc_t> params) {
   __shared__ __align__(32) acc_t s_grad[kGatherChunkD][kGatherTileW];
   // s_source[.][y] holds source pixel start + y of the current pass.
   __shared__ __align__(32) acc_t s_source[kGatherChunkC][kGatherSourceW];
 
-  const int64_t h = h_begin + blockIdx.x % rows;  // blockIdx.x decodes to (b*G + g)*rows + h - h_begin
+  const int64_t C = params.C, H = params.H, W = params.W, G = params.G, rows = params.rows;
+  const int64_t h = params.h_begin + blockIdx.x % rows;  // blockIdx.x decodes to (b*G + g)*rows + h - h_begin
   const int64_t g = (blockIdx.x / rows) % G;
   const int64_t b = blockIdx.x / (rows * G);
   const int64_t w0 = int64_t(blockIdx.y) * kGatherTileW;
@@ -51,7 +63,7 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
   const int tx = threadIdx.x, ty = threadIdx.y;
   const int tid = ty * kGatherLanesW + tx, threads = kGatherLanesW * blockDim.y;
   const int64_t Dv = ::min(gradient.bins, W);  // slices d >= W carry no gradient
-  const scalar_t* source_row = source + ((b * C + g * Cg + c_block) * H + h) * W;  // (b, g*Cg + c_block, h, 0)
+  const scalar_t* source_row = params.source + ((b * C + g * Cg + c_block) * H + h) * W;  // (b, g*Cg + c_block, h, 0)
 
   acc_t acc[kGatherChannelsPerThread][4];
 #pragma unroll
@@ -91,7 +103,7 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
       }
     }
     const int64_t start = kGradRight ? w0 + d0 : w0 - d0 - kGatherChunkD;
-    stage_rows(&s_source[0][0], kGatherSourceW, source_row, HW, nc, start, kGatherSourceW, W, vector, tid,
+    stage_rows(&s_source[0][0], kGatherSourceW, source_row, HW, nc, start, kGatherSourceW, W, params.vector, tid,
                threads);
     __syncthreads();
 #pragma unroll
@@ -125,11 +137,11 @@ __global__ void __launch_bounds__(kGatherLanesW* kGatherChunkC / kGatherChannels
   for (int i = 0; i < kGatherChannelsPerThread; ++i) {
     const int cc = ty * kGatherChannelsPerThread + i;
     if (cc < nc) {
-      scalar_t* row = grad_out + (b * C + g * Cg + c_block + cc) * HW + h * W;  // (b, channel, h, :)
-      Pack4<scalar_t> p;
+      scalar_t* row = params.grad_out + (b * C + g * Cg + c_block + cc) * HW + h * W;  // (b, channel, h, :)
+      Pack4<scalar_t> out;
 #pragma unroll
-      for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(acc[i][k] * inv_cg);
-      store4(row, x0, p, W, vector);
+      for (int k = 0; k < 4; ++k) out.v[k] = static_cast<scalar_t>(acc[i][k] * params.inv_cg);
+      store4(row, x0, out, W, params.vector);
     }
   }
 }

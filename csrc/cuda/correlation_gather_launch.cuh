@@ -22,18 +22,23 @@ void launch_correlation_gather(const Gradient& gradient, const at::Tensor& left,
   if (rows < 0) rows = H;
   const TileGrid grid = gather_grid(B, num_groups, rows, W, Cg);
   check_cuda_grid(grid, op);
-  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
   const int64_t element = left.element_size();
   const bool vector = W % 4 == 0 && aligned4(left.const_data_ptr(), element) &&
                       aligned4(right.const_data_ptr(), element) && aligned4(grad_left.const_data_ptr(), element) &&
                       aligned4(grad_right.const_data_ptr(), element);
-  correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient><<<grid.dims(), gather_block(), 0, stream>>>(
-      gradient, right.const_data_ptr<scalar_t>(), grad_left.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      h_begin, rows, inv_cg, vector);
+  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
+  // dL reads the right features, dR the left ones.
+  const CorrelationGatherParams<scalar_t, acc_t> left_params{right.const_data_ptr<scalar_t>(),
+                                                             grad_left.mutable_data_ptr<scalar_t>(), C, H, W,
+                                                             num_groups, h_begin, rows, inv_cg, vector};
+  const CorrelationGatherParams<scalar_t, acc_t> right_params{left.const_data_ptr<scalar_t>(),
+                                                              grad_right.mutable_data_ptr<scalar_t>(), C, H, W,
+                                                              num_groups, h_begin, rows, inv_cg, vector};
+  correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient>
+      <<<grid.dims(), gather_block(), 0, stream>>>(gradient, left_params);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
-  correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient><<<grid.dims(), gather_block(), 0, stream>>>(
-      gradient, left.const_data_ptr<scalar_t>(), grad_right.mutable_data_ptr<scalar_t>(), C, H, W, num_groups,
-      h_begin, rows, inv_cg, vector);
+  correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient>
+      <<<grid.dims(), gather_block(), 0, stream>>>(gradient, right_params);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 

@@ -22,23 +22,26 @@ at::Tensor gwc_volume_forward_cuda(const at::Tensor& left, const at::Tensor& rig
   check_gwc_volume_inputs(left, right, max_disp, num_groups);
   TORCH_CHECK(left.is_cuda(), "gwc_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
-  const int64_t B = left.size(0), C = left.size(1), H = left.size(2), W = left.size(3);
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto volume = empty_output(gwc_volume_shape(left, max_disp, num_groups), left.options());
   if (volume.numel() == 0) return volume;
   const auto l = left.contiguous(), r = right.contiguous();
+  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   const TileGrid grid = gwc_forward_grid(B, num_groups, H, W);
   check_cuda_grid(grid, "gwc_volume");
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
-    const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
-                        aligned4(r.const_data_ptr(), r.element_size()) &&
-                        aligned4(volume.const_data_ptr(), volume.element_size());
-    const bool vector8 = vector && W % 8 == 0 && aligned4(volume.const_data_ptr(), 2 * volume.element_size());
-    gwc_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid.dims(), kTileThreads, 0, stream>>>(
+    const GwcVolumeForwardParams<scalar_t, acc_t> params{
         l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), volume.mutable_data_ptr<scalar_t>(), C, H, W,
-        max_disp, num_groups, acc_t(1) / static_cast<acc_t>(C / num_groups), vector, vector8);
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
+        max_disp, num_groups, acc_t(1) / static_cast<acc_t>(C / num_groups)};
+    const bool vector4 = W % 4 == 0 && aligned4(params.left, l.element_size()) &&
+                         aligned4(params.right, r.element_size()) && aligned4(params.volume, volume.element_size());
+    const bool pairs8 = W % 8 == 0 && aligned4(params.volume, 2 * volume.element_size());
+    dispatch_row_layout<scalar_t>(vector4, pairs8, [&](auto layout) {
+      gwc_volume_forward_cuda_kernel<scalar_t, acc_t, decltype(layout)::value>
+          <<<grid.dims(), kTileThreads, 0, stream>>>(params);
+      C10_CUDA_KERNEL_LAUNCH_CHECK();
+    });
   });
   return volume;
 }
@@ -50,11 +53,11 @@ std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cuda(const at::Tensor& gr
   check_gwc_volume_grad(grad_volume, left, max_disp, num_groups);
   TORCH_CHECK(left.is_cuda(), "gwc_volume_backward (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   if (grad_left.numel() == 0) return {grad_left, grad_right};
   const auto g = grad_volume.contiguous(), l = left.contiguous(), r = right.contiguous();
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const StoredVolumeGradient<scalar_t, acc_t> gradient{

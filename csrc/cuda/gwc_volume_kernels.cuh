@@ -15,8 +15,8 @@
 namespace igev_ext {
 namespace {
 
-// 2-byte outputs: lanes wq and wq ^ 1 (the two 4-pixel halves of one 8-pixel run, same disparities)
-// trade rows, so the even lane writes the even row of each pair and the odd lane the odd row, one
+// RowLayout::kPairs8, 2-byte outputs: lanes wq and wq ^ 1 (the two 4-pixel halves of one 8-pixel run, same
+// disparities) trade rows, so the even lane writes the even row of each pair and the odd lane the odd row, one
 // 16-byte store each: half the store instructions of 8-byte row stores, which bound the bf16 forward
 // (fp32 writes twice the bytes with as many instructions in 1.2x the time). `even_row` / `odd_row` are
 // this lane's 4 pixels of rows j and j + 1; needs W % 8 == 0 and a 16-byte aligned volume; every lane
@@ -39,46 +39,56 @@ __device__ __forceinline__ void store_row_pair(scalar_t* __restrict__ line, int6
   }
 }
 
+// The forward's arguments: features [B, C, H, W] and the volume [B, G, D, H, W], contiguous.
 template <typename scalar_t, typename acc_t>
+struct GwcVolumeForwardParams {
+  const scalar_t* __restrict__ left;
+  const scalar_t* __restrict__ right;
+  scalar_t* __restrict__ volume;
+  int64_t C, H, W, D, G;
+  acc_t inv_cg;  // 1 / (C / G): the group mean
+};
+
+// kLayout (dispatch_row_layout): the features' and the volume's row access.
+template <typename scalar_t, typename acc_t, RowLayout kLayout>
 __global__ void __launch_bounds__(kTileThreads)
-    gwc_volume_forward_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                                   scalar_t* __restrict__ volume, int64_t C, int64_t H, int64_t W, int64_t D,
-                                   int64_t G, acc_t inv_cg, bool vector, bool vector8) {
+    gwc_volume_forward_cuda_kernel(const GwcVolumeForwardParams<scalar_t, acc_t> params) {
+  constexpr bool kVector = kLayout != RowLayout::kScalar;
   __shared__ CorrelationTileStorage<acc_t> s;
+  const int64_t H = params.H, W = params.W, D = params.D, G = params.G;
   const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to (b*G + g)*H + h
   const int64_t g = (blockIdx.x / H) % G;
   const int64_t b = blockIdx.x / (H * G);
   const int64_t w0 = int64_t(blockIdx.y) * kTileW;
   const TileThread t(threadIdx.x);
-  const int64_t Cg = C / G, HW = H * W;
+  const int64_t Cg = params.C / G, HW = H * W;
   const int64_t w_first = w0 + 4 * t.wq;
-  const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
+  const int64_t row = ((b * params.C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
   bool left_staged = false;
 
   for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
     acc_t acc[8][4];
-    left_staged = correlation_tile(acc, s, left + row, right + row, Cg, HW, W, w0, d0, vector, left_staged);
+    left_staged =
+        correlation_tile(acc, s, params.left + row, params.right + row, Cg, HW, W, w0, d0, kVector, left_staged);
     const int64_t d_first = d0 + 8 * t.dq;
-    scalar_t* line = volume + (((b * G + g) * D + d_first) * H + h) * W;  // line (b, g, d_first, h, :)
+    scalar_t* line = params.volume + (((b * G + g) * D + d_first) * H + h) * W;  // line (b, g, d_first, h, :)
     const auto output_row = [&](int j) {  // V is zero for w < d whatever the features hold (NaN too)
-      Pack4<scalar_t> p;
+      Pack4<scalar_t> out;
 #pragma unroll
       for (int k = 0; k < 4; ++k)
-        p.v[k] = (w_first + k >= d_first + j) ? static_cast<scalar_t>(acc[j][k] * inv_cg) : scalar_t(0);
-      return p;
+        out.v[k] = (w_first + k >= d_first + j) ? static_cast<scalar_t>(acc[j][k] * params.inv_cg) : scalar_t(0);
+      return out;
     };
-    if constexpr (sizeof(scalar_t) == 2) {
-      if (vector8) {  // block-uniform
+    if constexpr (kLayout == RowLayout::kPairs8) {
 #pragma unroll
-        for (int j = 0; j < 8; j += 2, line += 2 * HW)
-          store_row_pair(line, w_first, output_row(j), output_row(j + 1), d_first + j < D, d_first + j + 1 < D, W,
-                         HW, t.wq);
-        continue;
-      }
+      for (int j = 0; j < 8; j += 2, line += 2 * HW)
+        store_row_pair(line, w_first, output_row(j), output_row(j + 1), d_first + j < D, d_first + j + 1 < D, W, HW,
+                       t.wq);
+    } else {
+#pragma unroll
+      for (int j = 0; j < 8; ++j, line += HW)
+        if (d_first + j < D && w_first < W) store4(line, w_first, output_row(j), W, kVector);
     }
-#pragma unroll
-    for (int j = 0; j < 8; ++j, line += HW)
-      if (d_first + j < D && w_first < W) store4(line, w_first, output_row(j), W, vector);
   }
 }
 

@@ -50,25 +50,24 @@ void launch_patch_volume_forward(const at::Tensor& l, const at::Tensor& r, const
                                  int64_t max_disp, int64_t num_groups, cudaStream_t stream) {
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   const int64_t O = wt.size(0), k = wt.size(2), J = max_disp / k;
-  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
   const bool vector = W % 4 == 0 && aligned4(l.const_data_ptr(), l.element_size()) &&
                       aligned4(r.const_data_ptr(), r.element_size()) &&
                       aligned4(out.const_data_ptr(), out.element_size());
+  const PatchVolumeForwardParams<scalar_t, acc_t> params{
+      l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
+      out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, acc_t(1) / static_cast<acc_t>(C / num_groups),
+      vector};
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_forward_tiled_grid<K>(B, H, O, W);
     check_cuda_grid(grid, "patch_volume");
-    patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K><<<grid.dims(), kTileThreads, 0, stream>>>(
-            l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-            out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+    patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K><<<grid.dims(), kTileThreads, 0, stream>>>(params);
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   if (tiled) return;
   const TileGrid grid = patch_forward_direct_grid(B, H, O, W, J);
   check_cuda_grid(grid, "patch_volume");
-  patch_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid.dims(), kForwardThreads, 0, stream>>>(
-      l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), wt.const_data_ptr<acc_t>(),
-      out.mutable_data_ptr<scalar_t>(), C, H, W, num_groups, O, J, k, inv_cg);
+  patch_volume_forward_cuda_kernel<scalar_t, acc_t><<<grid.dims(), kForwardThreads, 0, stream>>>(params);
   C10_CUDA_KERNEL_LAUNCH_CHECK();
 }
 
@@ -80,27 +79,30 @@ at::Tensor patch_volume_weight_grad(const at::Tensor& g, const at::Tensor& l, co
                                     int64_t num_groups, cudaStream_t stream) {
   const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
   const int64_t O = wt.size(0), k = wt.size(2), J = max_disp / k;
-  const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(C / num_groups);
   const bool vector = W % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size()) &&
                       aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
+  // The partials [blocks, O, G, k] of the path's grid, and the kernel's arguments with them.
   at::Tensor partials;
+  const auto params_for = [&](const TileGrid& grid) {
+    partials = at::empty({grid.x * grid.y, O, num_groups, k}, wt.options());
+    return PatchWeightGradParams<scalar_t, acc_t>{
+        g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
+        partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k,
+        acc_t(1) / static_cast<acc_t>(C / num_groups), vector};
+  };
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_weight_grad_tiled_grid(B, H, W);
     check_cuda_grid(grid, "patch_volume_backward");
-    partials = at::empty({grid.x * grid.y, O, num_groups, k}, wt.options());
-    patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K><<<grid.dims(), kTileThreads, 0, stream>>>(
-            g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-            partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, inv_cg, vector);
+    patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>
+        <<<grid.dims(), kTileThreads, 0, stream>>>(params_for(grid));
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   if (!tiled) {
     const TileGrid grid = patch_weight_grad_direct_grid(B, H);
     check_cuda_grid(grid, "patch_volume_backward");
-    partials = at::empty({grid.x, O, num_groups, k}, wt.options());
-    patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t><<<grid.dims(), kWeightGradThreads, 0, stream>>>(
-        g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
-        partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k, inv_cg);
+    patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>
+        <<<grid.dims(), kWeightGradThreads, 0, stream>>>(params_for(grid));
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   }
   return partials.sum(0).to(weight.scalar_type()).reshape(weight.sizes());
@@ -111,10 +113,10 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
   TORCH_CHECK(left.is_cuda(), "patch_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto out = empty_output(patch_volume_shape(left, weight, max_disp), left.options());
   if (out.numel() == 0) return out;
   const auto l = left.contiguous(), r = right.contiguous();
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wt = accumulation_weight<acc_t>(weight);
@@ -127,16 +129,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
     const at::Tensor& grad, const at::Tensor& left, const at::Tensor& right, const at::Tensor& weight,
     int64_t max_disp, int64_t num_groups) {
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
+  check_patch_volume_grad(grad, left, weight, max_disp);
   TORCH_CHECK(left.is_cuda(), "patch_volume_backward (CUDA kernel): inputs must be CUDA tensors, got ",
               left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   const auto w3 = patch_weight_3d(weight);
   const int64_t H = left.size(2), W = left.size(3), O = w3.size(0), k = w3.size(2), J = max_disp / k;
-  check_patch_volume_grad(grad, left, weight, max_disp);
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   at::Tensor grad_weight;
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "patch_volume_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wt = accumulation_weight<acc_t>(weight);
@@ -167,6 +169,7 @@ std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left,
   TORCH_CHECK(ranges.size() <= kMaxRanges, "multi_range_volumes (CUDA kernel): at most ", kMaxRanges,
               " ranges, got ", ranges);
   const c10::cuda::CUDAGuard device_guard(left.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   static const auto gwc_volume = c10::Dispatcher::singleton()
                                      .findSchemaOrThrow("igev_ext::gwc_volume", "")
                                      .typed<at::Tensor(const at::Tensor&, const at::Tensor&, int64_t, int64_t)>();
@@ -175,7 +178,6 @@ std::vector<at::Tensor> multi_range_volumes_forward_cuda(const at::Tensor& left,
   for (size_t i = 1; i < ranges.size(); ++i)
     outputs.push_back(empty_output(multi_range_volume_shape(l, weights, ranges, num_groups, i), l.options()));
   if (outputs[0].numel() == 0) return outputs;
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "multi_range_volumes_forward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wts = accumulation_weights<acc_t>(weights);
@@ -197,10 +199,10 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
   TORCH_CHECK(ranges.size() <= kMaxRanges, "multi_range_volumes_backward (CUDA kernel): at most ", kMaxRanges,
               " ranges, got ", ranges);
   const c10::cuda::CUDAGuard device_guard(left.device());
+  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   auto grad_left = empty_output(left.sizes(), left.options());
   auto grad_right = empty_output(right.sizes(), right.options());
   std::vector<at::Tensor> grad_weights;
-  cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "multi_range_volumes_backward_cuda", [&] {
     using acc_t = at::opmath_type<scalar_t>;
     const auto wts = accumulation_weights<acc_t>(weights);

@@ -29,6 +29,32 @@ bool dispatch_tiled_patch_size(int64_t k, F&& f) {
   }
 }
 
+// The patch forward kernels' arguments (tiled and direct): features [B, C, H, W] contiguous, the weight
+// [O, G, k] in acc_t, the output [B, O, J, H, W].
+template <typename scalar_t, typename acc_t>
+struct PatchVolumeForwardParams {
+  const scalar_t* __restrict__ left;
+  const scalar_t* __restrict__ right;
+  const acc_t* __restrict__ weight;
+  scalar_t* __restrict__ out;
+  int64_t C, H, W, G, O, J, k;  // the tiled kernels take k as their template K
+  acc_t inv_cg;                 // 1 / (C / G): the group mean
+  bool vector;                  // tiled: W % 4 == 0 and every row aligned, 4-wide access (direct: unused)
+};
+
+// The weight-gradient kernels' arguments: the output gradient [B, O, J, H, W] and features, contiguous, and
+// the per-block partials [blocks, O, G, k] in acc_t.
+template <typename scalar_t, typename acc_t>
+struct PatchWeightGradParams {
+  const scalar_t* __restrict__ grad;
+  const scalar_t* __restrict__ left;
+  const scalar_t* __restrict__ right;
+  acc_t* __restrict__ partials;
+  int64_t C, H, W, G, O, J, k;  // as PatchVolumeForwardParams
+  acc_t inv_cg;
+  bool vector;
+};
+
 // Output channels per block of the tiled forward: 16 accumulator quads per thread whatever k.
 template <int K>
 constexpr int tiled_output_chunk() { return 16 / (8 / K) < 8 ? 16 / (8 / K) : 8; }
@@ -45,10 +71,8 @@ __device__ __forceinline__ void tile_mask(bool (&valid)[8][4], int64_t w_first, 
 
 template <typename scalar_t, typename acc_t, int K>
 __global__ void __launch_bounds__(kTileThreads)
-    patch_volume_forward_tiled_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                                           const acc_t* __restrict__ weight, scalar_t* __restrict__ out, int64_t C,
-                                           int64_t H, int64_t W, int64_t G, int64_t O, int64_t J, acc_t inv_cg,
-                                           bool vector) {
+    patch_volume_forward_tiled_cuda_kernel(const PatchVolumeForwardParams<scalar_t, acc_t> params) {
+  const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J;
   constexpr int kBins = 8 / K;  // patches in a thread's 8 disparities
   constexpr int kChunk = tiled_output_chunk<K>();
   __shared__ CorrelationTileStorage<acc_t> s;
@@ -75,13 +99,13 @@ __global__ void __launch_bounds__(kTileThreads)
     for (int64_t g = 0; g < G; ++g) {
       const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
       acc_t v[8][4];  // the left rows change with g: staged for each tile
-      correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, false);
+      correlation_tile(v, s, params.left + row, params.right + row, Cg, HW, W, w0, d0, params.vector, false);
 #pragma unroll
       for (int o = 0; o < kChunk; ++o) {
         if (o0 + o >= O) break;
 #pragma unroll
         for (int tap = 0; tap < K; ++tap) {
-          const acc_t wt = weight[((o0 + o) * G + g) * K + tap];
+          const acc_t wt = params.weight[((o0 + o) * G + g) * K + tap];
 #pragma unroll
           for (int jb = 0; jb < kBins; ++jb)
 #pragma unroll
@@ -98,11 +122,11 @@ __global__ void __launch_bounds__(kTileThreads)
 #pragma unroll
       for (int o = 0; o < kChunk; ++o) {
         if (o0 + o >= O) break;
-        scalar_t* line = out + (((b * O + o0 + o) * J + j) * H + h) * W;  // line (b, o, j, h, :)
+        scalar_t* line = params.out + (((b * O + o0 + o) * J + j) * H + h) * W;  // line (b, o, j, h, :)
         Pack4<scalar_t> p;
 #pragma unroll
-        for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * inv_cg);
-        store4(line, w_first, p, W, vector);
+        for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * params.inv_cg);
+        store4(line, w_first, p, W, params.vector);
       }
     }
   }
@@ -114,10 +138,8 @@ __global__ void __launch_bounds__(kTileThreads)
 // threads' values in a fixed order (warp shuffle tree, then the warps in index order).
 template <typename scalar_t, typename acc_t, int K>
 __global__ void __launch_bounds__(kTileThreads)
-    patch_volume_weight_grad_tiled_cuda_kernel(const scalar_t* __restrict__ grad, const scalar_t* __restrict__ left,
-                                               const scalar_t* __restrict__ right, acc_t* __restrict__ partials,
-                                               int64_t C, int64_t H, int64_t W, int64_t G, int64_t O, int64_t J,
-                                               acc_t inv_cg, bool vector) {
+    patch_volume_weight_grad_tiled_cuda_kernel(const PatchWeightGradParams<scalar_t, acc_t> params) {
+  const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J;
   constexpr int kBins = 8 / K, kChunk = 8, kWarps = kTileThreads / 32;
   __shared__ CorrelationTileStorage<acc_t> s;
   __shared__ acc_t s_warp[kWarps][kChunk * K];
@@ -141,7 +163,8 @@ __global__ void __launch_bounds__(kTileThreads)
         for (int tap = 0; tap < K; ++tap) p[o][tap] = acc_t(0);
       for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
         acc_t v[8][4];
-        left_staged = correlation_tile(v, s, left + row, right + row, Cg, HW, W, w0, d0, vector, left_staged);
+        left_staged = correlation_tile(v, s, params.left + row, params.right + row, Cg, HW, W, w0, d0, params.vector,
+                                       left_staged);
         const int64_t d_first = d0 + 8 * t.dq;
         if (w_first >= W) continue;
         bool valid[8][4];
@@ -154,7 +177,8 @@ __global__ void __launch_bounds__(kTileThreads)
           for (int o = 0; o < kChunk; ++o) {
             if (o0 + o >= O) break;
             acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-            load4_converted(gq, grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first, vector);
+            load4_converted(gq, params.grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first,
+                            params.vector);
 #pragma unroll
             for (int tap = 0; tap < K; ++tap)
 #pragma unroll
@@ -177,7 +201,7 @@ __global__ void __launch_bounds__(kTileThreads)
         const int o = threadIdx.x / K, tap = threadIdx.x % K;
         acc_t total = acc_t(0);
         for (int i = 0; i < kWarps; ++i) total += s_warp[i][threadIdx.x];
-        if (o0 + o < O) partials[((block * O + o0 + o) * G + g) * K + tap] = total * inv_cg;
+        if (o0 + o < O) params.partials[((block * O + o0 + o) * G + g) * K + tap] = total * params.inv_cg;
       }
       __syncthreads();
     }
@@ -199,10 +223,8 @@ __device__ __forceinline__ acc_t correlation(const scalar_t* __restrict__ left, 
 
 template <typename scalar_t, typename acc_t>
 __global__ void __launch_bounds__(kForwardThreads)
-    patch_volume_forward_cuda_kernel(const scalar_t* __restrict__ left, const scalar_t* __restrict__ right,
-                                     const acc_t* __restrict__ weight, scalar_t* __restrict__ out, int64_t C,
-                                     int64_t H, int64_t W, int64_t G, int64_t O, int64_t J, int64_t k,
-                                     acc_t inv_cg) {
+    patch_volume_forward_cuda_kernel(const PatchVolumeForwardParams<scalar_t, acc_t> params) {
+  const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J, k = params.k;
   const int64_t chunks = ceil_div(O, kOutputChunk);
   const int64_t o0 = (blockIdx.x % chunks) * kOutputChunk;  // blockIdx.x decodes to (b*H + h)*chunks + chunk
   const int64_t h = (blockIdx.x / chunks) % H;
@@ -219,24 +241,22 @@ __global__ void __launch_bounds__(kForwardThreads)
     for (int64_t t = 0; t < k; ++t) {
       const int64_t d = j * k + t;
       if (d > w) break;  // V is zero for w < d
-      const acc_t v = correlation(left, right, b, c, d, h, w, C, Cg, H, W, inv_cg);
+      const acc_t v = correlation(params.left, params.right, b, c, d, h, w, C, Cg, H, W, params.inv_cg);
 #pragma unroll
       for (int o = 0; o < kOutputChunk; ++o)
-        if (o0 + o < O) acc[o] += weight[((o0 + o) * G + c) * k + t] * v;
+        if (o0 + o < O) acc[o] += params.weight[((o0 + o) * G + c) * k + t] * v;
     }
   }
 #pragma unroll
   for (int o = 0; o < kOutputChunk; ++o)
-    if (o0 + o < O) out[(((b * O + o0 + o) * J + j) * H + h) * W + w] = static_cast<scalar_t>(acc[o]);
+    if (o0 + o < O) params.out[(((b * O + o0 + o) * J + j) * H + h) * W + w] = static_cast<scalar_t>(acc[o]);
 }
 
 // dW partials of one image row (b, h): partials[row][o][c][t] = sum_{j,w} gOut[b,o,j,h,w] * V[b,c,kj+t,h,w].
 template <typename scalar_t, typename acc_t>
 __global__ void __launch_bounds__(kWeightGradThreads)
-    patch_volume_weight_grad_cuda_kernel(const scalar_t* __restrict__ grad, const scalar_t* __restrict__ left,
-                                         const scalar_t* __restrict__ right, acc_t* __restrict__ partials, int64_t C,
-                                         int64_t H, int64_t W, int64_t G, int64_t O, int64_t J, int64_t k,
-                                         acc_t inv_cg) {
+    patch_volume_weight_grad_cuda_kernel(const PatchWeightGradParams<scalar_t, acc_t> params) {
+  const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J, k = params.k;
   __shared__ acc_t s_sum[kOutputChunk][kWeightGradThreads];
   const int64_t row = blockIdx.x;  // b*H + h
   const int64_t b = row / H, h = row % H, Cg = C / G;
@@ -251,10 +271,11 @@ __global__ void __launch_bounds__(kWeightGradThreads)
           for (int64_t j = 0; j < J; ++j) {
             const int64_t d = j * k + t;
             if (d > w) break;
-            const acc_t v = correlation(left, right, b, c, d, h, w, C, Cg, H, W, inv_cg);
+            const acc_t v = correlation(params.left, params.right, b, c, d, h, w, C, Cg, H, W, params.inv_cg);
 #pragma unroll
             for (int o = 0; o < kOutputChunk; ++o)
-              if (o0 + o < O) p[o] += static_cast<acc_t>(grad[(((b * O + o0 + o) * J + j) * H + h) * W + w]) * v;
+              if (o0 + o < O)
+                p[o] += static_cast<acc_t>(params.grad[(((b * O + o0 + o) * J + j) * H + h) * W + w]) * v;
           }
         }
 #pragma unroll
@@ -268,7 +289,7 @@ __global__ void __launch_bounds__(kWeightGradThreads)
         }
         if (tid == 0)
           for (int o = 0; o < kOutputChunk && o0 + o < O; ++o)
-            partials[((row * O + o0 + o) * G + c) * k + t] = s_sum[o][0];
+            params.partials[((row * O + o0 + o) * G + c) * k + t] = s_sum[o][0];
         __syncthreads();
       }
     }

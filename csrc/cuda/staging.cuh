@@ -2,9 +2,31 @@
 #pragma once
 
 #include <cstdint>
+#include <type_traits>
 
 namespace igev_ext {
 namespace {
+
+// How a kernel reaches the rows of W pixels it reads and writes: chosen once per launch by the host
+// (the alignment of every row it touches) and fixed in the kernel as a template constant, so the
+// per-access branches of a block-uniform choice compile away.
+enum class RowLayout {
+  kScalar,   // one element at a time: W % 4 != 0 or a base pointer not 4-element aligned
+  kVector4,  // 4-wide loads and stores (Pack4): W % 4 == 0 and every row 4-element aligned
+  kPairs8,   // kVector4, and 2-byte outputs stored 8 pixels at a time by lane pairs (16-byte stores):
+             // W % 8 == 0 and the output 8-element aligned
+};
+
+// Calls f(std::integral_constant<RowLayout, L>{}) with the layout the flags allow: kPairs8 only for 2-byte
+// scalars (wider ones fill a 16-byte store with 4 pixels already). The one switch from host flags to
+// kernel constants.
+template <typename scalar_t, typename F>
+void dispatch_row_layout(bool vector4, bool pairs8, F&& f) {
+  if (!vector4) return f(std::integral_constant<RowLayout, RowLayout::kScalar>{});
+  if constexpr (sizeof(scalar_t) == 2)
+    if (pairs8) return f(std::integral_constant<RowLayout, RowLayout::kPairs8>{});
+  f(std::integral_constant<RowLayout, RowLayout::kVector4>{});
+}
 
 template <typename scalar_t>
 struct alignas(4 * sizeof(scalar_t)) Pack4 {

@@ -63,11 +63,14 @@ void gwc_forward(const scalar_t* left, const scalar_t* right, const int64_t* sha
   const Features f(shape);
   const TileGrid grid = gwc_forward_grid(f.B, G, f.H, f.W);
   check_grid(grid);
-  const bool vector = vector_access<scalar_t>(f.W, {left, right, volume});
-  const bool vector8 = vector && f.W % 8 == 0 && aligned4(volume, 2 * sizeof(scalar_t));
-  emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0, gwc_volume_forward_cuda_kernel<scalar_t, acc_t>, left,
-                             right, volume, f.C, f.H, f.W, D, G, acc_t(1) / static_cast<acc_t>(f.C / G), vector,
-                             vector8);
+  const GwcVolumeForwardParams<scalar_t, acc_t> params{left, right, volume, f.C, f.H, f.W, D, G,
+                                                      acc_t(1) / static_cast<acc_t>(f.C / G)};
+  const bool vector4 = vector_access<scalar_t>(f.W, {left, right, volume});
+  const bool pairs8 = f.W % 8 == 0 && aligned4(volume, 2 * sizeof(scalar_t));
+  dispatch_row_layout<scalar_t>(vector4, pairs8, [&](auto layout) {
+    emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
+                               gwc_volume_forward_cuda_kernel<scalar_t, acc_t, decltype(layout)::value>, params);
+  });
 }
 
 // correlation_gather_launch.cuh's launch_correlation_gather.
@@ -79,12 +82,14 @@ void gather(const Gradient& gradient, const scalar_t* left, const scalar_t* righ
   check_grid(grid);
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(Cg);
   const bool vector = vector_access<scalar_t>(f.W, {left, right, grad_left, grad_right});
+  const CorrelationGatherParams<scalar_t, acc_t> left_params{right, grad_left, f.C, f.H, f.W, G, h_begin, rows,
+                                                             inv_cg, vector};
+  const CorrelationGatherParams<scalar_t, acc_t> right_params{left, grad_right, f.C, f.H, f.W, G, h_begin, rows,
+                                                              inv_cg, vector};
   emulate_cooperative_launch(grid.dims(), gather_block(), 0,
-                             correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient>, gradient, right,
-                             grad_left, f.C, f.H, f.W, G, h_begin, rows, inv_cg, vector);
+                             correlation_gather_cuda_kernel<scalar_t, acc_t, false, Gradient>, gradient, left_params);
   emulate_cooperative_launch(grid.dims(), gather_block(), 0,
-                             correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient>, gradient, left,
-                             grad_right, f.C, f.H, f.W, G, h_begin, rows, inv_cg, vector);
+                             correlation_gather_cuda_kernel<scalar_t, acc_t, true, Gradient>, gradient, right_params);
 }
 
 template <typename scalar_t>
@@ -104,19 +109,20 @@ void patch_forward(const scalar_t* left, const scalar_t* right, const acc_t* wei
   const int64_t J = max_disp / k;
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(f.C / G);
   const bool vector = vector_access<scalar_t>(f.W, {left, right, out});
+  const PatchVolumeForwardParams<scalar_t, acc_t> params{left, right, weight, out, f.C, f.H, f.W, G, O, J, k, inv_cg,
+                                                         vector};
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_forward_tiled_grid<K>(f.B, f.H, O, f.W);
     check_grid(grid);
     emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
-                               patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>, left, right, weight, out,
-                               f.C, f.H, f.W, G, O, J, inv_cg, vector);
+                               patch_volume_forward_tiled_cuda_kernel<scalar_t, acc_t, K>, params);
   });
   if (tiled) return;
   const TileGrid grid = patch_forward_direct_grid(f.B, f.H, O, f.W, J);
   check_grid(grid);
   emulate_cooperative_launch(grid.dims(), dim3(kForwardThreads), 0, patch_volume_forward_cuda_kernel<scalar_t, acc_t>,
-                             left, right, weight, out, f.C, f.H, f.W, G, O, J, k, inv_cg);
+                             params);
 }
 
 // patch_volume_cuda.cu's patch_volume_backward_cuda: the gathers, and the weight gradient's per-block partials
@@ -138,22 +144,23 @@ void patch_backward(const scalar_t* grad, const scalar_t* left, const scalar_t* 
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(f.C / G);
   const bool vector = vector_access<scalar_t>(f.W, {grad, left, right});
   std::vector<acc_t> partials;
+  const auto params_for = [&](const TileGrid& grid) {  // the partials of the path's grid
+    partials.assign(grid.x * grid.y * O * G * k, std::nan(""));
+    return PatchWeightGradParams<scalar_t, acc_t>{grad, left, right, partials.data(), f.C, f.H, f.W, G, O, J, k,
+                                                  inv_cg, vector};
+  };
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
     const TileGrid grid = patch_weight_grad_tiled_grid(f.B, f.H, f.W);
     check_grid(grid);
-    partials.assign(grid.x * grid.y * O * G * k, std::nan(""));
     emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
-                               patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>, grad, left, right,
-                               partials.data(), f.C, f.H, f.W, G, O, J, inv_cg, vector);
+                               patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>, params_for(grid));
   });
   if (!tiled) {
     const TileGrid grid = patch_weight_grad_direct_grid(f.B, f.H);
     check_grid(grid);
-    partials.assign(grid.x * O * G * k, std::nan(""));
     emulate_cooperative_launch(grid.dims(), dim3(kWeightGradThreads), 0,
-                               patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>, grad, left, right,
-                               partials.data(), f.C, f.H, f.W, G, O, J, k, inv_cg);
+                               patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>, params_for(grid));
   }
   const int64_t weights = O * G * k, blocks = static_cast<int64_t>(partials.size()) / weights;
   for (int64_t i = 0; i < weights; ++i) {
