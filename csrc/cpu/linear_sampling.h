@@ -38,8 +38,6 @@ struct TapWindows {
   // pixel by pixel: the vector gather reads every bin row between, and beyond this spread that costs
   // more than the pixels' scalar loads.
   static constexpr int64_t kMaxSpread = kGroup;
-  // The vector gather's window size: r = 4, the radius of every model of the family.
-  static constexpr int64_t kVectorSlots = 10;
   static constexpr Index kEmpty = std::numeric_limits<Index>::min() / 2;  // rel of an empty window: never a slot
 
   int64_t slots, bins = 0;     // 2r + 2 bins per window
@@ -174,9 +172,8 @@ void gather_pixel_windows(T* window, const scalar_t* lines, int64_t pixel_stride
 }
 
 // The same for the whole row. On AVX-512 and AVX2 CPUs, grouped windows (TapWindows::group) over lines
-// contiguous in w (pixel_stride 1) of the accumulation type, with the models' window size, take the vector
-// gather by groups of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel
-// by pixel.
+// contiguous in w (pixel_stride 1) of the accumulation type, of any radius, take the vector gather by groups
+// of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel by pixel.
 template <typename T, typename scalar_t>
 void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int64_t bin_stride, int64_t level,
                     const TapWindows<T>& windows) {
@@ -184,13 +181,12 @@ void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int6
   const int64_t W = windows.width();
 #if IGEV_EXT_AVX512_KERNELS
   if constexpr (std::is_same_v<T, scalar_t>) {
-    if (pixel_stride == 1 && windows.slots == Windows::kVectorSlots && windows.groups() > 0 &&
-        (cpu_has_avx512() || cpu_has_avx2())) {
+    if (pixel_stride == 1 && windows.groups() > 0 && (cpu_has_avx512() || cpu_has_avx2())) {
       with_pool_size(level, [&](auto size) {
-        const auto gather = cpu_has_avx512() ? gather_window_lanes<Windows::kVectorSlots, T, decltype(size)>
-                                             : gather_window_lanes_avx2<Windows::kVectorSlots, T, decltype(size)>;
-        gather(window, W, lines, bin_stride, size, windows.bins, windows.origin.data(), windows.low.data(),
-               windows.high.data(), windows.rel.data(), windows.groups(), Windows::kMaxSpread);
+        const auto gather = cpu_has_avx512() ? gather_window_lanes<T, decltype(size)>
+                                             : gather_window_lanes_avx2<T, decltype(size)>;
+        gather(window, W, lines, bin_stride, size, windows.bins, windows.slots, windows.origin.data(),
+               windows.low.data(), windows.high.data(), windows.rel.data(), windows.groups(), Windows::kMaxSpread);
       });
       for (int64_t g = 0; g < windows.groups(); ++g)
         if (windows.spread(g)) {

@@ -77,9 +77,9 @@ struct Lanes {
 #if IGEV_EXT_AVX512_KERNELS
 
 // The kernels below are built for one instruction set each and called where the CPU has it: the window
-// gather keeps its 10 slot vectors in registers (a 64-byte group in AVX-512's 32 registers, as two 32-byte
-// halves in AVX2's 16); the tap stores stream each cache line whole (one 64-byte store on AVX-512, two
-// 32-byte ones on AVX2).
+// gather keeps up to kWindowChunk slot vectors in registers (a 64-byte group in AVX-512's 32 registers, as
+// two 32-byte halves in AVX2's 16); the tap stores stream each cache line whole (one 64-byte store on
+// AVX-512, two 32-byte ones on AVX2).
 inline bool cpu_has_avx512() {
   static const bool available = __builtin_cpu_supports("avx512f");
   return available;
@@ -95,16 +95,22 @@ inline bool cpu_has_fma() {
   return available;
 }
 
-// One vector of a group of the window gather below: acc[k] lane i = bin low + rel[i] + k. For each start j
-// in [first, last] (the vector's lanes' window starts), one comparison finds its lanes and each slot k
-// merges the vector of bin row j + k into them (one masked load per start and slot). kChecked: some of
-// those rows lie outside [0, bins); they are skipped (their slots read 0). Vec / Mask: the vector width of
-// the caller's instruction set.
+// Slots of a window the vector gather holds in registers at once: 10 is r = 4's whole window (2r + 2, the
+// radius of every model of the family), and 10 vectors plus the mask and the loaded row still fit AVX2's 16
+// registers. A larger window is gathered kWindowChunk slots at a time, the rest (window sizes are even: 2r + 2)
+// two at a time: the same loads as one pass, only the starts' comparisons repeat.
+constexpr int64_t kWindowChunk = 10;
+
+// One vector of a group of the window gather below, slots [slot0, slot0 + kSlots) of its windows: acc[k]
+// lane i = bin low + rel[i] + slot0 + k. For each start j in [first, last] (the vector's lanes' window
+// starts), one comparison finds its lanes and each slot k merges the vector of bin row j + slot0 + k into
+// them (one masked load per start and slot). kChecked: some of those rows lie outside [0, bins); they are
+// skipped (their slots read 0). Vec / Mask: the vector width of the caller's instruction set.
 template <bool kChecked, int64_t kSlots, typename Vec, typename Mask, typename T, typename Size>
 __attribute__((always_inline)) inline void gather_window_vector(T* __restrict window, int64_t n,
                                                                 const T* __restrict group_lines, int64_t bin_stride,
-                                                                Size size, int64_t bins, int64_t low, int64_t first,
-                                                                int64_t last,
+                                                                Size size, int64_t bins, int64_t slot0, int64_t low,
+                                                                int64_t first, int64_t last,
                                                                 const typename Lanes<T>::Index* __restrict rel) {
   using Index = typename Lanes<T>::Index;
   const T mean = T(1) / static_cast<T>(size);  // exact: a power of two
@@ -115,9 +121,9 @@ __attribute__((always_inline)) inline void gather_window_vector(T* __restrict wi
   for (int64_t k = 0; k < kSlots; ++k) acc[k] = Vec{};
   for (int64_t j = first; j <= last; ++j) {
     const Mask hit = start == static_cast<Index>(j - low);  // the lanes whose window starts at bin j
-    const T* base = group_lines + j * row_stride;
+    const T* base = group_lines + (j + slot0) * row_stride;
     for (int64_t k = 0; k < kSlots; ++k) {
-      if (kChecked && (j + k < 0 || j + k >= bins)) continue;
+      if (kChecked && (j + slot0 + k < 0 || j + slot0 + k >= bins)) continue;
       Vec v, u;
       std::memcpy(&v, base + k * row_stride, sizeof v);
       for (int64_t m = 1; m < size; ++m) {
@@ -129,23 +135,39 @@ __attribute__((always_inline)) inline void gather_window_vector(T* __restrict wi
   }
   for (int64_t k = 0; k < kSlots; ++k) {
     const Vec out = acc[k] * mean;
-    std::memcpy(window + k * n, &out, sizeof out);
+    std::memcpy(window + (slot0 + k) * n, &out, sizeof out);
   }
 }
 
+// Slots [slot0, slot0 + kSlots) of one vector's windows, unchecked where every row they read is in the level.
+template <int64_t kSlots, typename Vec, typename Mask, typename T, typename Size>
+__attribute__((always_inline)) inline void gather_window_slots(T* __restrict window, int64_t n,
+                                                               const T* __restrict group_lines, int64_t bin_stride,
+                                                               Size size, int64_t bins, int64_t slot0, int64_t low,
+                                                               int64_t first, int64_t last,
+                                                               const typename Lanes<T>::Index* __restrict rel) {
+  if (first + slot0 >= 0 && last + slot0 + kSlots <= bins)
+    gather_window_vector<false, kSlots, Vec, Mask>(window, n, group_lines, bin_stride, size, bins, slot0, low, first,
+                                                   last, rel);
+  else
+    gather_window_vector<true, kSlots, Vec, Mask>(window, n, group_lines, bin_stride, size, bins, slot0, low, first,
+                                                  last, rel);
+}
+
 // The window gather of linear_sampling.h for `groups` groups of Lanes<T>::count pixels whose lines are
-// contiguous in w (pixel w at lines + w), kSlots bins per window: group g is pixels origin[g] + i, lane
-// i with slot 0 at bin low[g] + rel[g * count + i] (rel far negative: an empty window); groups whose
-// windows start more than max_spread bins apart are left to the caller. The kSlots window vectors of
-// a group stay in registers while every bin row they need is merged in as a whole vector (pooled over
-// `size` rows): (spread + 1) * kSlots masked loads per group instead of one scalar load per pixel and
-// slot. window[k * n + w] as gather_windows. A group is one 64-byte vector (AVX-512) or two 32-byte
-// ones done one after the other (AVX2: the 10 slot registers of a 64-byte group would not fit its 16).
-// GCC/Clang vector extensions; loads and stores through memcpy (unaligned, no aliasing questions).
-template <int64_t kSlots, int64_t kVectorBytes, typename T, typename Size>
+// contiguous in w (pixel w at lines + w), `slots` bins per window (any even count): group g is pixels
+// origin[g] + i, lane i with slot 0 at bin low[g] + rel[g * count + i] (rel far negative: an empty window);
+// groups whose windows start more than max_spread bins apart are left to the caller. The window vectors
+// of a group stay in registers, kWindowChunk slots at a time, while every bin row they need is merged in
+// as a whole vector (pooled over `size` rows): (spread + 1) * slots masked loads per group instead of one
+// scalar load per pixel and slot. window[k * n + w] as gather_windows. A group is one 64-byte vector
+// (AVX-512) or two 32-byte ones done one after the other (AVX2: the 10 slot registers of a 64-byte group
+// would not fit its 16). GCC/Clang vector extensions; loads and stores through memcpy (unaligned, no
+// aliasing questions).
+template <int64_t kVectorBytes, typename T, typename Size>
 __attribute__((always_inline)) inline void gather_window_groups(T* __restrict window, int64_t n,
                                                                 const T* __restrict lines, int64_t bin_stride,
-                                                                Size size, int64_t bins,
+                                                                Size size, int64_t bins, int64_t slots,
                                                                 const int64_t* __restrict origin,
                                                                 const int64_t* __restrict low,
                                                                 const int64_t* __restrict high,
@@ -160,7 +182,7 @@ __attribute__((always_inline)) inline void gather_window_groups(T* __restrict wi
     // The bin rows of the group kAhead on are requested now: H*W elements apart from bin to bin, where no
     // hardware prefetcher follows.
     if (const int64_t ahead = g + kAhead; ahead < groups && high[ahead] - low[ahead] <= max_spread)
-      for (int64_t j = std::max<int64_t>(low[ahead], 0); j < std::min(high[ahead] + kSlots, bins); ++j)
+      for (int64_t j = std::max<int64_t>(low[ahead], 0); j < std::min(high[ahead] + slots, bins); ++j)
         for (int64_t m = 0; m < size; ++m) __builtin_prefetch(lines + origin[ahead] + (j * size + m) * bin_stride);
     if (high[g] - low[g] > max_spread) continue;
     for (int64_t lane = 0; lane < Lanes<T>::count; lane += kVectorLanes) {
@@ -173,41 +195,43 @@ __attribute__((always_inline)) inline void gather_window_groups(T* __restrict wi
         if (vector_rel[i] >= 0)  // a window that is not empty
           first = std::min(first, low[g] + vector_rel[i]), last = std::max(last, low[g] + vector_rel[i]);
       if (first > last) {  // every window empty: every slot 0
-        for (int64_t k = 0; k < kSlots; ++k) std::fill_n(vector_window + k * n, kVectorLanes, T(0));
+        for (int64_t k = 0; k < slots; ++k) std::fill_n(vector_window + k * n, kVectorLanes, T(0));
         continue;
       }
-      if (first >= 0 && last + kSlots <= bins)  // every row of every window in the level
-        gather_window_vector<false, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
-                                                       low[g], first, last, vector_rel);
-      else
-        gather_window_vector<true, kSlots, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins,
-                                                      low[g], first, last, vector_rel);
+      int64_t slot0 = 0;
+      for (; slot0 + kWindowChunk <= slots; slot0 += kWindowChunk)
+        gather_window_slots<kWindowChunk, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins, slot0,
+                                                     low[g], first, last, vector_rel);
+      for (; slot0 < slots; slot0 += 2)
+        gather_window_slots<2, Vec, Mask>(vector_window, n, vector_lines, bin_stride, size, bins, slot0, low[g],
+                                          first, last, vector_rel);
     }
   }
 }
 
-template <int64_t kSlots, typename T, typename Size>
+template <typename T, typename Size>
 __attribute__((target("avx512f"))) void gather_window_lanes(T* __restrict window, int64_t n, const T* __restrict lines,
-                                                            int64_t bin_stride, Size size, int64_t bins,
+                                                            int64_t bin_stride, Size size, int64_t bins, int64_t slots,
                                                             const int64_t* __restrict origin,
                                                             const int64_t* __restrict low,
                                                             const int64_t* __restrict high,
                                                             const typename Lanes<T>::Index* __restrict rel,
                                                             int64_t groups, int64_t max_spread) {
-  gather_window_groups<kSlots, 64>(window, n, lines, bin_stride, size, bins, origin, low, high, rel, groups,
-                                   max_spread);
+  gather_window_groups<64>(window, n, lines, bin_stride, size, bins, slots, origin, low, high, rel, groups,
+                           max_spread);
 }
 
-template <int64_t kSlots, typename T, typename Size>
+template <typename T, typename Size>
 __attribute__((target("avx2"))) void gather_window_lanes_avx2(T* __restrict window, int64_t n,
                                                               const T* __restrict lines, int64_t bin_stride, Size size,
-                                                              int64_t bins, const int64_t* __restrict origin,
+                                                              int64_t bins, int64_t slots,
+                                                              const int64_t* __restrict origin,
                                                               const int64_t* __restrict low,
                                                               const int64_t* __restrict high,
                                                               const typename Lanes<T>::Index* __restrict rel,
                                                               int64_t groups, int64_t max_spread) {
-  gather_window_groups<kSlots, 32>(window, n, lines, bin_stride, size, bins, origin, low, high, rel, groups,
-                                   max_spread);
+  gather_window_groups<32>(window, n, lines, bin_stride, size, bins, slots, origin, low, high, rel, groups,
+                           max_spread);
 }
 
 // The streaming store of one vector of taps, fma(a, hi, low_term), for each instruction set: its own target
