@@ -210,8 +210,7 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
 at::Tensor feature_corr_lookup_forward_cpu(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
                                            int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius),
-                          left.options().dtype(lookup_dtype(left)));
+  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius), left.options().dtype(lookup_dtype(left)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(left)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_forward_cpu",

@@ -122,6 +122,19 @@ void set_corr_windows(TapWindows<T>& windows, const T* disp_row, int64_t level, 
                  [&](int64_t w) { return static_cast<T>(w) / size - disp_row[w] / size - static_cast<T>(radius); });
 }
 
+// Widens [lo[w / kPixels], hi[w / kPixels]) to the line elements each pixel w's windows of `level` touch (2^l
+// elements per pooled bin): the touched elements of runs of kPixels pixels, the only ones a backward's
+// in-place accumulation adds to.
+template <int64_t kPixels, typename T>
+void widen_touched(int64_t* lo, int64_t* hi, const TapWindows<T>& windows, int64_t level) {
+  for (int64_t w = 0; w < windows.width(); ++w) {
+    const int64_t first = (windows.first[w] + windows.begin[w]) << level;
+    const int64_t last = (windows.first[w] + windows.end[w]) << level;
+    const int64_t run = w / kPixels;
+    if (first < last) lo[run] = std::min(lo[run], first), hi[run] = std::max(hi[run], last);
+  }
+}
+
 // A hint to fetch the cache line holding p (GCC/Clang; nothing elsewhere).
 inline void prefetch(const void* p) {
 #if defined(__GNUC__)

@@ -28,8 +28,7 @@ at::Tensor feature_corr_lookup_forward_cuda(const at::Tensor& left, const at::Te
   check_corr_features(left, right, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius),
-                          left.options().dtype(lookup_dtype(left)));
+  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius), left.options().dtype(lookup_dtype(left)));
   if (out.numel() == 0) return out;
   const auto x = disp.to(lookup_dtype(left)).contiguous();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_forward_cuda",

@@ -1,7 +1,7 @@
-// Device code of the geometry lookups (docs/ops.md §4), included by geometry_lookup_cuda.cu, and
-// with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run these kernels on
-// the CPU (they use no shared memory, barriers or warp shuffles: a block's threads can run one
-// after another).
+// Device code of the geometry lookups (docs/ops.md §4), included by geo_volume_lookup_cuda.cu and
+// corr_lookup_cuda.cu, and with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run
+// these kernels on the CPU (they use no shared memory, barriers or warp shuffles: a block's threads can
+// run one after another).
 //
 // geo_volume_lookup: each volume [B, C, D, H, W] is read in place (any layout and
 // float dtype, no permuted or fp32 copy, no stored pyramid); pixel (b, h, w) samples

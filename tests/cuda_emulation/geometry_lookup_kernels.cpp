@@ -1,6 +1,6 @@
 // csrc/cuda/geometry_lookup_kernels.cuh run on the CPU in float64 with the launch geometry of
-// geometry_lookup_cuda.cu, for tests/test_cuda_kernels_emulated.py (ctypes). Shapes and strides
-// come as int64 arrays: volumes [B, C, D, H, W], correlations [B, H, W, W2].
+// geo_volume_lookup_cuda.cu and corr_lookup_cuda.cu, for tests/test_cuda_kernels_emulated.py (ctypes).
+// Shapes and strides come as int64 arrays: volumes [B, C, D, H, W], correlations [B, H, W, W2].
 #include "emulation.h"
 
 #include "geometry_lookup_kernels.cuh"
