@@ -18,6 +18,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "../taps.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
 
@@ -37,8 +38,6 @@ struct TapWindows {
   // pixel by pixel: the vector gather reads every bin row between, and beyond this spread that costs
   // more than the pixels' scalar loads.
   static constexpr int64_t kMaxSpread = kGroup;
-  // The vector gather's window size: r = 4, the radius of every model of the family.
-  static constexpr int64_t kVectorSlots = 10;
   static constexpr Index kEmpty = std::numeric_limits<Index>::min() / 2;  // rel of an empty window: never a slot
 
   int64_t slots, bins = 0;     // 2r + 2 bins per window
@@ -58,7 +57,7 @@ struct TapWindows {
   std::vector<Index> rel;
 
   TapWindows(int64_t width, int64_t radius)
-      : slots(2 * radius + 2), first(width), begin(width), end(width), weight(width), origin(width / kGroup + 2),
+      : slots(taps(radius) + 1), first(width), begin(width), end(width), weight(width), origin(width / kGroup + 2),
         low(origin.size()), high(origin.size()), rel(origin.size() * kGroup) {}
 
   int64_t width() const { return static_cast<int64_t>(first.size()); }
@@ -123,6 +122,19 @@ void set_corr_windows(TapWindows<T>& windows, const T* disp_row, int64_t level, 
                  [&](int64_t w) { return static_cast<T>(w) / size - disp_row[w] / size - static_cast<T>(radius); });
 }
 
+// Widens [lo[w / kPixels], hi[w / kPixels]) to the line elements each pixel w's windows of `level` touch (2^l
+// elements per pooled bin): the touched elements of runs of kPixels pixels, the only ones a backward's
+// in-place accumulation adds to.
+template <int64_t kPixels, typename T>
+void widen_touched(int64_t* lo, int64_t* hi, const TapWindows<T>& windows, int64_t level) {
+  for (int64_t w = 0; w < windows.width(); ++w) {
+    const int64_t first = (windows.first[w] + windows.begin[w]) << level;
+    const int64_t last = (windows.first[w] + windows.end[w]) << level;
+    const int64_t run = w / kPixels;
+    if (first < last) lo[run] = std::min(lo[run], first), hi[run] = std::max(hi[run], last);
+  }
+}
+
 // A hint to fetch the cache line holding p (GCC/Clang; nothing elsewhere).
 inline void prefetch(const void* p) {
 #if defined(__GNUC__)
@@ -173,9 +185,8 @@ void gather_pixel_windows(T* window, const scalar_t* lines, int64_t pixel_stride
 }
 
 // The same for the whole row. On AVX-512 and AVX2 CPUs, grouped windows (TapWindows::group) over lines
-// contiguous in w (pixel_stride 1) of the accumulation type, with the models' window size, take the vector
-// gather by groups of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel
-// by pixel.
+// contiguous in w (pixel_stride 1) of the accumulation type, of any radius, take the vector gather by groups
+// of pixels (vectorized_loops.h); groups of ragged windows and every other case go pixel by pixel.
 template <typename T, typename scalar_t>
 void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int64_t bin_stride, int64_t level,
                     const TapWindows<T>& windows) {
@@ -183,13 +194,12 @@ void gather_windows(T* window, const scalar_t* lines, int64_t pixel_stride, int6
   const int64_t W = windows.width();
 #if IGEV_EXT_AVX512_KERNELS
   if constexpr (std::is_same_v<T, scalar_t>) {
-    if (pixel_stride == 1 && windows.slots == Windows::kVectorSlots && windows.groups() > 0 &&
-        (cpu_has_avx512() || cpu_has_avx2())) {
+    if (pixel_stride == 1 && windows.groups() > 0 && (cpu_has_avx512() || cpu_has_avx2())) {
       with_pool_size(level, [&](auto size) {
-        const auto gather = cpu_has_avx512() ? gather_window_lanes<Windows::kVectorSlots, T, decltype(size)>
-                                             : gather_window_lanes_avx2<Windows::kVectorSlots, T, decltype(size)>;
-        gather(window, W, lines, bin_stride, size, windows.bins, windows.origin.data(), windows.low.data(),
-               windows.high.data(), windows.rel.data(), windows.groups(), Windows::kMaxSpread);
+        const auto gather = cpu_has_avx512() ? gather_window_lanes<T, decltype(size)>
+                                             : gather_window_lanes_avx2<T, decltype(size)>;
+        gather(window, W, lines, bin_stride, size, windows.bins, windows.slots, windows.origin.data(),
+               windows.low.data(), windows.high.data(), windows.rel.data(), windows.groups(), Windows::kMaxSpread);
       });
       for (int64_t g = 0; g < windows.groups(); ++g)
         if (windows.spread(g)) {
