@@ -8,7 +8,8 @@ the same comparison as one table with speed-ups and peak memory.
 
 import pytest
 
-from igevpp.bench import cases, peak_mib
+from igev_ext.bench import peak_mib
+from igevpp.bench import cases
 
 from conftest import DEVICES
 

@@ -32,9 +32,7 @@ def _load_native() -> tuple[bool, Optional[str]]:
 
 
 _NATIVE, _LOAD_ERROR = _load_native()
-if _NATIVE:
-    from . import _registrations  # noqa: F401
-else:
+if not _NATIVE:
     warnings.warn(
         f"igev_ext: the compiled library could not be loaded ({_LOAD_ERROR}); "
         "all ops run the pure-torch reference (slow). Build it with "
@@ -44,12 +42,12 @@ else:
     )
 
 
-_OPS = ("gwc_volume", "patch_volume", "multi_range_volumes", "geo_volume_lookup", "corr_lookup", "feature_corr_lookup", "context_upsample")
-
-# (op, device type) pairs the loaded library has kernels for, looked up once (dynamo traces a set lookup).
+# (op, device type) pairs the loaded library has kernels for, looked up once (dynamo traces a set lookup): read
+# from the dispatcher, which holds what the library registered, so no list of the ops is kept here.
 _KERNELS = frozenset(
-    (op, device) for op in _OPS for device, key in (("cpu", "CPU"), ("cuda", "CUDA"))
-    if _NATIVE and torch._C._dispatch_has_kernel_for_dispatch_key(f"igev_ext::{op}", key))
+    (name.split("::", 1)[1], device) for name in torch._C._dispatch_get_all_op_names()
+    if _NATIVE and name.startswith("igev_ext::")
+    for device, key in (("cpu", "CPU"), ("cuda", "CUDA")) if torch._C._dispatch_has_kernel_for_dispatch_key(name, key))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +73,11 @@ class BackendInfo:
             return f"igev_ext backend: reference ({self.load_error})"
         return (f"igev_ext backend: native (CPU kernels: {'yes' if self.cpu_kernels else 'no'}, "
                 f"CUDA kernels: {'yes' if self.cuda_kernels else 'no'})")
+
+
+def native() -> bool:
+    """Whether the compiled library is loaded (its ops registered under ``torch.ops.igev_ext``)."""
+    return _NATIVE
 
 
 def backend() -> BackendInfo:

@@ -21,13 +21,13 @@ import math
 import sys
 import time
 import traceback
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import List, Optional, Sequence
 
 import torch
 
 from . import _backend, reference
-from .ops import (all_pairs_correlation, context_upsample, corr_lookup, feature_corr_lookup, geo_volume_lookup,
-                  geometry_lookup, gwc_volume, multi_range_volumes, patch_volume)
+from ._registry import OPS, Case
+from .ops.corr_lookup import all_pairs_correlation
 
 DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
 # Worst |native - float64 reference| allowed, relative to the reference's largest magnitude: fp32
@@ -35,17 +35,6 @@ DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
 # also round their sampling positions to fp32.
 TOLERANCES = {torch.float64: 1e-10, torch.float32: 5e-5, torch.float16: 2e-3, torch.bfloat16: 1e-2}
 LAYOUTS = ("contiguous", "channels_last", "strided")
-
-
-@dataclasses.dataclass
-class Case:
-    """One randomized call: ``run(impl, *inputs)`` gives the outputs; ``inputs`` is what differentiates;
-    ``kernel(*inputs)`` is the dispatcher op the kernels register and its arguments (for opcheck)."""
-
-    description: str
-    inputs: List[torch.Tensor]
-    run: Callable[..., Sequence[torch.Tensor]]
-    kernel: Callable[..., tuple]
 
 
 def _layout(tensor: torch.Tensor, layout: str) -> torch.Tensor:
@@ -58,11 +47,6 @@ def _layout(tensor: torch.Tensor, layout: str) -> torch.Tensor:
         wide[..., ::2] = tensor
         return wide[..., ::2]
     return tensor
-
-
-def _matching(disp: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-    """disp in fp64 next to fp64 sources, so float64 reference math samples at exact positions."""
-    return disp.double() if source.dtype == torch.float64 else disp
 
 
 class _Draw:
@@ -93,143 +77,14 @@ class _Draw:
         return disp.float().to(self.device)
 
 
-def _gwc_case(draw: _Draw) -> Case:
-    groups = draw.choice([1, 2, 4, 8])
-    # widths and disparities past one 64-wide tile of the CUDA kernels
-    b, c, h, w, d = draw.int(1, 3), groups * draw.int(1, 5), draw.int(1, 4), draw.int(1, 80), draw.int(1, 72)
-    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w)
-    return Case(f"B{b} C{c} H{h} W{w} D{d} G{groups}", [left, right],
-                lambda impl, l, r: [impl.gwc_volume(l, r, d, groups)],
-                lambda l, r: (torch.ops.igev_ext.gwc_volume.default, (l, r, d, groups)))
-
-
-def _multi_range_case(draw: _Draw) -> Case:
-    groups, bins = draw.choice([1, 2, 4, 8]), draw.int(1, 7)
-    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 70)
-    ranges = (bins, 2 * bins, 4 * bins)
-    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w)
-    weights = [draw.tensor(draw.int(1, 9), groups, k, scale=0.5) for k in (2, 4)]
-    return Case(f"B{b} C{c} H{h} W{w} ranges {ranges} G{groups}", [left, right, *weights],
-                lambda impl, l, r, w0, w1: list(impl.multi_range_volumes(l, r, (w0, w1), ranges, groups)),
-                lambda l, r, w0, w1: (torch.ops.igev_ext.patch_volume.default, (l, r, w1, ranges[2], groups)))
-
-
-def _patch_case(draw: _Draw) -> Case:
-    # k dividing 8 takes the CUDA tiled path, other k the direct one; output channels past a tile's chunk
-    groups, k, bins = draw.choice([1, 2, 4]), draw.choice([1, 2, 3, 4, 5, 8]), draw.int(1, 9)
-    b, c, h, w = draw.int(1, 2), groups * draw.int(1, 3), draw.int(1, 3), draw.int(1, 80)
-    left, right, weight = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w), draw.tensor(draw.int(1, 10), groups, k)
-    return Case(f"B{b} C{c} H{h} W{w} k{k} D{k * bins} G{groups}", [left, right, weight],
-                lambda impl, l, r, wt: [impl.patch_volume(l, r, wt, k * bins, groups)],
-                lambda l, r, wt: (torch.ops.igev_ext.patch_volume.default, (l, r, wt, k * bins, groups)))
-
-
-def _geo_case(draw: _Draw) -> Case:
-    count, radius = draw.int(1, 3), draw.int(0, 4)
-    b, h, w = draw.int(1, 3), draw.int(1, 3), draw.int(1, 11)
-    bins = [draw.int(2, 30) for _ in range(count)]
-    levels = [draw.int(1, max(1, min(3, int(math.log2(n))))) for n in bins]
-    scales = [draw.choice([1.0, 0.5, 0.25]) for _ in range(count)]
-    volumes = [draw.tensor(b, draw.int(1, 4), n, h, w) for n in bins]
-    disp = draw.disparity(b, h, w, max(bins))
-    return Case(f"B{b} H{h} W{w} D{bins} levels {levels} scales {scales} r{radius}", volumes,
-                lambda impl, *v: list(impl.geo_volume_lookup(list(v), _matching(disp, v[0]), scales, levels, radius)),
-                lambda *v: (torch.ops.igev_ext.geo_volume_lookup.default, (list(v), disp, scales, levels, radius)))
-
-
-def _corr_pair(draw: _Draw):
-    b, c, h, w, w2 = draw.int(1, 3), draw.int(1, 9), draw.int(1, 3), draw.int(2, 13), draw.int(2, 13)
-    levels, radius = draw.int(1, 2 if min(w2, w) < 4 else 3), draw.int(0, 4)
-    return b, c, h, w, w2, levels, radius
-
-
-def _corr_case(draw: _Draw) -> Case:
-    b, c, h, w, w2, levels, radius = _corr_pair(draw)
-    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w2)
-    disp = draw.disparity(b, h, w, w2) / 2
-
-    def run(impl, l, r):
-        corr = (all_pairs_correlation if impl is _Native else reference.all_pairs_correlation)(l, r)
-        return [impl.corr_lookup(corr, _matching(disp, l), levels, radius)]
-
-    return Case(f"B{b} C{c} H{h} W{w} W2 {w2} levels {levels} r{radius}", [left, right], run,
-                lambda l, r: (torch.ops.igev_ext.corr_lookup.default,
-                              (all_pairs_correlation(l, r).detach().requires_grad_(), disp, levels, radius)))
-
-
-def _feature_corr_case(draw: _Draw) -> Case:
-    b, c, h, w, w2, levels, radius = _corr_pair(draw)
-    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w2)
-    disp = draw.disparity(b, h, w, w2) / 2
-    return Case(f"B{b} C{c} H{h} W{w} W2 {w2} levels {levels} r{radius}", [left, right],
-                lambda impl, l, r: [impl.feature_corr_lookup(l, r, _matching(disp, l), levels, radius)],
-                lambda l, r: (torch.ops.igev_ext.feature_corr_lookup.default, (l, r, disp, levels, radius)))
-
-
-def _geometry_case(draw: _Draw) -> Case:
-    """The fused per-iteration lookup: volumes, then the stored or the on-the-fly correlation (either)."""
-    count, radius, stored = draw.int(1, 3), draw.int(0, 4), draw.choice([True, False])
-    b, c, h, w, w2 = draw.int(1, 3), draw.int(1, 9), draw.int(1, 3), draw.int(2, 11), draw.int(2, 13)
-    bins = [draw.int(2, 30) for _ in range(count)]
-    levels = [draw.int(1, max(1, min(3, int(math.log2(n))))) for n in bins]
-    scales = [draw.choice([1.0, 0.5, 0.25]) for _ in range(count)]
-    corr_levels = draw.int(1, 2 if min(w2, w) < 4 else 3)
-    volumes = [draw.tensor(b, draw.int(1, 4), n, h, w) for n in bins]
-    left, right = draw.tensor(b, c, h, w), draw.tensor(b, c, h, w2)
-    disp = draw.disparity(b, h, w, max(max(bins), w2))
-
-    def run(impl, *inputs):
-        *v, l, r = inputs
-        sources = {"left": l, "right": r}
-        if stored:
-            sources = {"corr": (all_pairs_correlation if impl is _Native else reference.all_pairs_correlation)(l, r)}
-        return list(impl.geometry_lookup(list(v), _matching(disp, l), scales, levels, radius,
-                                         corr_levels=corr_levels, **sources))
-
-    def kernel(*inputs):
-        *v, l, r = inputs
-        corr = all_pairs_correlation(l, r).detach().requires_grad_() if stored else None
-        features = (None, None) if stored else (l, r)
-        return (torch.ops.igev_ext.geometry_lookup.default,
-                (list(v), disp, scales, levels, radius, corr, *features, corr_levels))
-
-    return Case(f"B{b} C{c} H{h} W{w} W2 {w2} D{bins} levels {levels} scales {scales} r{radius} "
-                f"{'stored' if stored else 'on-the-fly'} corr, {corr_levels} levels", [*volumes, left, right], run, kernel)
-
-
-def _context_upsample_case(draw: _Draw) -> Case:
-    b, h, w, f = draw.int(1, 3), draw.int(1, 5), draw.int(1, 7), draw.choice([1, 2, 4])
-    disp_low = draw.tensor(b, 1, h, w, scale=10.0)
-    up_weights = torch.softmax(draw.tensor(b, 9, f * h, f * w).float(), dim=1).to(draw.dtype)
-    return Case(f"B{b} {h}x{w} x{f}", [disp_low, up_weights],
-                lambda impl, d, wt: [impl.context_upsample(d, wt)],
-                lambda d, wt: (torch.ops.igev_ext.context_upsample.default, (d, wt)))
-
-
 class _Native:
     """The public ops (native kernels where built), under the reference's names."""
 
-    gwc_volume = staticmethod(gwc_volume)
-    multi_range_volumes = staticmethod(multi_range_volumes)
-    patch_volume = staticmethod(patch_volume)
-    geo_volume_lookup = staticmethod(geo_volume_lookup)
-    corr_lookup = staticmethod(corr_lookup)
-    feature_corr_lookup = staticmethod(feature_corr_lookup)
-    geometry_lookup = staticmethod(geometry_lookup)
-    context_upsample = staticmethod(context_upsample)
+    all_pairs_correlation = staticmethod(all_pairs_correlation)
 
 
-# op name -> its randomized case maker
-OPS: Dict[str, Callable[[_Draw], Case]] = {
-    "gwc_volume": _gwc_case,
-    "multi_range_volumes": _multi_range_case,
-    "patch_volume": _patch_case,
-    "geo_volume_lookup": _geo_case,
-    "corr_lookup": _corr_case,
-    "feature_corr_lookup": _feature_corr_case,
-    "geometry_lookup": _geometry_case,
-    "context_upsample": _context_upsample_case,
-}
+for _name, _spec in OPS.items():
+    setattr(_Native, _name, staticmethod(_spec.op))
 
 
 def _output_grads(outputs, seed):
@@ -270,7 +125,7 @@ class OpReport:
 def check_differential(op: str, device: torch.device, seed: int, report: OpReport) -> None:
     """One randomized case in one dtype: native forward and backward against float64 reference math."""
     dtype = DTYPES[seed % len(DTYPES)]
-    case = OPS[op](_Draw(seed, device, dtype))
+    case = OPS[op].verify_case(_Draw(seed, device, dtype))
     label = f"seed {seed} {str(dtype).replace('torch.', '')} {case.description}"
     inputs = [x.detach().requires_grad_() for x in case.inputs]
     outputs, grads = _forward_backward(case, _Native, inputs, seed)
@@ -290,7 +145,7 @@ def check_differential(op: str, device: torch.device, seed: int, report: OpRepor
 
 def check_structure(op: str, device: torch.device, seed: int, report: OpReport) -> None:
     """float64 gradcheck, opcheck, a bitwise-repeatable backward, the deterministic-algorithms mode."""
-    case = OPS[op](_Draw(seed, device, torch.float64, small=True))
+    case = OPS[op].verify_case(_Draw(seed, device, torch.float64, small=True))
     label = f"seed {seed} (small) {case.description}"
     exact = [x.detach().contiguous().requires_grad_() for x in case.inputs]
     single = [x.detach().float().requires_grad_() for x in exact]

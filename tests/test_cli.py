@@ -49,7 +49,8 @@ def test_bench_quick_prints_rows_as_they_finish_and_writes_json(tmp_path):
 
 
 def test_bench_sweeps():
-    from igevpp.bench import OPS, Table, _row_head, cases, passes
+    from igev_ext.bench import Table, _row_head, passes
+    from igevpp.bench import OPS, cases
 
     default, full = cases("cpu"), cases("cpu", "full")
     assert {c.op for c in default} == set(OPS) - {"network"}  # every op, at kitti
@@ -68,7 +69,7 @@ def test_bench_sweeps():
 def test_interleaved_timing_times_a_slow_reference_by_its_one_call():
     import time
 
-    from igevpp.bench import time_interleaved_ms
+    from igev_ext.bench import time_interleaved_ms
 
     calls = {"reference": 0, "native": 0}
 

@@ -11,6 +11,7 @@ import torch
 import igev_ext
 import igev_ext.compat.igev_stereo
 from igev_ext import reference
+from igev_ext._registry import OPS
 
 DT = torch.float64
 
@@ -137,7 +138,7 @@ def _double_backward_cases(generator):
     }
 
 
-@pytest.mark.parametrize("op", list(_double_backward_cases(torch.Generator().manual_seed(0))))
+@pytest.mark.parametrize("op", list(OPS))
 def test_double_backward_equals_the_references(op, generator):
     """Was exactly 0 (with a UserWarning) for every op; now the reference's second-order gradient."""
     make, inputs = _double_backward_cases(generator)[op]

@@ -11,7 +11,9 @@ from torch.fx.experimental.proxy_tensor import make_fx
 
 import igev_ext
 from igev_ext import reference
-from igevpp import export, export_ops
+from igev_ext._registry import OPS
+from igev_ext.export import Formulations
+from igevpp import export
 from igevpp.demo import build_model
 from igevpp.models import IGEVPlusPlus, RTIGEV
 
@@ -29,10 +31,10 @@ def test_volume_formulations_match_the_reference(generator, dtype, width):
     left, right = (torch.randn(2, 16, 3, width, generator=generator, dtype=dtype) for _ in range(2))
     weight = torch.randn(8, 4, 3, generator=generator, dtype=dtype)
     for bins in (3, 8, 24, 27):  # within one chunk, one chunk, three, a partial last chunk
-        volume = export_ops.gwc_volume(left, right, bins, 4)
+        volume = OPS["gwc_volume"].export(left, right, bins, 4)
         assert volume.dtype == dtype and volume.shape == (2, 4, bins, 3, width)
         torch.testing.assert_close(volume, reference.gwc_volume(left, right, bins, 4), rtol=0, atol=0)
-    torch.testing.assert_close(export_ops.patch_volume(left, right, weight, 24, 4),
+    torch.testing.assert_close(OPS["patch_volume"].export(left, right, weight, 24, 4),
                                reference.patch_volume(left, right, weight, 24, 4))
 
 
@@ -45,7 +47,7 @@ def test_lookup_formulations_match_the_reference(generator, dtype):
     disp[0, 0, 0, :4] = torch.tensor([0.0, 3.0, 11.0, -1.0], dtype=dtype)
     scales, levels = (1.0, 0.5, 0.25), (2, 3, 1)
     tolerance = dict(rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-12)
-    for actual, expected in zip(export_ops.geo_volume_lookup(volumes, disp, scales, levels, 4),
+    for actual, expected in zip(OPS["geo_volume_lookup"].export(volumes, disp, scales, levels, 4),
                                 reference.geo_volume_lookup(volumes, disp, scales, levels, 4)):
         assert actual.dtype == dtype
         torch.testing.assert_close(actual, expected, **tolerance)
@@ -53,23 +55,23 @@ def test_lookup_formulations_match_the_reference(generator, dtype):
     left, right = (torch.randn(batch, 16, height, width, generator=generator, dtype=dtype) for _ in range(2))
     corr = reference.all_pairs_correlation(left, right)
     scale = corr.abs().max().item()
-    torch.testing.assert_close(export_ops.corr_lookup(corr, disp, 2, 4) / scale,
+    torch.testing.assert_close(OPS["corr_lookup"].export(corr, disp, 2, 4) / scale,
                                reference.corr_lookup(corr, disp, 2, 4) / scale, **tolerance)
-    torch.testing.assert_close(export_ops.feature_corr_lookup(left, right, disp, 2, 4) / scale,
+    torch.testing.assert_close(OPS["feature_corr_lookup"].export(left, right, disp, 2, 4) / scale,
                                reference.feature_corr_lookup(left, right, disp, 2, 4) / scale, **tolerance)
-    outputs = export_ops.geometry_lookup(volumes[:1], disp, (1.0,), (2,), 4, corr, None, None, 2)
+    outputs = OPS["geometry_lookup"].export(volumes[:1], disp, (1.0,), (2,), 4, corr, None, None, 2)
     assert [o.shape[1] for o in outputs] == [2 * 8 * 9, 2 * 9]
 
     disp_low = torch.randn(batch, 1, height, width, generator=generator, dtype=dtype)
     weights = torch.rand(batch, 9, 4 * height, 4 * width, generator=generator, dtype=dtype)
-    torch.testing.assert_close(export_ops.context_upsample(disp_low, weights),
+    torch.testing.assert_close(OPS["context_upsample"].export(disp_low, weights),
                                reference.context_upsample(disp_low, weights), rtol=0, atol=0)
 
 
 @needs_native
 def test_formulations_replace_the_ops_while_active(generator):
     left, right = (torch.randn(1, 8, 2, 12, generator=generator) for _ in range(2))
-    with export_ops.Formulations():
+    with Formulations():
         traced = make_fx(lambda a, b: igev_ext.gwc_volume(a, b, 10, 4))(left, right)
     targets = {str(node.target) for node in traced.graph.nodes if node.op == "call_function"}
     assert not any(target.startswith("igev_ext.") for target in targets), targets

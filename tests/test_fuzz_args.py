@@ -10,14 +10,13 @@ from pathlib import Path
 import pytest
 
 import igev_ext
+from igev_ext._registry import OPS
 
 FUZZ = Path(__file__).with_name("fuzz_args.py")
-OPS = ["gwc_volume", "patch_volume", "multi_range_volumes", "geo_volume_lookup", "corr_lookup",
-       "feature_corr_lookup", "geometry_lookup", "context_upsample"]
 
 
 @pytest.mark.skipif(not igev_ext.backend().cpu_kernels, reason="needs the compiled library")
-@pytest.mark.parametrize("op", OPS)
+@pytest.mark.parametrize("op", list(OPS))
 def test_every_bad_argument_is_rejected_by_name(op):
     result = subprocess.run([sys.executable, str(FUZZ), op], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, f"the fuzz process ended with {result.returncode}: {result.stderr[-2000:]}"

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import igev_ext
 from igev_ext import reference
-from igev_ext.reference.geometry import compose_geometry_lookup
+from igev_ext.ops.geometry_lookup import compose
 
 from helpers import assert_close, oracle_corr, oracle_geo
 
@@ -54,9 +54,8 @@ class Oracle:
 
     @staticmethod
     def geometry_lookup(volumes, disp, scales, levels, radius, corr=None, left=None, right=None, corr_levels=2):
-        return compose_geometry_lookup((Oracle.geo_volume_lookup, Oracle.corr_lookup,
-                                        Oracle.feature_corr_lookup), volumes, disp, scales, levels, radius, corr,
-                                       left, right, corr_levels)
+        return compose((Oracle.geo_volume_lookup, Oracle.corr_lookup, Oracle.feature_corr_lookup), volumes, disp,
+                       scales, levels, radius, corr, left, right, corr_levels)
 
 
 def _laid_out(leaf: torch.Tensor, layout: str, batch: int) -> torch.Tensor:

@@ -8,8 +8,10 @@ axis) are in :mod:`igev_ext.compat.igev_stereo`.
 
 import torch
 
-from ..ops import CombinedGeoEncoding, GeoEncoding, gwc_volume, multi_range_volumes
-from ..ops import context_upsample as _context_upsample
+from ..ops.context_upsample import context_upsample as _context_upsample
+from ..ops.encodings import CombinedGeoEncoding, GeoEncoding
+from ..ops.gwc_volume import gwc_volume
+from ..ops.multi_range_volumes import multi_range_volumes
 from .patching import Patch, patch
 
 

@@ -2,8 +2,8 @@
 
 import torch
 
-from ..ops import StereoGeoEncoding
-from ..ops import context_upsample as _context_upsample
+from ..ops.context_upsample import context_upsample as _context_upsample
+from ..ops.encodings import StereoGeoEncoding
 from . import build_gwc_volume, check_coords
 
 

@@ -1,11 +1,4 @@
-"""The public ops: validated wrappers over the dispatcher ops (or the reference fallback)."""
-
-from .context_upsample import context_upsample
-from .geometry import (CombinedGeoEncoding, GeoEncoding, StereoGeoEncoding, all_pairs_correlation, corr_lookup,
-                       feature_corr_lookup, geo_volume_lookup, geometry_lookup)
-from .gwc_volume import gwc_volume
-from .patch_volume import multi_range_volumes, patch_volume
-
-__all__ = ["CombinedGeoEncoding", "GeoEncoding", "StereoGeoEncoding", "all_pairs_correlation", "context_upsample",
-           "corr_lookup", "feature_corr_lookup", "geo_volume_lookup", "geometry_lookup", "gwc_volume",
-           "multi_range_volumes", "patch_volume"]
+"""The ops, one module each (``<op>.py``: its wrapper, checks, fake, autograd, export formulation, verify case
+and benchmark cases, registered in :data:`igev_ext._registry.OPS` on import), and the geometry encodings
+built on them (``encodings.py``, ``accumulated_lookup.py``). :func:`igev_ext._registry.discover` imports them
+all."""

@@ -22,12 +22,18 @@ from typing import List, Optional
 import torch
 
 from .. import reference
-from .._second_order import differentiable_gradients
+from .._autograd import differentiable_gradients, register_fake
+from .._lookup import lookup_dtype
 
 
 def source_tensors(volumes, corr) -> List[torch.Tensor]:
     """The tensors an encoding's lookups differentiate in place: the volumes, then the stored correlation."""
     return [*volumes, *([corr] if corr is not None else [])]
+
+
+@register_fake("gradient_sum_buffers")
+def _gradient_sum_buffers_fake(sources):
+    return [s.new_empty(s.shape, dtype=lookup_dtype(s.dtype)) for s in sources]
 
 
 class SourceGradients:
@@ -84,7 +90,7 @@ class _SourceSink(torch.autograd.Function):
 
 
 class _AccumulatedLookup(torch.autograd.Function):
-    """One iteration's :func:`geometry_lookup` whose backward adds the sources' gradient to the buffers
+    """One iteration's :func:`igev_ext.geometry_lookup` whose backward adds the sources' gradient to the buffers
     (the features of the on-the-fly correlation get theirs through autograd, as usual)."""
 
     @staticmethod
@@ -124,7 +130,7 @@ class _AccumulatedLookup(torch.autograd.Function):
 
 
 class AccumulatedLookup:
-    """``(disp) -> outputs`` of :func:`geometry_lookup` over fixed sources, with in-place gradient sums."""
+    """``(disp) -> outputs`` of :func:`igev_ext.geometry_lookup` over fixed sources, with in-place gradient sums."""
 
     def __init__(self, volumes, scales, levels, radius, corr, left, right, corr_levels):
         self.gradients = SourceGradients(volumes, scales, levels, radius, corr, corr_levels)

@@ -1,11 +1,19 @@
-"""Pure-torch references of every op: the oracle the kernels are tested against, and the fallback."""
+"""Pure-torch references of every op: the oracle the kernels are tested against, and the fallback.
 
-from .context_upsample import context_upsample
-from .geometry import (CombinedGeoEncodingVolume, all_pairs_correlation, corr_lookup, feature_corr_lookup,
-                       geo_volume_lookup, geometry_lookup)
-from .gwc_volume import gwc_volume
-from .patch_volume import multi_range_volumes, patch_volume
+``igev_ext.reference.<op>`` is the reference of ``igev_ext.<op>``; each module of this package (one per op
+family) lists its names in ``__all__``, gathered here."""
 
-__all__ = ["CombinedGeoEncodingVolume", "all_pairs_correlation", "context_upsample", "corr_lookup",
-           "feature_corr_lookup", "geo_volume_lookup", "geometry_lookup", "gwc_volume", "multi_range_volumes",
-           "patch_volume"]
+import importlib
+import pkgutil
+
+
+def _gather() -> list:
+    names = []
+    for info in pkgutil.iter_modules(__path__):
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        globals().update({name: getattr(module, name) for name in module.__all__})
+        names += module.__all__
+    return sorted(names)
+
+
+__all__ = _gather()

@@ -3,7 +3,9 @@
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_context_upsample_args
+from ..ops.context_upsample import check_args
+
+__all__ = ["context_upsample"]
 
 
 def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
@@ -21,7 +23,7 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
     Returns:
         ``[B, 1, f*h, f*w]`` in the inputs' dtype.
     """
-    factor = check_context_upsample_args(disp_low, up_weights)
+    factor = check_args(disp_low, up_weights)
     batch, _, height, width = disp_low.shape
     unfolded = F.unfold(disp_low, 3, 1, 1).reshape(batch, 9, height, width)
     if factor & (factor - 1) == 0:

@@ -13,7 +13,15 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_corr_args, check_feature_corr_args, check_geometry_args, check_geometry_lookup_args
+from .._lookup import lookup_dtype, lookup_scales, taps
+from ..ops import corr_lookup as corr_op
+from ..ops import feature_corr_lookup as feature_corr_op
+from ..ops import geo_volume_lookup as geo_op
+from ..ops import geometry_lookup as geometry_op
+from ..ops import multi_range_volumes as multi_range_op
+
+__all__ = ["CombinedGeoEncodingVolume", "all_pairs_correlation", "corr_lookup", "feature_corr_lookup",
+           "geo_volume_lookup", "geometry_lookup"]
 
 
 def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
@@ -25,7 +33,7 @@ def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
 
 
 def _taps(radius: int, device) -> torch.Tensor:
-    return torch.linspace(-radius, radius, 2 * radius + 1, device=device).view(1, 1, 2 * radius + 1, 1)
+    return torch.linspace(-radius, radius, taps(radius), device=device).view(1, 1, taps(radius), 1)
 
 
 def _lookup(line: torch.Tensor, positions: torch.Tensor, batch: int, height: int, width: int) -> torch.Tensor:
@@ -35,14 +43,14 @@ def _lookup(line: torch.Tensor, positions: torch.Tensor, batch: int, height: int
     """
     coords = torch.cat([positions, torch.zeros_like(positions)], dim=-1).to(line.dtype)
     out = bilinear_sampler(line, coords).view(batch, height, width, -1)
-    return out.permute(0, 3, 1, 2).contiguous().to(torch.float64 if line.dtype == torch.float64 else torch.float32)
+    return out.permute(0, 3, 1, 2).contiguous().to(lookup_dtype(line.dtype))
 
 
 def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales: Sequence[float],
                       levels: Sequence[int], radius: int = 4) -> list:
     """Per volume ``[B, C, D, H, W]``: its ``levels`` pyramid (avg-pool 2 along D) sampled at
     ``disp * scale / 2**l + t``, ``t = -radius..radius``; ``[B, levels*C*(2r+1), H, W]`` fp32 each."""
-    volumes, scales, levels, radius = check_geometry_args(volumes, disp, scales, levels, radius)
+    volumes, scales, levels, radius = geo_op.check_args(volumes, disp, scales, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
@@ -64,14 +72,14 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (fp64 stays fp64)."""
-    dtype = torch.float64 if left.dtype == torch.float64 else torch.float32
+    dtype = lookup_dtype(left.dtype)
     return torch.einsum("bchw,bchv->bhwv", left.to(dtype), right.to(dtype)).contiguous()
 
 
 def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int = 4) -> torch.Tensor:
     """All-pairs correlation ``[B, H, W, W2]`` and its pyramid (avg-pool 2 along W2) sampled at
     ``w / 2**l - disp / 2**l + t``; ``[B, levels*(2r+1), H, W]`` fp32."""
-    levels, radius = check_corr_args(corr, disp, levels, radius)
+    levels, radius = corr_op.check_args(corr, disp, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
     disp = disp.double() if disp.dtype == torch.float64 else disp.float()
@@ -90,7 +98,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
 def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Tensor, levels: int,
                         radius: int = 4) -> torch.Tensor:
     """:func:`corr_lookup` of the stored ``all_pairs_correlation(left, right)``: what the on-the-fly mode equals."""
-    levels, radius = check_feature_corr_args(left, right, disp, levels, radius)
+    levels, radius = feature_corr_op.check_args(left, right, disp, levels, radius)
     return corr_lookup(all_pairs_correlation(left, right), disp, levels, radius)
 
 
@@ -98,34 +106,23 @@ def geometry_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scales:
                     levels: Sequence[int], radius: int = 4, corr=None, left=None, right=None,
                     corr_levels: int = 2) -> list:
     """Every volume lookup, then the correlation lookup (of ``corr``, else of ``left``/``right``)."""
-    args = check_geometry_lookup_args(volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
-    return compose_geometry_lookup((geo_volume_lookup, corr_lookup, feature_corr_lookup), *args)
-
-
-def compose_geometry_lookup(parts, volumes, disp, scales, levels, radius, corr, left, right, corr_levels) -> list:
-    """The fused lookup's outputs from its parts ``(geo_volume_lookup, corr_lookup, feature_corr_lookup)``
-    (these references, or the export-friendly ones of ``igevpp.export_ops``), in its order."""
-    volume_lookup, stored_corr_lookup, features_corr_lookup = parts
-    outputs = volume_lookup(volumes, disp, scales, levels, radius) if len(volumes) else []
-    if corr is not None:
-        outputs.append(stored_corr_lookup(corr, disp, corr_levels, radius))
-    elif left is not None and right is not None:
-        outputs.append(features_corr_lookup(left, right, disp, corr_levels, radius))
-    return outputs
+    args = geometry_op.check_args(volumes, disp, scales, levels, radius, corr, left, right, corr_levels)
+    return geometry_op.compose((geo_volume_lookup, corr_lookup, feature_corr_lookup), *args)
 
 
 class CombinedGeoEncodingVolume:
     """IGEV++'s ``Combined_Geo_Encoding_Volume`` as the official code does it: the volumes permuted to
     ``[B*H*W, C, 1, D]`` fp32 copies and the pyramids and correlation built once at construction, then
     ``grid_sample`` per call. ``(disp) -> (geo_feat0, geo_feat1, geo_feat2, init_corr)``. float64 volumes
-    stay float64 (a float64 oracle), as in the functions above."""
+    stay float64 (a float64 oracle), as in the functions above. Volume ``v`` is read at ``disp / intervals[v]``
+    (IGEV++'s 1, 2, 4)."""
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
-                 num_levels: int = 2):
-        self.radius, self.num_levels = radius, num_levels
+                 num_levels: int = 2, intervals: Sequence[int] = multi_range_op.intervals(multi_range_op.RANGES)):
+        self.radius, self.num_levels, self.scales = radius, num_levels, lookup_scales(intervals)
         batch, _, _, height, width = volumes[0].shape
         self.shape = (batch, height, width)
-        self.dtype = torch.float64 if volumes[0].dtype == torch.float64 else torch.float32
+        self.dtype = lookup_dtype(volumes[0].dtype)
         lines = [v.to(self.dtype).permute(0, 3, 4, 1, 2).reshape(batch * height * width, v.shape[1], 1, v.shape[2])
                  for v in volumes]
         self.small = [lines[0]]
@@ -142,10 +139,11 @@ class CombinedGeoEncodingVolume:
         batch, height, width = self.shape
         d = disp.to(self.dtype).reshape(batch * height * width, 1, 1, 1)
         taps = _taps(self.radius, disp.device)
-        geo0 = torch.cat([_lookup(line, d / 2**i + taps, batch, height, width) for i, line in enumerate(self.small)],
-                         dim=1)
-        geo1 = _lookup(self.medium, d / 2 + taps, batch, height, width)
-        geo2 = _lookup(self.large, d / 4 + taps, batch, height, width)
+        small, medium, large = (d * scale for scale in self.scales)
+        geo0 = torch.cat([_lookup(line, small / 2**i + taps, batch, height, width)
+                          for i, line in enumerate(self.small)], dim=1)
+        geo1 = _lookup(self.medium, medium + taps, batch, height, width)
+        geo2 = _lookup(self.large, large + taps, batch, height, width)
         corr = torch.cat([_lookup(line, self.x / 2**i - d / 2**i + taps, batch, height, width)
                           for i, line in enumerate(self.corr)], dim=1)
         return geo0, geo1, geo2, corr

@@ -2,7 +2,9 @@
 
 import torch
 
-from .._checks import check_gwc_volume_args
+from ..ops.gwc_volume import check_args
+
+__all__ = ["gwc_volume"]
 
 
 def _groupwise_correlation(left: torch.Tensor, right: torch.Tensor, num_groups: int) -> torch.Tensor:
@@ -23,7 +25,7 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
     Returns:
         ``[B, G, D, H, W]`` in the input dtype; slice ``d`` is zero for ``w < d``.
     """
-    max_disp, num_groups = check_gwc_volume_args(left, right, max_disp, num_groups)
+    max_disp, num_groups = check_args(left, right, max_disp, num_groups)
     batch, _, height, width = left.shape
     volume = left.new_zeros((batch, num_groups, max_disp, height, width))
     volume[:, :, 0] = _groupwise_correlation(left, right, num_groups)

@@ -7,7 +7,7 @@ inputs ``left`` and ``right`` ``[1, 3, H, W]`` float32 in ``[0, 255]`` (``H``, `
 ``iters`` GRU iterations unrolled.
 
 How: :func:`torch.export.export` traces the network on its native backend while
-:class:`igevpp.export_ops.Formulations` substitutes, for each igev_ext op call, its export-friendly
+:class:`igev_ext.export.Formulations` substitutes, for each igev_ext op call, its export-friendly
 formulation in standard ATen ops (no ``GridSample``, no loop over a size of the input, no host-side
 assert); the ONNX exporter of ``torch.onnx`` (``dynamo=True``, onnxscript's translations) then
 writes the graph. ``dynamic`` gives the trace symbolic sizes ``32 * rows`` by ``32 * columns``.
@@ -32,7 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import export_ops
+from igev_ext.export import Formulations
+
 from .demo import InputPadder, UsageError, build_model, check_output_path
 from .extras import require
 from .registry import MODEL_NAMES, MODELS, network_classes
@@ -103,7 +104,7 @@ def export_onnx(model: nn.Module, path: str, height: int, width: int, iters: int
     """Exports the inference network of ``model`` to an ONNX file.
 
     The model is copied to CPU on its native backend (the model itself is left as it is); the
-    igev_ext ops become standard ONNX operators (:mod:`igevpp.export_ops`). The weights are stored in
+    igev_ext ops become standard ONNX operators (:mod:`igev_ext.export`). The weights are stored in
     the file itself.
 
     Args:
@@ -130,7 +131,7 @@ def export_onnx(model: nn.Module, path: str, height: int, width: int, iters: int
     _check_options(height, width, iters, dynamic, opset)
     for module in ("onnx", "onnxscript"):
         require(module, "exporting to ONNX")
-    formulations = export_ops.Formulations()
+    formulations = Formulations()
     network = copy.deepcopy(model).cpu().eval()
     network.backend = "native"
     left, right = example_pair(height, width)

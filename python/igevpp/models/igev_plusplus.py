@@ -133,7 +133,7 @@ class IGEVPlusPlus(StereoNetwork):
                 net_list, inp_list = multi_level_context(self, image1, lean=False)
 
         geometry = CombinedGeometry(geo_volumes, match_left, match_right, self.corr_radius, self.backend,
-                                    self.corr_mode)
+                                    (self.s_disp_interval, self.m_disp_interval, self.l_disp_interval), self.corr_mode)
         if lean:
             match_left = match_right = features_left = None
         disp = agg_disps[0]

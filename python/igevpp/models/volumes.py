@@ -19,6 +19,7 @@ from torch import nn
 
 import igev_ext
 from igev_ext import reference
+from igev_ext._lookup import lookup_dtype, lookup_scales, taps
 from igev_ext.reference.geometry import bilinear_sampler
 
 BACKENDS = ("native", "reference")
@@ -64,11 +65,6 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor, backend: 
     return impl.context_upsample(disp_low, up_weights)
 
 
-def _lookup_dtype(tensor: torch.Tensor) -> torch.dtype:
-    """The lookups' dtype: fp32, as the official ``.float()``; fp64 stays fp64 (for tests)."""
-    return torch.float64 if tensor.dtype == torch.float64 else torch.float32
-
-
 class CombinedGeometry:
     """IGEV++'s per-iteration lookup (official ``Combined_Geo_Encoding_Volume``):
     ``(disp) -> geo_feat0 [B, 144, H, W], geo_feat1 [B, 72, H, W], geo_feat2 [B, 72, H, W],
@@ -83,24 +79,25 @@ class CombinedGeometry:
     """
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int,
-                 backend: str, corr_mode: str = "stored"):
+                 backend: str, intervals: Sequence[int], corr_mode: str = "stored"):
         self.native = check_backend(backend) == "native"
-        self.radius = radius
+        self.radius, self.scales = radius, lookup_scales(intervals)
         if self.native:
             self._lookup = igev_ext.CombinedGeoEncoding(volumes, left, right, radius=radius, num_levels=2,
-                                                        corr_mode=corr_mode)
-        elif _lookup_dtype(volumes[0]) == torch.float64:
+                                                        corr_mode=corr_mode, intervals=intervals)
+        elif lookup_dtype(volumes[0].dtype) == torch.float64:
             self.volumes, self.corr = list(volumes), reference.all_pairs_correlation(left, right)
             self._lookup = None
         else:
             self._lookup = reference.CombinedGeoEncodingVolume([v.float() for v in volumes], left.float(),
-                                                               right.float(), radius=radius, num_levels=2)
+                                                               right.float(), radius=radius, num_levels=2,
+                                                               intervals=intervals)
 
     def __call__(self, disp: torch.Tensor):
         disp = disp.detach()
         if self._lookup is not None:
             return self._lookup(disp)
-        return tuple(reference.geometry_lookup(self.volumes, disp, (1.0, 0.5, 0.25), (2, 1, 1), self.radius,
+        return tuple(reference.geometry_lookup(self.volumes, disp, self.scales, (2, 1, 1), self.radius,
                                                corr=self.corr, corr_levels=2))
 
 
@@ -109,7 +106,7 @@ def _lines(tensor: torch.Tensor, channels: int, length: int) -> torch.Tensor:
     ``[B*H*W, C, 1, D]`` lines, in the lookups' dtype."""
     if tensor.dim() == 5:
         tensor = tensor.permute(0, 3, 4, 1, 2)
-    return tensor.to(_lookup_dtype(tensor)).reshape(-1, channels, 1, length)
+    return tensor.to(lookup_dtype(tensor.dtype)).reshape(-1, channels, 1, length)
 
 
 def _pyramid(line: torch.Tensor, num_levels: int) -> list:
@@ -128,7 +125,7 @@ def _sample(line: torch.Tensor, x: torch.Tensor, shape) -> torch.Tensor:
 
 def _taps(radius: int, like: torch.Tensor) -> torch.Tensor:
     """The official ``linspace(-r, r, 2r+1)`` offsets ``[1, 1, 2r+1, 1]`` in ``like``'s dtype."""
-    return torch.linspace(-radius, radius, 2 * radius + 1, device=like.device).view(1, 1, -1, 1).to(like.dtype)
+    return torch.linspace(-radius, radius, taps(radius), device=like.device).view(1, 1, -1, 1).to(like.dtype)
 
 
 class Geometry:
