@@ -46,12 +46,17 @@ def differentiable_gradients(fn, inputs, grads, needs_input_grad):
     return tuple(result)
 
 
-def register_fake(op: str):
-    """Decorator: registers the function as the fake kernel of ``igev_ext::op`` (when the library is loaded)."""
-    def register(fn):
+def register_fake(op: str, check=None):
+    """Decorator: registers the function as the fake kernel of ``igev_ext::op`` (when the library is loaded),
+    after ``check`` (the op's input checks, same arguments) where given; returns the function unchanged."""
+    def register(outputs):
+        def fake(*args):
+            check(*args)
+            return outputs(*args)
+
         if _backend.native():
-            torch.library.register_fake(f"igev_ext::{op}", fn)
-        return fn
+            torch.library.register_fake(f"igev_ext::{op}", outputs if check is None else fake)
+        return outputs
     return register
 
 

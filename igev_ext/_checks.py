@@ -4,8 +4,9 @@ are shared by its wrapper, its reference and its fake kernel.
 They raise before any kernel runs, with the argument names and shapes in the message, so the native
 and the reference paths reject bad input alike: ``TypeError`` for a wrong type or dtype,
 ``ValueError`` for a wrong shape, device or value. The compiled ops check the same conditions with the
-same messages (tests/test_input_checks.py holds both to the README's table). Integer arguments are returned as Python ints (numpy and 0-dim
-integer tensors are accepted), so the callers pass normalized values on.
+same messages (tests/test_input_checks.py holds both to the README's table). Integer arguments are
+returned as Python ints (numpy and 0-dim integer tensors are accepted), so the callers pass normalized
+values on.
 """
 
 import operator

@@ -66,9 +66,9 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
     return _backend.implementation("context_upsample", disp_low.device).context_upsample(disp_low, up_weights)
 
 
-@register_fake("context_upsample")
-def _fake(disp_low, up_weights):
-    check_args(disp_low, up_weights)
+@register_fake("context_upsample", check_args)
+def outputs(disp_low, up_weights):
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`."""
     batch, _, height, width = up_weights.shape
     return up_weights.new_empty((batch, 1, height, width))
 

@@ -46,6 +46,7 @@ def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tens
 
 
 def matmul_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """:func:`all_pairs_correlation` in the autocast state of the caller: its export formulation."""
     dtype = lookup_dtype(left.dtype)
     return torch.matmul(left.to(dtype).permute(0, 2, 3, 1), right.to(dtype).permute(0, 2, 1, 3))
 
@@ -72,16 +73,11 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int = 2, radius:
     return impl.corr_lookup(corr, detach_unless(disp, disp_grad), levels, radius)
 
 
+@register_fake("corr_lookup", check_args)
 def output(corr, disp, levels, radius) -> torch.Tensor:
-    """An empty tensor of the op's output."""
+    """An empty tensor of the op's output: its fake kernel, after :func:`check_args`."""
     batch, height, width, _ = corr.shape
     return corr.new_empty((batch, levels * taps(radius), height, width), dtype=lookup_dtype(corr.dtype))
-
-
-@register_fake("corr_lookup")
-def _fake(corr, disp, levels, radius):
-    check_args(corr, disp, levels, radius)
-    return output(corr, disp, levels, radius)
 
 
 @register_fake("corr_lookup_backward")

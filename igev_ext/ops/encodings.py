@@ -10,9 +10,9 @@ from .._checks import check_int, check_radius, check_sequence
 from .._lookup import lookup_scales
 from .._registry import public
 from . import geometry_lookup as geometry
+from . import multi_range_volumes as multi_range
 from .accumulated_lookup import AccumulatedLookup, source_tensors
 from .corr_lookup import all_pairs_correlation
-from . import multi_range_volumes as multi_range
 
 
 class _SourceLookup:
@@ -34,8 +34,8 @@ class _SourceLookup:
         signature = (disp.shape, disp.dtype, disp.device) if isinstance(disp, torch.Tensor) else None
         if signature is None or signature != self._checked:
             (self.volumes, _, self.scales, self.levels, self.radius, self.corr, self.left, self.right,
-             self.corr_levels) = geometry.check_args(self.volumes, disp, self.scales, self.levels, self.radius, self.corr,
-                                                 self.left, self.right, self.corr_levels)
+             self.corr_levels) = geometry.check_args(self.volumes, disp, self.scales, self.levels, self.radius,
+                                                     self.corr, self.left, self.right, self.corr_levels)
             self.volumes, self.scales, self.levels = list(self.volumes), list(self.scales), list(self.levels)
             self._impl = geometry.implementation(self.volumes, disp, self.corr, self.left)
             self._checked = signature

@@ -59,16 +59,11 @@ def feature_corr_lookup(left: torch.Tensor, right: torch.Tensor, disp: torch.Ten
     return impl.feature_corr_lookup(left, right, detach_unless(disp, disp_grad), levels, radius)
 
 
+@register_fake("feature_corr_lookup", check_args)
 def output(left, right, disp, levels, radius) -> torch.Tensor:
-    """An empty tensor of the op's output."""
+    """An empty tensor of the op's output: its fake kernel, after :func:`check_args`."""
     batch, _, height, width = left.shape
     return left.new_empty((batch, levels * taps(radius), height, width), dtype=lookup_dtype(left.dtype))
-
-
-@register_fake("feature_corr_lookup")
-def _fake(left, right, disp, levels, radius):
-    check_args(left, right, disp, levels, radius)
-    return output(left, right, disp, levels, radius)
 
 
 @register_fake("feature_corr_lookup_backward")

@@ -79,16 +79,12 @@ def detach_unless(disp: torch.Tensor, disp_grad: bool) -> torch.Tensor:
     return disp if disp_grad else disp.detach()
 
 
+@register_fake("geo_volume_lookup", check_args)
 def outputs(volumes, disp, scales, levels, radius) -> list:
-    """Empty tensors of the op's outputs (the fake, and the zeros of unused outputs' gradients)."""
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`, and the zeros of unused
+    outputs' gradients."""
     return [v.new_empty((v.shape[0], count * v.shape[1] * taps(radius), v.shape[3], v.shape[4]),
                         dtype=lookup_dtype(v.dtype)) for v, count in zip(volumes, levels)]
-
-
-@register_fake("geo_volume_lookup")
-def _fake(volumes, disp, scales, levels, radius):
-    check_args(volumes, disp, scales, levels, radius)
-    return outputs(volumes, disp, scales, levels, radius)
 
 
 @register_fake("geo_volume_lookup_backward")

@@ -94,19 +94,16 @@ def implementation(volumes, disp, corr_source, left):
     return torch.ops.igev_ext if native else reference
 
 
+@register_fake("geometry_lookup", check_args)
 def _outputs(volumes, disp, scales, levels, radius, corr_source, left, right, corr_levels) -> list:
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`, and the zeros of unused
+    outputs' gradients."""
     result = geo.outputs(volumes, disp, scales, levels, radius) if volumes else []
     if corr_source is not None:
         result.append(corr.output(corr_source, disp, corr_levels, radius))
     elif left is not None and right is not None:
         result.append(feature_corr.output(left, right, disp, corr_levels, radius))
     return result
-
-
-@register_fake("geometry_lookup")
-def _fake(*args):
-    check_args(*args)
-    return _outputs(*args)
 
 
 @register_fake("geometry_lookup_backward")
@@ -177,7 +174,8 @@ def _verify_case(draw) -> Case:
                 (list(v), disp, scales, levels, radius, corr_source, *features, corr_levels))
 
     return Case(f"B{b} C{c} H{h} W{w} W2 {w2} D{bins} levels {levels} scales {scales} r{radius} "
-                f"{'stored' if stored else 'on-the-fly'} corr, {corr_levels} levels", [*volumes, left, right], run, kernel)
+                f"{'stored' if stored else 'on-the-fly'} corr, {corr_levels} levels", [*volumes, left, right], run,
+                kernel)
 
 
 @dataclasses.dataclass(frozen=True)

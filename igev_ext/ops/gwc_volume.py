@@ -16,9 +16,14 @@ def check_args(left: torch.Tensor, right: torch.Tensor, max_disp, num_groups, op
     check_feature_pair(op, left, right)
     max_disp = check_int(op, "max_disp", max_disp, 1)
     num_groups = check_groups(op, left.shape[1], num_groups, left.shape)
-    batch, _, height, width = left.shape
-    check_output_size(op, (batch, num_groups, max_disp, height, width), left.dtype, f"max_disp = {max_disp}")
+    check_output_size(op, output_shape(left, max_disp, num_groups), left.dtype, f"max_disp = {max_disp}")
     return max_disp, num_groups
+
+
+def output_shape(left: torch.Tensor, max_disp: int, num_groups: int) -> tuple:
+    """The volume's shape ``[B, G, D, H, W]``."""
+    batch, _, height, width = left.shape
+    return batch, num_groups, max_disp, height, width
 
 
 def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_groups: int) -> torch.Tensor:
@@ -45,11 +50,10 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
     return _backend.implementation("gwc_volume", left.device).gwc_volume(left, right, max_disp, num_groups)
 
 
-@register_fake("gwc_volume")
-def _fake(left, right, max_disp, num_groups):
-    check_args(left, right, max_disp, num_groups)
-    batch, _, height, width = left.shape
-    return left.new_empty((batch, num_groups, max_disp, height, width))
+@register_fake("gwc_volume", check_args)
+def outputs(left, right, max_disp, num_groups):
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`."""
+    return left.new_empty(output_shape(left, max_disp, num_groups))
 
 
 @register_fake("gwc_volume_backward")

@@ -41,12 +41,17 @@ def check_args(left, right, weights, ranges, num_groups) -> tuple:
     if len(weights) != len(ranges) - 1:
         raise ValueError(f"{op}: expected one weight per range after the first ({len(ranges) - 1} for ranges "
                          f"{ranges}), got {len(weights)}")
-    batch, _, height, width = left.shape
     for i, (k, weight) in enumerate(zip(intervals(ranges)[1:], weights)):
         check_weight(f"{op} (range {ranges[i + 1]})", weight, left, num_groups, patch_size=k, name=f"weights[{i}]")
-        check_output_size(op, (batch, weight.shape[0], bins, height, width), left.dtype, f"ranges[0] = {bins}")
-    check_output_size(op, (batch, num_groups, bins, height, width), left.dtype, f"ranges[0] = {bins}")
+        check_output_size(op, output_shapes(left, [weight], ranges, num_groups)[1], left.dtype, f"ranges[0] = {bins}")
+    check_output_size(op, output_shapes(left, [], ranges, num_groups)[0], left.dtype, f"ranges[0] = {bins}")
     return weights, ranges, num_groups
+
+
+def output_shapes(left: torch.Tensor, weights, ranges, num_groups: int) -> list:
+    """The volumes' shapes ``[B, O, ranges[0], H, W]`` (``O = num_groups`` for the slice)."""
+    batch, _, height, width = left.shape
+    return [(batch, channels, ranges[0], height, width) for channels in (num_groups, *(w.shape[0] for w in weights))]
 
 
 def from_volume(volume: torch.Tensor, weights: Sequence[torch.Tensor], ranges: Sequence[int]) -> tuple:
@@ -86,12 +91,10 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
         left, right, list(weights), list(ranges), num_groups))
 
 
-@register_fake("multi_range_volumes")
-def _fake(left, right, weights, ranges, num_groups):
-    check_args(left, right, weights, ranges, num_groups)
-    batch, _, height, width = left.shape
-    return [left.new_empty((batch, channels, ranges[0], height, width))
-            for channels in (num_groups, *(weight.shape[0] for weight in weights))]
+@register_fake("multi_range_volumes", check_args)
+def outputs(left, right, weights, ranges, num_groups):
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`."""
+    return [left.new_empty(shape) for shape in output_shapes(left, weights, ranges, num_groups)]
 
 
 @register_fake("multi_range_volumes_backward")

@@ -36,10 +36,14 @@ def check_args(left, right, weight, max_disp, num_groups) -> tuple:
     if max_disp % weight.shape[2] != 0:
         raise ValueError(f"{op}: max_disp = {max_disp} must be a multiple of the patch size "
                          f"k = {weight.shape[2]} (weight shape {tuple(weight.shape)})")
-    batch, _, height, width = left.shape
-    check_output_size(op, (batch, weight.shape[0], max_disp // weight.shape[2], height, width), left.dtype,
-                      f"max_disp = {max_disp}")
+    check_output_size(op, output_shape(left, weight, max_disp), left.dtype, f"max_disp = {max_disp}")
     return max_disp, num_groups
+
+
+def output_shape(left: torch.Tensor, weight: torch.Tensor, max_disp: int) -> tuple:
+    """The volume's shape ``[B, O, max_disp // k, H, W]``."""
+    batch, _, height, width = left.shape
+    return batch, weight.shape[0], max_disp // weight.shape[2], height, width
 
 
 def patch(volume: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -76,11 +80,10 @@ def patch_volume(left: torch.Tensor, right: torch.Tensor, weight: torch.Tensor, 
     return _backend.implementation("patch_volume", left.device).patch_volume(left, right, weight, max_disp, num_groups)
 
 
-@register_fake("patch_volume")
-def _fake(left, right, weight, max_disp, num_groups):
-    check_args(left, right, weight, max_disp, num_groups)
-    batch, _, height, width = left.shape
-    return left.new_empty((batch, weight.shape[0], max_disp // weight.shape[2], height, width))
+@register_fake("patch_volume", check_args)
+def outputs(left, right, weight, max_disp, num_groups):
+    """Empty tensors of the op's outputs: its fake kernel, after :func:`check_args`."""
+    return left.new_empty(output_shape(left, weight, max_disp))
 
 
 @register_fake("patch_volume_backward")
