@@ -13,7 +13,7 @@ from torch.utils.checkpoint import checkpoint
 
 from .extractor import Feature
 from .layers import BasicConv, Conv2x, conv_block, disparity_regression, lean_training, upcast
-from .volumes import context_upsample
+from .volumes import ops
 
 PRECISIONS = ("float16", "bfloat16", "float32")
 
@@ -170,7 +170,13 @@ class StereoNetwork(nn.Module):
     def _upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
         with autocast(self, disp.device):
             weights = F.softmax(upcast(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x))), 1)
-        return context_upsample(disp * 4.0, weights, self.backend)
+        return self.convex_upsample(disp, weights)
+
+    def convex_upsample(self, disp: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """The official ``context_upsample(disp * 4, weights)``: the 1/4-resolution ``disp [B, 1, h, w]`` at full
+        resolution ``[B, 1, 4h, 4w]``, each pixel the ``weights [B, 9, 4h, 4w]`` sum of its 3x3 coarse
+        neighbourhood (docs/ops.md §5); the native op saves only its inputs for the backward."""
+        return ops(self.backend).context_upsample(disp * 4.0, weights)
 
 
 def updates_statistics(*modules: nn.Module) -> bool:

@@ -12,7 +12,7 @@ from .extractor import MultiBasicEncoder
 from .hourglass import Hourglass
 from .layers import BasicConv, lean_inference, upcast
 from .update import MultiUpdateBlock
-from .volumes import CORR_MODES, CombinedGeometry, check_backend, context_upsample, multi_range_volumes
+from .volumes import CORR_MODES, CombinedGeometry, check_backend, multi_range_volumes
 
 
 class IGEVPlusPlus(StereoNetwork):
@@ -159,5 +159,5 @@ class IGEVPlusPlus(StereoNetwork):
 
         with autocast(self, image1.device):
             spx_pred = F.softmax(upcast(self.spx(self.spx_2(self.spx_4(features_left[0]), stem_2x))), 1)
-        init_disps = [context_upsample(d * 4.0, upcast(spx_pred), self.backend) for d in agg_disps]
+        init_disps = [self.convex_upsample(d, upcast(spx_pred)) for d in agg_disps]
         return init_disps, iter_preds

@@ -12,7 +12,7 @@ from .extractor import MultiBasicEncoder
 from .hourglass import Hourglass
 from .layers import BasicConv, FeatureAtt, upcast
 from .update import StereoUpdateBlock
-from .volumes import CORR_MODES, StereoGeometry, check_backend, context_upsample, gwc_volume
+from .volumes import CORR_MODES, StereoGeometry, check_backend, gwc_volume
 
 
 class IGEVStereo(StereoNetwork):
@@ -114,4 +114,4 @@ class IGEVStereo(StereoNetwork):
 
         if test_mode:
             return disp_preds[-1]
-        return context_upsample(init_disp * 4.0, upcast(spx_pred), self.backend), disp_preds
+        return self.convex_upsample(init_disp, upcast(spx_pred)), disp_preds

@@ -10,7 +10,7 @@ from .common import StereoNetwork, autocast, check_images, matching_features, no
 from .hourglass import Hourglass
 from .layers import BasicConv, upcast
 from .update import UpdateBlock
-from .volumes import Geometry, check_backend, context_upsample, gwc_volume
+from .volumes import Geometry, check_backend, gwc_volume
 
 
 class RTIGEV(StereoNetwork):
@@ -100,4 +100,4 @@ class RTIGEV(StereoNetwork):
 
         if test_mode:
             return disp_preds[-1]
-        return context_upsample(init_disp * 4.0, upcast(spx_pred), self.backend), disp_preds
+        return self.convex_upsample(init_disp, upcast(spx_pred)), disp_preds

@@ -32,10 +32,14 @@ def check_backend(backend: str) -> str:
     return backend
 
 
+def ops(backend: str):
+    """The namespace whose ops run: :mod:`igev_ext` (``"native"``) or :mod:`igev_ext.reference`."""
+    return igev_ext if check_backend(backend) == "native" else reference
+
+
 def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_groups: int, backend: str) -> torch.Tensor:
     """Group-wise correlation volume ``[B, G, max_disp, H, W]`` (official ``build_gwc_volume``)."""
-    impl = igev_ext if check_backend(backend) == "native" else reference
-    return impl.gwc_volume(left, right, max_disp, num_groups)
+    return ops(backend).gwc_volume(left, right, max_disp, num_groups)
 
 
 def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, patch0: nn.Conv3d, patch1: nn.Conv3d,
@@ -51,18 +55,9 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, patch0: nn.Conv
     if fused:
         weights = (patch0.weight, patch1.weight)
         ranges = (s_disp_range, m_disp_range, full_range)
-        if check_backend(backend) == "native":
-            return igev_ext.multi_range_volumes(left, right, weights, ranges, num_groups)
-        return reference.multi_range_volumes(left, right, weights, ranges, num_groups)
+        return ops(backend).multi_range_volumes(left, right, weights, ranges, num_groups)
     volume = gwc_volume(left, right, full_range, num_groups, backend)
     return volume[:, :, :s_disp_range], patch0(volume[:, :, :m_disp_range]), patch1(volume)
-
-
-def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor, backend: str) -> torch.Tensor:
-    """Convex upsampling by 4 (official ``context_upsample``): ``[B, 1, h, w]`` with weights
-    ``[B, 9, 4h, 4w]`` -> ``[B, 1, 4h, 4w]``; the native op saves only its inputs for backward."""
-    impl = igev_ext if check_backend(backend) == "native" else reference
-    return impl.context_upsample(disp_low, up_weights)
 
 
 class CombinedGeometry:
