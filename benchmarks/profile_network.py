@@ -17,6 +17,7 @@ import torch
 from torch.autograd.profiler import record_function
 from torch.profiler import ProfilerActivity, profile
 
+from igev_ext._registry import OPS
 from igevpp.bench import ModelCase
 
 # family -> top-level submodules of the networks (absent names are skipped)
@@ -28,13 +29,8 @@ MODULE_FAMILIES = {
     "GRU update block": ["update_block"],
     "upsampling weights (spx convs)": ["spx", "spx_2", "spx_4", "spx_2_gru", "spx_gru"],
 }
-OP_FAMILIES = {  # igev_ext op -> family; their backward ops are counted under "backward: igev_ext ops"
-    "gwc_volume": "volumes (igev_ext)", "patch_volume": "volumes (igev_ext)",
-    "multi_range_volumes": "volumes (igev_ext)",
-    "geo_volume_lookup": "lookups (igev_ext)", "corr_lookup": "lookups (igev_ext)",
-    "feature_corr_lookup": "lookups (igev_ext)", "geometry_lookup": "lookups (igev_ext)",
-    "context_upsample": "context upsampling (igev_ext)",
-}
+# igev_ext op -> family; their backward ops are counted under "backward: igev_ext ops"
+OP_FAMILIES = {name: f"{spec.family} (igev_ext)" for name, spec in OPS.items()}
 CASES = [ModelCase("train", "igev++", 8, 256, 768, 22, train_step=True, dtype=torch.bfloat16),
          ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6)]
 

@@ -41,6 +41,8 @@ class OpSpec:
         bench_cases: ``(device, sweep) -> cases`` of :mod:`igev_ext.bench`; ``None`` when the op has no
             benchmark of its own.
         order: Its place in the listings (verify, bench): the order the networks call the ops in.
+        family: What it computes for the networks: ``"volumes"``, ``"lookups"`` or ``"context upsampling"``
+            (benchmarks/profile_network.py sums a network's time by family).
     """
 
     name: str
@@ -48,6 +50,7 @@ class OpSpec:
     export: Callable
     verify_case: Callable[..., Case]
     order: int
+    family: str
     bench_cases: Callable[[str, str], list] | None = None
 
     @property

@@ -1,7 +1,8 @@
 """Every input check of every op, as the README's "Input checks" table lists it: the table is the message
 table. Each row raises its documented error with exactly the README's message from the public op, from the
 reference and (where the call can be written for the schema) from ``torch.ops.igev_ext.<op>``, whose C++
-checks (csrc/*checks.h) word their messages as igev_ext/_checks.py does; all before any kernel runs."""
+checks (csrc/) word their messages as the Python checks (each op's module igev_ext/ops/<op>.py, on the
+primitives of igev_ext/_checks.py) do; all before any kernel runs."""
 
 import os
 import re

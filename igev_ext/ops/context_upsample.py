@@ -139,4 +139,5 @@ def _bench_cases(device: str, sweep: str) -> list:
     return [ContextUpsampleCase("kitti", 1, 96, 312) if device == "cpu" else ContextUpsampleCase("train", 8, 64, 192)]
 
 
-register(OpSpec("context_upsample", context_upsample, export, _verify_case, order=80, bench_cases=_bench_cases))
+register(OpSpec("context_upsample", context_upsample, export, _verify_case, order=80,
+                family="context upsampling", bench_cases=_bench_cases))

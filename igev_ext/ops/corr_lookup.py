@@ -139,4 +139,4 @@ def _verify_case(draw) -> Case:
                               (all_pairs_correlation(l, r).detach().requires_grad_(), disp, levels, radius)))
 
 
-register(OpSpec("corr_lookup", corr_lookup, export, _verify_case, order=50))
+register(OpSpec("corr_lookup", corr_lookup, export, _verify_case, order=50, family="lookups"))

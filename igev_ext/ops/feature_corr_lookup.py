@@ -103,4 +103,4 @@ def _verify_case(draw) -> Case:
                 lambda l, r: (torch.ops.igev_ext.feature_corr_lookup.default, (l, r, disp, levels, radius)))
 
 
-register(OpSpec("feature_corr_lookup", feature_corr_lookup, export, _verify_case, order=60))
+register(OpSpec("feature_corr_lookup", feature_corr_lookup, export, _verify_case, order=60, family="lookups"))

@@ -159,4 +159,4 @@ def _verify_case(draw) -> Case:
                 lambda *v: (torch.ops.igev_ext.geo_volume_lookup.default, (list(v), disp, scales, levels, radius)))
 
 
-register(OpSpec("geo_volume_lookup", geo_volume_lookup, export, _verify_case, order=40))
+register(OpSpec("geo_volume_lookup", geo_volume_lookup, export, _verify_case, order=40, family="lookups"))

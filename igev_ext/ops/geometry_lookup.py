@@ -255,4 +255,5 @@ def _bench_cases(device: str, sweep: str) -> list:
             LookupCase("middlebury-F", 1, 496, 720, 1, corr_mode="features", backward=(False,))]
 
 
-register(OpSpec("geometry_lookup", geometry_lookup, export, _verify_case, order=70, bench_cases=_bench_cases))
+register(OpSpec("geometry_lookup", geometry_lookup, export, _verify_case, order=70,
+                family="lookups", bench_cases=_bench_cases))

@@ -142,4 +142,4 @@ def _bench_cases(device: str, sweep: str) -> list:
             GwcCase("kitti", 1, 96, 96, 312, 192, 8, torch.float32)]
 
 
-register(OpSpec("gwc_volume", gwc_volume, export, _verify_case, order=10, bench_cases=_bench_cases))
+register(OpSpec("gwc_volume", gwc_volume, export, _verify_case, order=10, family="volumes", bench_cases=_bench_cases))

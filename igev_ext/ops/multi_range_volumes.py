@@ -169,4 +169,5 @@ def _bench_cases(device: str, sweep: str) -> list:
             MultiRangeCase("middlebury-F", 1, 96, 496, 720, torch.float32, backward=(False,))]
 
 
-register(OpSpec("multi_range_volumes", multi_range_volumes, export, _verify_case, order=20, bench_cases=_bench_cases))
+register(OpSpec("multi_range_volumes", multi_range_volumes, export, _verify_case, order=20,
+                family="volumes", bench_cases=_bench_cases))

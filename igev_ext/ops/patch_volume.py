@@ -116,4 +116,4 @@ def _verify_case(draw) -> Case:
                 lambda l, r, wt: (torch.ops.igev_ext.patch_volume.default, (l, r, wt, k * bins, groups)))
 
 
-register(OpSpec("patch_volume", patch_volume, export, _verify_case, order=30))
+register(OpSpec("patch_volume", patch_volume, export, _verify_case, order=30, family="volumes"))

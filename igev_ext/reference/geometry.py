@@ -53,13 +53,13 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
     volumes, scales, levels, radius = geo_op.check_args(volumes, disp, scales, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
-    disp = disp.double() if disp.dtype == torch.float64 else disp.float()
+    disp = disp.to(lookup_dtype(disp.dtype))
     taps = _taps(radius, disp.device).to(disp.dtype)
     outputs = []
     for volume, scale, count in zip(volumes, scales, levels):
         channels, bins = volume.shape[1], volume.shape[2]
         # The official model hands the encoder `.float()` volumes: sample in fp32 (fp64 stays fp64).
-        volume = volume.double() if volume.dtype == torch.float64 else volume.float()
+        volume = volume.to(lookup_dtype(volume.dtype))
         line = volume.permute(0, 3, 4, 1, 2).reshape(batch * height * width, channels, 1, bins)
         pyramid = []
         for level in range(count):
@@ -82,7 +82,7 @@ def corr_lookup(corr: torch.Tensor, disp: torch.Tensor, levels: int, radius: int
     levels, radius = corr_op.check_args(corr, disp, levels, radius)
     batch, _, height, width = disp.shape
     disp = disp.reshape(batch * height * width, 1, 1, 1)  # differentiable, as grid_sample's grid
-    disp = disp.double() if disp.dtype == torch.float64 else disp.float()
+    disp = disp.to(lookup_dtype(disp.dtype))
     x = torch.arange(width, device=disp.device, dtype=disp.dtype).view(1, 1, width).expand(batch, height, width)
     x = x.reshape(batch * height * width, 1, 1, 1)
     taps = _taps(radius, disp.device).to(disp.dtype)

@@ -186,7 +186,7 @@ def save_bench_chart(path: str, rows: Sequence[dict], title: str = "") -> Tuple[
 
     Args:
         path: The image to write (``.png``, ``.svg``, ``.pdf``: matplotlib's formats).
-        rows: :func:`igevpp.bench.run_case` rows, drawn top to bottom; those without a speed-up (a side ran
+        rows: :func:`igev_ext.bench.run_case` rows, drawn top to bottom; those without a speed-up (a side ran
             out of memory) show their note instead of a bar.
         title: Above the chart (the device, the date).
 
