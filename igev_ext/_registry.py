@@ -38,11 +38,11 @@ class OpSpec:
         op: The public wrapper.
         export: The op in standard ATen operators, for ONNX graphs (:mod:`igev_ext.export`).
         verify_case: ``(draw) -> Case``: a randomized case from the generator of :mod:`igev_ext.verify`.
-        bench_cases: ``(device, sweep) -> cases`` of :mod:`igev_ext.bench`; ``None`` when the op has no
-            benchmark of its own.
         order: Its place in the listings (verify, bench): the order the networks call the ops in.
         family: What it computes for the networks: ``"volumes"``, ``"lookups"`` or ``"context upsampling"``
             (benchmarks/profile_network.py sums a network's time by family).
+        bench_cases: ``(device, sweep) -> cases`` of :mod:`igev_ext.bench`; ``None`` when the op has no
+            benchmark of its own.
     """
 
     name: str

@@ -3,7 +3,8 @@
     python -m igev_ext.verify [--quick] [--json PATH|-] [--device cpu|cuda] [--seed N]
     igev verify ...                                     (the same, from the console command)
 
-For every op and every device with native kernels: the forward and backward of randomized cases
+For every op of the registry (``igev_ext._registry.OPS``: each op's module gives its randomized case) and
+every device with native kernels: the forward and backward of randomized cases
 (shapes with W < D, W = 1, H = 1, odd sizes, B > 1; contiguous, channels-last and strided
 inputs; every float dtype) against float64 reference math on the same input values; a float64
 ``gradcheck``; ``torch.library.opcheck``; a bitwise-repeatable backward; the same bits under
