@@ -1,6 +1,6 @@
 // context_upsample's front: its schemas. Checks and output shape: context_upsample.h; kernels:
 // cpu/context_upsample_cpu.cpp, cuda/context_upsample_cuda.cu; autograd and fake kernel:
-// igev_ext/_registrations.py.
+// igev_ext/ops/context_upsample.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

@@ -1,6 +1,6 @@
 // corr_lookup's front: its schemas. Checks and output shape: corr_lookup.h; kernels: cpu/corr_lookup_cpu.cpp,
 // cuda/corr_lookup_cuda.cu (device code: cuda/geometry_lookup_kernels.cuh); autograd and fake kernels:
-// igev_ext/_registrations.py.
+// igev_ext/ops/corr_lookup.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

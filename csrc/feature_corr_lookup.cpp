@@ -1,6 +1,6 @@
 // feature_corr_lookup's front: its schemas. Checks and output shape: feature_corr_lookup.h; kernels:
 // cpu/feature_corr_lookup_cpu.cpp, cuda/feature_corr_lookup_cuda.cu; autograd and fake kernels:
-// igev_ext/_registrations.py.
+// igev_ext/ops/feature_corr_lookup.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

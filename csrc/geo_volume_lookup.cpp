@@ -1,6 +1,6 @@
 // geo_volume_lookup's front: its schemas. Checks and output shape: geo_volume_lookup.h; kernels:
 // cpu/geo_volume_lookup_cpu.cpp, cuda/geo_volume_lookup_cuda.cu (device code: cuda/geometry_lookup_kernels.cuh);
-// autograd and fake kernels: igev_ext/_registrations.py.
+// autograd and fake kernels: igev_ext/ops/geo_volume_lookup.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

@@ -2,7 +2,7 @@
 // schemas and its one kernel for both devices (checks: geometry_lookup.h).
 //
 // It composes the lookup ops' kernels on either device, calling them through the dispatcher below
-// autograd: the fused op carries its own autograd (igev_ext/_registrations.py), so an iteration pays
+// autograd: the fused op carries its own autograd (igev_ext/ops/geometry_lookup.py), so an iteration pays
 // one Python autograd step instead of one per component op, which at kitti size is most of the
 // iteration's time (the kernels take tens of microseconds).
 #include <ATen/core/dispatch/Dispatcher.h>

@@ -1,5 +1,5 @@
 // gwc_volume's front: its schemas. Checks and output shape: gwc_volume.h; kernels: cpu/gwc_volume_cpu.cpp,
-// cuda/gwc_volume_cuda.cu; autograd and fake kernel: igev_ext/_registrations.py.
+// cuda/gwc_volume_cuda.cu; autograd and fake kernel: igev_ext/ops/gwc_volume.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

@@ -1,6 +1,6 @@
 // multi_range_volumes' front: its schemas. Checks and output shapes: multi_range_volumes.h; kernels (the patch
 // volumes'): cpu/patch_volume_cpu.cpp, cuda/patch_volume_cuda.cu; autograd and fake kernel:
-// igev_ext/_registrations.py.
+// igev_ext/ops/multi_range_volumes.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {

@@ -1,5 +1,5 @@
 // patch_volume's front: its schemas. Checks and output shape: patch_volume.h; kernels:
-// cpu/patch_volume_cpu.cpp, cuda/patch_volume_cuda.cu; autograd and fake kernel: igev_ext/_registrations.py.
+// cpu/patch_volume_cpu.cpp, cuda/patch_volume_cuda.cu; autograd and fake kernel: igev_ext/ops/patch_volume.py.
 #include <torch/library.h>
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {
