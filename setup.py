@@ -55,10 +55,10 @@ setup(
     python_requires=">=3.9",
     install_requires=["torch>=2.4", "numpy"],
     # igev_ext needs only torch and numpy; the tools' optional packages (python/igevpp/extras.py says which
-    # tool needs which): "tools" (images, pictures and charts, progress bars, training logs), "datasets" (the
-    # colour augmentation through kornia: torchvision-compatible formulas in a pure-Python wheel, where
-    # torchvision's wheels must match the torch build and the registry's CUDA one does not import on a CPU
-    # torch), "export" (ONNX), "timm" and "safetensors" (pretrained backbones).
+    # tool needs which): "tools" (images, pictures and charts, progress bars, training logs), "datasets" (Pillow,
+    # and kornia for the colour augmentation where torchvision.transforms.v2 does not import: torchvision's
+    # wheels must match the torch build, so it is not an extra here, and the registry's CUDA torchvision does
+    # not import on a CPU torch), "export" (ONNX), "timm" and "safetensors" (pretrained backbones).
     extras_require={"bench": ["pytest-benchmark"], "test": ["pytest", "pytest-benchmark", "hypothesis"],
                     "tools": ["Pillow>=9.1", "tqdm", "tensorboard", "matplotlib>=3.6"],
                     "datasets": ["Pillow>=9.1", "kornia>=0.7"],

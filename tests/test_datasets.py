@@ -18,7 +18,8 @@ from dataset_files import (OFFICIAL_MIX_STAGES, make_carla, make_crestereo, make
                            make_vkitti2, sintel_rgb, write_pfm)
 from igevpp.datasets import (MIX_STAGES, SOURCES, AugmentConfig, DatasetNotFoundError, DenseAugmentor,
                              SparseAugmentor, build_training_set, resize_sparse)
-from igevpp.datasets.augment import erase, resize_dense, resize_image
+from igevpp.datasets import augment
+from igevpp.datasets.augment import Photometric, erase, resize_dense, resize_image
 
 
 def _sceneflow_valid(w):
@@ -499,6 +500,33 @@ def test_the_sparse_augmentor_scales_images_and_ground_truth_consistently():
 
 
 # --------------------------------------------------------------------------------- colour, eraser, seeds
+
+@pytest.fixture(params=["torchvision", "kornia"])
+def colour_library(request, monkeypatch):
+    """Each colour library :class:`Photometric` can take: torchvision.transforms.v2 where it imports (a
+    torchvision built for this torch), kornia otherwise (forced here by hiding torchvision)."""
+    if request.param == "torchvision" and augment._torchvision_v2() is None:
+        pytest.skip("torchvision does not import with this torch (its wheels must match the torch build)")
+    if request.param == "kornia":
+        monkeypatch.setattr(augment, "_torchvision_v2", lambda: None)
+    return request.param
+
+
+def test_the_colour_jitter_takes_torchvision_where_it_imports_and_keeps_degenerate_ranges_exact(colour_library):
+    image = torch.randint(0, 256, (3, 16, 24), dtype=torch.uint8, generator=torch.Generator().manual_seed(5))
+    identity = Photometric(0.0, 0.0, (1.0, 1.0), 0.0, (1.0, 1.0, 1.0, 1.0))
+    assert identity.library == colour_library
+    torch.manual_seed(0)
+    assert torch.equal(identity(image), image)
+    grey = Photometric(0.0, 0.0, (0.0, 0.0), 0.0, (1.0, 1.0, 1.0, 1.0))(image)  # saturation 0: the grey image
+    assert torch.equal(grey[0], grey[1]) and torch.equal(grey[1], grey[2])
+    r, g, b = image.double()
+    luma = 0.2989 * r + 0.587 * g + 0.114 * b  # torchvision's rgb_to_grayscale weights (ITU-R 601-2)
+    assert (grey[0].double() - luma).abs().max() <= 1.0
+    torch.manual_seed(0)
+    gain = Photometric(0.0, 0.0, (1.0, 1.0), 0.0, (1.0, 1.0, 0.5, 0.5))(image)  # gamma 1, gain 0.5
+    assert (gain.double() - image.double() * 0.5).abs().max() <= 1.0
+
 
 def test_colour_jitter_is_one_draw_for_both_views_unless_asymmetric():
     image = torch.randint(0, 256, (3, 16, 24), dtype=torch.uint8, generator=torch.Generator().manual_seed(4))

@@ -15,8 +15,8 @@ The trainer calls one function::
 - :mod:`~igevpp.datasets.training`: :func:`build_training_set`, the datasets read (:data:`SOURCES`), the
   stage mixtures, the valid rules.
 
-Needs Pillow and kornia (``pip install 'igev_ext[datasets]'``); the error names the extra when one
-is missing.
+Needs Pillow, and for the colour jitter torchvision.transforms.v2 where a torchvision built for this torch
+imports, else kornia (``pip install 'igev_ext[datasets]'``); the error names the extra when one is missing.
 """
 
 from .augment import AugmentConfig, DenseAugmentor, SparseAugmentor, resize_sparse

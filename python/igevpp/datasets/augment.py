@@ -1,9 +1,10 @@
 """The official training augmentation (IGEV++'s ``core/utils/augmentor.py``: ``FlowAugmentor`` for
 dense ground truth, ``SparseFlowAugmentor`` for sparse), on ``uint8`` ``[3, H, W]`` image tensors.
 
-Both run, in the official order: colour jitter (kornia's torchvision-compatible ``ColorJitter`` and
-``RandomGamma`` on the float image, rounded back to ``uint8`` once; the official jitters a PIL image
-step by step), an eraser that fills one or two 50-99 px boxes of the right image with its mean
+Both run, in the official order: colour jitter (:class:`Photometric`: ``torchvision.transforms.v2``'s
+``ColorJitter`` and ``adjust_gamma`` on the ``uint8`` image, each step rounded as the official PIL
+steps, where torchvision imports; else kornia's torchvision-compatible ``ColorJitter`` and
+``RandomGamma`` on the float image, rounded back to ``uint8`` once), an eraser that fills one or two 50-99 px boxes of the right image with its mean
 colour (occlusions), then a random scale and a random crop. Disparities are left-view and
 horizontal, so a scale ``sx`` in width multiplies them by ``sx``.
 
@@ -41,8 +42,19 @@ import torch.nn.functional as F
 from ..extras import require
 
 
+def _torchvision_v2():
+    """``torchvision.transforms.v2``, or ``None`` where torchvision is not installed or does not import with
+    this torch (its wheels must match the torch build: a CUDA torchvision fails on a CPU-only torch)."""
+    try:
+        from torchvision.transforms import v2
+    except (ImportError, RuntimeError, OSError):
+        return None
+    return v2
+
+
 def _kornia_augmentation():
-    return require("kornia.augmentation", "the official colour augmentation (igevpp.datasets.augment)")
+    return require("kornia.augmentation", "the official colour augmentation (igevpp.datasets.augment) without a "
+                                          "working torchvision")
 
 
 def _uniform(low: float, high: float) -> float:
@@ -90,7 +102,15 @@ class AugmentConfig:
 
 
 class Photometric:
-    """Colour jitter then gamma on ``uint8`` ``[3, H, W]`` images (the official ``photo_aug``).
+    """Colour jitter then gamma on ``uint8`` ``[3, H, W]`` images (the official ``photo_aug``:
+    ``Compose([ColorJitter(...), AdjustGamma(...)])``).
+
+    With torchvision (:attr:`library` ``"torchvision"``): ``torchvision.transforms.v2.ColorJitter`` on the
+    ``uint8`` image (the four adjustments in a random order, each rounded to ``uint8``, as torchvision's PIL
+    path the official takes), then ``adjust_gamma`` with gamma and gain drawn uniformly, as the official
+    ``AdjustGamma``. Without a torchvision that imports (``"kornia"``; the ``datasets`` extra): kornia's
+    ``ColorJitter`` and ``RandomGamma`` on the float image, rounded once. Both draw from torch's global
+    generator, so a seeded caller gets the same sample again (the library fixed per installation).
 
     Args:
         brightness, contrast: Factor ranges ``[1 - b, 1 + b]``.
@@ -101,11 +121,23 @@ class Photometric:
 
     def __init__(self, brightness: float, contrast: float, saturation: Sequence[float], hue: float,
                  gamma: Sequence[float]):
+        v2 = _torchvision_v2()
+        self.library = "kornia" if v2 is None else "torchvision"
+        self.gamma_range = tuple(gamma)
+        if v2 is not None:
+            self.jitter = v2.ColorJitter(brightness, contrast, tuple(saturation), hue)
+            self.adjust_gamma = v2.functional.adjust_gamma
+            return
         augmentation = _kornia_augmentation()
         self.jitter = augmentation.ColorJitter(brightness, contrast, tuple(saturation), hue, p=1.0, keepdim=True)
-        self.gamma = augmentation.RandomGamma(gamma=tuple(gamma[:2]), gain=tuple(gamma[2:]), p=1.0, keepdim=True)
+        self.gamma = augmentation.RandomGamma(gamma=self.gamma_range[:2], gain=self.gamma_range[2:], p=1.0,
+                                              keepdim=True)
 
     def __call__(self, image: torch.Tensor) -> torch.Tensor:
+        if self.library == "torchvision":
+            jittered = self.jitter(image)
+            gamma, gain = _uniform(*self.gamma_range[:2]), _uniform(*self.gamma_range[2:])
+            return self.adjust_gamma(jittered, gamma, gain)
         out = self.gamma(self.jitter(image.float() / 255.0))
         return (out * 255.0).round().clamp(0, 255).to(torch.uint8)
 
