@@ -45,7 +45,7 @@ def oracle_level(line: torch.Tensor, level: int, x: torch.Tensor) -> torch.Tenso
     x = x.double()
     i0 = torch.floor(x)
     a = x - i0
-    out = torch.zeros(line.shape[0], line.shape[1], x.shape[1], dtype=torch.float64)
+    out = torch.zeros(line.shape[0], line.shape[1], x.shape[1], dtype=torch.float64, device=line.device)
     for offset, weight in ((0, 1 - a), (1, a)):
         index = (i0 + offset).long()
         valid = (index >= 0) & (index < length)
@@ -58,7 +58,7 @@ def oracle_level(line: torch.Tensor, level: int, x: torch.Tensor) -> torch.Tenso
 def oracle_geo(volume, disp, scale, levels, radius):
     batch, channels, bins, height, width = volume.shape
     lines = volume.double().permute(0, 3, 4, 1, 2).reshape(-1, channels, bins)
-    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
+    taps = torch.arange(-radius, radius + 1, dtype=torch.float64, device=volume.device)
     base = disp.double().reshape(-1, 1) * scale
     outs = [oracle_level(lines, level, base / 2**level + taps) for level in range(levels)]
     out = torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1)
@@ -68,8 +68,8 @@ def oracle_geo(volume, disp, scale, levels, radius):
 def oracle_corr(corr, disp, levels, radius):
     batch, height, width, width2 = corr.shape
     lines = corr.double().reshape(-1, 1, width2)
-    taps = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    x = torch.arange(width, dtype=torch.float64).view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
+    taps = torch.arange(-radius, radius + 1, dtype=torch.float64, device=corr.device)
+    x = torch.arange(width, dtype=torch.float64, device=corr.device).view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
     d = disp.double().reshape(-1, 1)
     outs = [oracle_level(lines, level, x / 2**level - d / 2**level + taps) for level in range(levels)]
     return torch.cat([o.reshape(batch, height, width, -1) for o in outs], dim=-1).permute(0, 3, 1, 2)

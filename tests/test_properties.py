@@ -114,7 +114,7 @@ def _compare(draw, inputs, differentiable, run, output_dtypes=None):
     if not subset:
         return
     seeds = torch.Generator().manual_seed(draw(st.integers(0, 2**31)))
-    grads = [torch.randn(e.shape, generator=seeds, dtype=torch.float64) for e in expected]
+    grads = [torch.randn(e.shape, generator=seeds, dtype=torch.float64).to(e.device) for e in expected]
     got = torch.autograd.grad(outputs, [native_leaves[i] for i in subset], [g.to(o.dtype) for g, o in
                                                                               zip(grads, outputs)], allow_unused=True)
     want = torch.autograd.grad(expected, [expected_leaves[i] for i in subset], grads, allow_unused=True)
