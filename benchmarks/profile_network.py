@@ -14,6 +14,7 @@ import collections
 import time
 
 import torch
+from torch.autograd import DeviceType
 from torch.autograd.profiler import record_function
 from torch.profiler import ProfilerActivity, profile
 
@@ -66,16 +67,31 @@ def _family(name: str):
     return None
 
 
-def family_times(prof, calls: int, wall_ms: float, device: str) -> dict:
-    """ms per call of each family (device time of its kernels; on a CPU its inclusive CPU time): each
-    event counted once, in its outermost family (an op called by another op or inside a module range
-    belongs to that one); igev_ext backward ops are split out of the "backward" range."""
-    events = prof.events()
+def _kernels_us(event) -> float:
+    """Device time of the kernels ``event`` and its descendants launched. The profiler links each
+    range's GPU-side copy (a "gpu_user_annotation" spanning the range's kernels) to the range as if it
+    were a kernel, and lists every kernel once more as a device-side event: counting those too gave
+    the families and "other kernels" more than the wall time (benchmarks/results/2026-12-21-h100)."""
+    own = sum(kernel.duration for kernel in event.kernels if _family(kernel.name) is None)
+    return own + sum(_kernels_us(child) for child in event.cpu_children)
+
+
+def family_times(events, calls: int, wall_ms: float, device: str) -> dict:
+    """ms per call of each family (device time of its kernels; on a CPU its inclusive CPU time) from
+    the profiler's ``events``: each host event counted once, in its outermost family (an op called by
+    another op or inside a module range belongs to that one); igev_ext backward ops are split out of
+    the "backward" range."""
     on_device = device != "cpu"
-    kernel_ms = sum(e.self_device_time_total for e in events) / 1e3 / calls if on_device else wall_ms
+    host = [e for e in events if e.device_type == DeviceType.CPU]
+    kernel_ms = sum(_kernels_us(e) for e in host if e.cpu_parent is None) / 1e3 / calls if on_device else wall_ms
+    # the autograd engine runs a CUDA backward on its own thread, outside the "backward" range's tree
+    windows = [e.time_range for e in host if e.name == "backward"]
     totals = collections.OrderedDict()
-    for e in events:
+    for e in host:
         family = _family(e.name)
+        if family is None and e.cpu_parent is None and any(w.start <= e.time_range.start <= w.end
+                                                            for w in windows):
+            family = "backward"
         if family is None:
             continue
         parent, nested = e.cpu_parent, False
@@ -84,7 +100,7 @@ def family_times(prof, calls: int, wall_ms: float, device: str) -> dict:
             nested = outer is not None and not (outer == "backward" and family == "backward: igev_ext ops")
             parent = parent.cpu_parent
         if not nested:
-            time_us = e.device_time_total if on_device else e.cpu_time_total
+            time_us = _kernels_us(e) if on_device else e.cpu_time_total
             totals[family] = totals.get(family, 0.0) + time_us / 1e3 / calls
     if "backward" in totals:
         totals["backward: the rest (convs, GRUs, norms)"] = totals.pop("backward") - totals.get(
@@ -120,7 +136,7 @@ def profile_families(case: ModelCase, device: str, calls: int, backend: str = "n
         wall_ms = (time.perf_counter() - begin) * 1e3 / calls
     for handle in handles:
         handle.remove()
-    return family_times(prof, calls, wall_ms, device), wall_ms
+    return family_times(prof.events(), calls, wall_ms, device), wall_ms
 
 
 def profile_case(case: ModelCase, device: str, calls: int, backend: str = "native") -> str:
