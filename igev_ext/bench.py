@@ -11,6 +11,10 @@ budget after a warm-up round, at least three in the full sweep, at least one in
 the default and quick ones, where a reference call of more than 2 s is timed once
 (:data:`TIMINGS`).
 
+With ``compiled``, a third side joins each row: ``torch.compile`` of the reference (the official
+formulation), the anchor a user would try instead of the kernels; it is called once (compiled) before
+it is measured, and its row gives native's speed-up over it.
+
 The working points are each op's (``bench_cases`` of its :class:`~igev_ext._registry.OpSpec`, classes of
 :class:`OpCase`); :func:`cases` gathers them. ``igev bench`` (igevpp.bench) adds the networks' rows and the
 command line.
@@ -57,10 +61,22 @@ def fixed_grads(device, dtype):
     return grads_of
 
 
+IMPLEMENTATIONS = ("reference", "native", "compiled")  # the sides, in the order each row measures them
+
+
+def compiled_if(implementation: str, forward: Callable[[], object]) -> Callable[[], object]:
+    """``forward`` under ``torch.compile`` (default mode, static shapes) for the ``"compiled"`` side: the
+    reference's forward, its backward through AOTAutograd as a compiled network would run it."""
+    if implementation not in IMPLEMENTATIONS:
+        raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
+    return torch.compile(forward, dynamic=False) if implementation == "compiled" else forward
+
+
 class OpCase:
     """The machinery of an op's working point (a frozen dataclass of its sizes, with ``name``, ``batch``,
     ``height``, ``width``, ``dtype`` and the class attribute ``op``): its :meth:`arguments` run through the op's
-    public wrapper (``"native"``) or its reference (``"reference"``)."""
+    public wrapper (``"native"``), its reference (``"reference"``) or the reference under ``torch.compile``
+    (``"compiled"``)."""
 
     labels = ("fwd+bwd", "fwd")  # the table's pass column, with and without the backward
 
@@ -73,7 +89,7 @@ class OpCase:
         spec = OPS[self.op]
         op = spec.op if implementation == "native" else spec.reference
         arguments, leaves = self.arguments(torch.Generator().manual_seed(0), device, backward)
-        forward = lambda: op(*arguments)  # noqa: E731
+        forward = compiled_if(implementation, lambda: op(*arguments))
         return forward_backward(forward, leaves, fixed_grads(device, self.grad_dtype())) if backward else forward
 
     def grad_dtype(self) -> torch.dtype:
@@ -227,10 +243,20 @@ def _flat(result) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in parts])
 
 
-def _measure_interleaved(case, backward: bool, row: dict, timing: Timing) -> dict:
-    """CPU: both sides timed in turn (:func:`time_interleaved_ms` as ``timing`` says); no peak memory. Returns
-    their results."""
-    fns = {implementation: case.runner(implementation, backward, "cpu") for implementation in ("reference", "native")}
+def _max_abs_err(got: torch.Tensor, want: torch.Tensor) -> float:
+    return (got.double() - want.double()).abs().max().item()
+
+
+def _sides(compiled: bool) -> tuple:
+    return IMPLEMENTATIONS if compiled else IMPLEMENTATIONS[:2]
+
+
+def _measure_interleaved(case, backward: bool, row: dict, timing: Timing, sides: tuple) -> dict:
+    """CPU: the sides timed in turn (:func:`time_interleaved_ms` as ``timing`` says; the compiled one after
+    its compiling call); no peak memory. Returns their results."""
+    fns = {implementation: case.runner(implementation, backward, "cpu") for implementation in sides}
+    if "compiled" in fns:
+        fns["compiled"]()
     times, results = time_interleaved_ms(fns, min_reps=timing.min_rounds,
                                          once=("reference",) if timing.slow_reference_once else ())
     for implementation, ms in times.items():
@@ -238,20 +264,23 @@ def _measure_interleaved(case, backward: bool, row: dict, timing: Timing) -> dic
     return {implementation: _flat(result) for implementation, result in results.items()}
 
 
-def _measure_each(case, backward: bool, device: str, row: dict) -> dict:
-    """One side after the other (only one side's memory alive at a time): peak memory, time and result of each;
-    a side that runs out of memory is noted in the row and left out of the results."""
+def _measure_each(case, backward: bool, device: str, row: dict, sides: tuple) -> dict:
+    """One side after the other (only one side's memory alive at a time): peak memory, time and result of each
+    (the compiled side after its compiling call); a side that runs out of memory is noted in the row and left
+    out of the results."""
     results = {}
-    for implementation in ("reference", "native"):
+    for implementation in sides:
         try:
             fn = case.runner(implementation, backward, device)
+            if implementation == "compiled":
+                fn()
             # a captured graph holds its memory from capture on: a replay's peak would read as ~0
             measured = not (getattr(case, "captured", False) and implementation == "native")
             row[f"{implementation}_peak_mib"] = peak_mib(fn, device) if measured else None
             row[f"{implementation}_ms"] = time_ms(fn, device)
             results[implementation] = _flat(fn())
         except torch.cuda.OutOfMemoryError:  # a row, not the end of the run: the other side may fit
-            row["note"] = f"{implementation}: out of memory"
+            row["note"] = "; ".join(filter(None, (row.get("note"), f"{implementation}: out of memory")))
         fn = None
         if device == "cuda":
             torch.cuda.empty_cache()
@@ -269,7 +298,8 @@ def _row_head(case, label: str) -> dict:
             "dtype": str(case.dtype).replace("torch.", ""), "pass": label}
 
 
-def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIMINGS["full"]):
+def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIMINGS["full"],
+             compiled: bool = False):
     """Times ``case`` in each of its :func:`passes`; yields one row per pass as it finishes.
 
     Args:
@@ -277,23 +307,30 @@ def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIM
         device: ``"cpu"`` or ``"cuda"``.
         bandwidth: The copy bandwidth in GB/s (CUDA: the byte floors), or ``None``.
         timing: CPU: how the sides are timed (:data:`TIMINGS`).
+        compiled: Also time ``torch.compile`` of the reference, for an op's case (``compiled_ms``,
+            ``compiled_peak_mib``, ``speedup_over_compiled``, ``compiled_max_abs_err`` against the reference).
 
     Yields:
         dict: ``op``, ``case``, ``shape``, ``dtype``, ``pass``, ``reference_ms``, ``native_ms``, ``speedup``,
         ``reference_peak_mib``/``native_peak_mib``/``memory_ratio`` (CUDA), ``max_abs_err``, ``floor_ms`` and
         ``native_over_floor`` (CUDA forwards) or ``note``.
     """
+    sides = _sides(compiled and isinstance(case, OpCase))  # the networks' cases (igevpp.bench) have two
     for backward, label in passes(case):
         row = _row_head(case, label)
-        results = _measure_interleaved(case, backward, row, timing) if device == "cpu" else _measure_each(
-            case, backward, device, row)
-        if len(results) < 2:
+        results = _measure_interleaved(case, backward, row, timing, sides) if device == "cpu" else _measure_each(
+            case, backward, device, row, sides)
+        if "compiled" in results and "native" in results:
+            row["speedup_over_compiled"] = row["compiled_ms"] / row["native_ms"]
+        if "compiled" in results and "reference" in results:
+            row["compiled_max_abs_err"] = _max_abs_err(results["compiled"], results["reference"])
+        if "native" not in results or "reference" not in results:
             yield row
             continue
         row["speedup"] = row["reference_ms"] / row["native_ms"]
         if row["reference_peak_mib"] is not None and row["native_peak_mib"] is not None:
             row["memory_ratio"] = row["native_peak_mib"] / row["reference_peak_mib"]
-        row["max_abs_err"] = (results["native"].double() - results["reference"].double()).abs().max().item()
+        row["max_abs_err"] = _max_abs_err(results["native"], results["reference"])
         if bandwidth is not None and not backward and case.floor_bytes() is not None:
             row["floor_ms"] = case.floor_bytes() / (bandwidth * 1e9) * 1e3
             row["native_over_floor"] = row["native_ms"] / row["floor_ms"]
@@ -309,6 +346,7 @@ class Column(NamedTuple):
     format: str
     width: int = 0  # numbers: the widest value expected (text columns fit their cases)
     cuda_only: bool = False  # peak memory and byte floors are measured on CUDA only
+    compiled_only: bool = False  # the torch.compile side's columns, where it is measured
 
 
 COLUMNS = [
@@ -318,7 +356,10 @@ COLUMNS = [
     Column("speedup", "speedup", "{:.1f}x", 6), Column("ref MiB", "reference_peak_mib", "{:.0f}", 5, True),
     Column("native MiB", "native_peak_mib", "{:.0f}", 5, True), Column("mem ratio", "memory_ratio", "{:.2f}", 4, True),
     Column("max |err|", "max_abs_err", "{:.1e}", 7), Column("floor ms", "floor_ms", "{:.3f}", 7, True),
-    Column("x floor", "native_over_floor", "{:.2f}", 5, True), Column("note", "note", "{}", 0, True),
+    Column("x floor", "native_over_floor", "{:.2f}", 5, True),
+    Column("compiled ms", "compiled_ms", "{:.3f}", 9, compiled_only=True),
+    Column("vs compiled", "speedup_over_compiled", "{:.1f}x", 6, compiled_only=True),
+    Column("note", "note", "{}", 0, True),
 ]
 _TEXT_COLUMNS = 5  # op, case, shape, dtype, pass: left-aligned, the rest right-aligned
 
@@ -330,10 +371,12 @@ class Table:
     Args:
         selected: The cases that will be run.
         device: ``"cpu"`` drops the CUDA-only columns (peak memory, byte floor, notes).
+        compiled: Whether the rows have the ``torch.compile`` side (its time and native's speed-up over it).
     """
 
-    def __init__(self, selected: Sequence, device: str):
-        self.columns = [c for c in COLUMNS if device == "cuda" or not c.cuda_only]
+    def __init__(self, selected: Sequence, device: str, compiled: bool = False):
+        self.columns = [c for c in COLUMNS
+                        if (device == "cuda" or not c.cuda_only) and (compiled or not c.compiled_only)]
         heads = [_row_head(case, label) for case in selected for _, label in passes(case)]
         self.widths = [max([len(c.header), c.width] + [len(str(h[c.key])) for h in heads if c.key in h])
                        for c in self.columns]

@@ -5,7 +5,8 @@
 # Narrower runs (device time is scarce): SKIP_CMAKE / SKIP_TESTS (and verify) / SKIP_BENCH / SKIP_SANITIZER /
 # SKIP_PROFILE=1,
 # TEST_MARKERS (pytest -m, default "not slow": the CPU-only whole-network compile tests are CI's),
-# TEST_SELECT (pytest -k, e.g. "cuda"), BENCH_ARGS (default "--full": the ops and the networks; e.g.
+# TEST_SELECT (pytest -k, e.g. "cuda"), BENCH_ARGS (default "--full --compiled": the ops, torch.compile of
+# their references, and the networks; e.g.
 # "--ops geometry_lookup" for one op at its working points),
 # VERIFY_ARGS (default "--quick --device cuda"), SANITIZER_TOOLS (default "memcheck racecheck initcheck"),
 # RACECHECK_DTYPES (default "float32 bfloat16"),
@@ -73,7 +74,7 @@ fi
 
 if [ "${SKIP_BENCH:-0}" != 1 ]; then
   echo "== benchmarks"
-  python3 -m igevpp.cli bench --device cuda ${BENCH_ARGS:---full} --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
+  python3 -m igevpp.cli bench --device cuda ${BENCH_ARGS:---full --compiled} --json "$report/bench.json" 2>&1 | tee "$report/bench.txt"
   [ "${PIPESTATUS[0]}" -eq 0 ] || status=1
 fi
 if [ "${SKIP_SANITIZER:-0}" != 1 ]; then

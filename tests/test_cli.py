@@ -102,6 +102,31 @@ def test_bench_plot(tmp_path, capsys):
         assert chart.format == "PNG" and chart.size == (1200, 150 + 28 * 2)
 
 
+def test_bench_compiled_side(tmp_path, capsys):
+    """``--compiled``: torch.compile of the reference as a third side, compiled before it is timed; native's
+    speed-up over it in the row and the table (context_upsample's kitti case: a cheap compile)."""
+    from igev_ext.bench import compiled_if
+
+    from igevpp import cli
+
+    frames = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    assert cli.main(["bench", "--device", "cpu", "--ops", "context_upsample", "--compiled",
+                     "--json", str(tmp_path / "bench.json")]) == 0
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] > frames  # the reference really was compiled
+    out = capsys.readouterr().out
+    header = next(line for line in out.splitlines() if line.startswith("op "))
+    assert header.split()[-4:] == ["compiled", "ms", "vs", "compiled"]
+    report = json.loads((tmp_path / "bench.json").read_text())
+    assert report["environment"]["compiled"] is True
+    assert {r["pass"] for r in report["rows"]} == {"fwd", "fwd+bwd"}
+    for row in report["rows"]:
+        assert row["compiled_ms"] > 0
+        assert abs(row["speedup_over_compiled"] - row["compiled_ms"] / row["native_ms"]) < 1e-9
+        assert row["compiled_max_abs_err"] < 1e-4  # the compiled reference computes what the reference does
+    with pytest.raises(ValueError, match="implementation must be one of reference, native, compiled, got 'jit'"):
+        compiled_if("jit", lambda: None)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without a GPU")
 def test_bench_refuses_cuda_without_a_gpu():
     result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--device", "cuda"], cwd=REPO,

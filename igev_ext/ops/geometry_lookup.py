@@ -219,7 +219,7 @@ class LookupCase(bench.OpCase):
 
         if self.per_iteration:
             encoding = build()
-            return lambda: tuple(encoding(disp))
+            return bench.compiled_if(implementation, lambda: tuple(encoding(disp)))
 
         def forward():  # training: every iteration's features stay alive for the backward
             encoding = build()
@@ -232,8 +232,9 @@ class LookupCase(bench.OpCase):
             return features_now
 
         if backward:
-            return bench.forward_backward(forward, (*volumes, *features), bench.fixed_grads(device, torch.float32))
-        return infer
+            return bench.forward_backward(bench.compiled_if(implementation, forward), (*volumes, *features),
+                                          bench.fixed_grads(device, torch.float32))
+        return bench.compiled_if(implementation, infer)
 
     def describe(self) -> str:
         work = "1 iteration, built" if self.per_iteration else f"build + {self.iterations} iters"

@@ -163,7 +163,8 @@ def _write_json(path: str, report: dict) -> None:
 
 
 def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "default",
-         threads: Optional[int] = None, ops: Optional[Sequence[str]] = None, plot: Optional[str] = None) -> int:
+         threads: Optional[int] = None, ops: Optional[Sequence[str]] = None, plot: Optional[str] = None,
+         compiled: bool = False) -> int:
     """``igev bench``: see ``igev bench --help``. Returns the exit status.
 
     Args:
@@ -173,6 +174,7 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         threads: CPU threads (``torch.set_num_threads``), at least 1.
         ops: Only the cases of these ops (:data:`OPS`).
         plot: Also draw the speed-up and memory chart here (:func:`igevpp.figures.save_bench_chart`).
+        compiled: Also time ``torch.compile`` of each op's reference (:func:`igev_ext.bench.run_case`).
 
     Raises:
         UsageError: A bad argument (checked before anything runs), or CUDA asked for without a GPU.
@@ -202,9 +204,9 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
     if threads is not None:
         torch.set_num_threads(threads)
     bandwidth = copy_bandwidth_gbs(device)
-    env = dict(environment(device, bandwidth), sweep=sweep)
+    env = dict(environment(device, bandwidth), sweep=sweep, compiled=compiled)
     print(" | ".join(f"{k}: {v:.0f}" if isinstance(v, float) else f"{k}: {v}" for k, v in env.items()), flush=True)
-    table = Table(selected, device)
+    table = Table(selected, device, compiled)
     if device == "cpu":
         print("(CPU: no peak-memory or byte-floor columns; both are measured on CUDA only)")
     rows = []
@@ -212,7 +214,7 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         progress.write(table.header())
         for case in selected:
             progress.status(f"{case.op} {case.name}")
-            for row in run_case(case, device, bandwidth, TIMINGS[sweep]):
+            for row in run_case(case, device, bandwidth, TIMINGS[sweep], compiled):
                 rows.append(row)
                 progress.write(table.row(row))
                 progress.step()
