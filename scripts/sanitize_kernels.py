@@ -1,11 +1,15 @@
-"""Runs every native op's passes once on small, awkward shapes: the workload for compute-sanitizer.
+"""Runs every native op's passes on small, awkward shapes: the workload for compute-sanitizer.
 
     compute-sanitizer --tool memcheck python3 scripts/sanitize_kernels.py --device cuda
 
-Shapes include W < D, W = 1, odd widths, several channel chunks and B > 1; every dtype; the lookups
-with disparities in range, negative and far out, and their disparity gradients; the one-op
-geometry_lookup (stored and on-the-fly correlation) and the in-place gradient sums of training. Exits
-non-zero if an output differs from the reference, so a run also checks the values it touched.
+Two parts. The kernel paths named here: shapes with W < D, W = 1, odd widths, several channel chunks
+and B > 1; every dtype; the tiled (k = 2, 4) and direct (k = 3) patch kernels and the fused
+multi-range gathers; the lookups with disparities in range, negative and far out, and their
+disparity gradients; the one-op geometry_lookup (stored and on-the-fly correlation) and the in-place
+gradient sums of training. Then every op of the registry (``igev_ext._registry.OPS``) through its
+``igev verify`` cases (:func:`igev_ext.verify.check_differential`: forward and backward against float64
+reference math), so an op added to the registry is sanitized without an edit here. Exits non-zero if
+an output or gradient differs from the reference, so a run also checks the values it touched.
 """
 
 import argparse
@@ -14,18 +18,21 @@ import sys
 import torch
 
 import igev_ext
-from igev_ext import reference
+from igev_ext import reference, verify
+from igev_ext._registry import OPS
 
 SHAPES = [(1, 8, 3, 5, 7, 4), (2, 12, 2, 1, 6, 3), (2, 40, 3, 67, 20, 2), (1, 16, 1, 130, 70, 8)]
 DTYPES = {"float32": torch.float32, "float64": torch.float64, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--dtypes", nargs="+", choices=list(DTYPES), default=list(DTYPES),
                         help="a subset for the slow tools (racecheck replays every shared-memory access)")
-    args = parser.parse_args()
+    parser.add_argument("--verify-cases", type=int, default=2, metavar="N",
+                        help="registry cases per op and dtype (default 2)")
+    args = parser.parse_args(argv)
     dtypes = [DTYPES[name] for name in args.dtypes]
     generator = torch.Generator().manual_seed(0)
     failures = 0
@@ -124,9 +131,22 @@ def main() -> int:
                     print(f"FAIL shape {(batch, channels, height, width, max_disp, groups)} {dtype}: "
                           f"{name} gradient sum error {error}")
             assert all(torch.isfinite(g).all() for g in grads)
+    # verify's case of seed s runs in DTYPES[s % 4]: the seeds of the asked dtypes
+    seeds = [seed for seed in range(len(verify.DTYPES) * args.verify_cases)
+             if verify.DTYPES[seed % len(verify.DTYPES)] in dtypes]
+    registry_cases = 0
+    for name in OPS:
+        report = verify.OpReport(name, args.device)
+        for seed in seeds:
+            verify.check_differential(name, torch.device(args.device), seed, report)
+        registry_cases += report.cases
+        failures += len(report.failures)
+        for failure in report.failures:
+            print(f"FAIL {name} {failure}")
     if args.device == "cuda":
         torch.cuda.synchronize()
-    print(f"sanitize_kernels: {len(SHAPES) * len(dtypes)} cases on {args.device}, {failures} failures")
+    print(f"sanitize_kernels: {len(SHAPES) * len(dtypes)} cases on {args.device} and {registry_cases} registry "
+          f"cases of {len(OPS)} ops, {failures} failures")
     return 1 if failures else 0
 
 
