@@ -1,15 +1,19 @@
 // geo_volume_lookup and its backward, disparity-backward and accumulating ops (docs/ops.md §4): the output
-// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup.
+// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the entries' host
+// side after the checks (outputs, casts, the loop over the volumes), each taking the device's launch.
 #pragma once
 
 #include <ATen/core/Tensor.h>
+#include <ATen/ops/zeros.h>
 #include <c10/util/Exception.h>
 
 #include <array>
 #include <cmath>
 #include <string>
+#include <vector>
 
 #include "lookup.h"
+#include "output_tensor.h"
 
 namespace igev_ext {
 
@@ -57,6 +61,78 @@ inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::Tenso
   check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
   for (size_t i = 0; i < grad_volumes.size(); ++i)
     check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volumes[i], i);
+}
+
+// The forward's host side, shared by the devices: per volume an output in its lookup dtype and disp cast to it;
+// `launch(v, x, scale, levels, out)` runs one volume's kernel, skipped for an empty output.
+template <typename Launch>
+std::vector<at::Tensor> geo_volume_lookup_forward_host(at::TensorList volumes, const at::Tensor& disp,
+                                                       at::ArrayRef<double> scales, at::IntArrayRef levels,
+                                                       int64_t radius, Launch&& launch) {
+  std::vector<at::Tensor> outputs;
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    auto out = empty_output(geo_volume_lookup_shape(v, levels[i], radius), v.options().dtype(lookup_dtype(v)));
+    outputs.push_back(out);
+    if (out.numel() == 0) continue;
+    const auto x = disp.to(lookup_dtype(v)).contiguous();
+    launch(v, x, scales[i], levels[i], out);
+  }
+  return outputs;
+}
+
+// The volume gradients' host side, shared by the devices: per volume a gradient of its shape and dtype, its
+// output gradient and disp cast to its lookup dtype; `launch(v, g, x, scale, levels, grad_volume)` runs one
+// volume's kernel, skipped for an empty volume.
+template <typename Launch>
+std::vector<at::Tensor> geo_volume_lookup_backward_host(at::TensorList grads, at::TensorList volumes,
+                                                        const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                        at::IntArrayRef levels, Launch&& launch) {
+  std::vector<at::Tensor> grad_volumes;
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    auto grad_volume = empty_output(v.sizes(), v.options());
+    grad_volumes.push_back(grad_volume);
+    if (grad_volume.numel() == 0) continue;
+    const auto g = grads[i].to(lookup_dtype(v)).contiguous();
+    const auto x = disp.to(lookup_dtype(v)).contiguous();
+    launch(v, g, x, scales[i], levels[i], grad_volume);
+  }
+  return grad_volumes;
+}
+
+// The disparity gradient's host side, shared by the devices: summed over the volumes in their one lookup dtype
+// (fp64 and other volumes do not mix), from zero, returned in disp's dtype; `launch(g, v, x, scale, levels,
+// grad_disp)` adds one volume's share, skipped for an empty volume.
+template <typename Launch>
+at::Tensor geo_volume_lookup_disp_backward_host(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
+                                                at::ArrayRef<double> scales, at::IntArrayRef levels, Launch&& launch) {
+  const auto dtype = lookup_dtype(volumes[0]);
+  auto grad_disp = at::zeros(disp.sizes(), disp.options().dtype(dtype));
+  const auto x = disp.to(dtype).contiguous();
+  for (size_t i = 0; i < volumes.size(); ++i) {
+    const auto& v = volumes[i];
+    if (v.numel() == 0) continue;
+    TORCH_CHECK(lookup_dtype(v) == dtype, "geo_volume_lookup_disp_backward: mixing fp64 and other volumes");
+    const auto g = grads[i].to(dtype).contiguous();
+    launch(g, v, x, scales[i], levels[i], grad_disp);
+  }
+  return grad_disp.to(disp.scalar_type());
+}
+
+// geo_volume_lookup_backward_accumulate's host side, shared by the devices: the output gradient and disp cast to
+// each buffer's dtype; `launch(g, x, scale, levels, grad_volume)` adds into one buffer, skipped for an empty one.
+template <typename Launch>
+void geo_volume_lookup_backward_accumulate_host(at::TensorList grad_volumes, at::TensorList grads,
+                                                const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                at::IntArrayRef levels, Launch&& launch) {
+  for (size_t i = 0; i < grad_volumes.size(); ++i) {
+    auto grad_volume = grad_volumes[i];
+    if (grad_volume.numel() == 0) continue;
+    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
+    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
+    launch(g, x, scales[i], levels[i], grad_volume);
+  }
 }
 
 }  // namespace igev_ext

@@ -7,14 +7,12 @@
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <ATen/ops/zeros.h>
 #include <torch/library.h>
 
 #include <algorithm>
 #include <vector>
 
 #include "../geo_volume_lookup.h"
-#include "../output_tensor.h"
 #include "linear_sampling.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
@@ -160,18 +158,15 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cpu(at::TensorList volumes, co
                                                       at::ArrayRef<double> scales, at::IntArrayRef levels,
                                                       int64_t radius) {
   check_geo_volumes(volumes, disp, scales, levels, radius);
-  std::vector<at::Tensor> outputs;
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    auto out = empty_output(geo_volume_lookup_shape(v, levels[i], radius), v.options().dtype(lookup_dtype(v)));
-    const auto x = disp.to(lookup_dtype(v)).contiguous();
-    if (out.numel() > 0)
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cpu", [&] {
-        geo_volume_lookup_forward_cpu_kernel<scalar_t>(v, x, scales[i], levels[i], radius, out);
+  return geo_volume_lookup_forward_host(
+      volumes, disp, scales, levels, radius,
+      [&](const at::Tensor& v, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cpu",
+                                        [&] {
+                                          geo_volume_lookup_forward_cpu_kernel<scalar_t>(v, x, scale, level_count,
+                                                                                        radius, out);
+                                        });
       });
-    outputs.push_back(out);
-  }
-  return outputs;
 }
 
 std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at::TensorList volumes,
@@ -179,60 +174,47 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
                                                        at::IntArrayRef levels, int64_t radius) {
   check_geo_volumes(volumes, disp, scales, levels, radius);
   check_geo_volume_grads("geo_volume_lookup_backward", grads, volumes, levels, radius);
-  std::vector<at::Tensor> grad_volumes;
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    auto grad_volume = empty_output(v.sizes(), v.options());
-    if (grad_volume.numel() > 0) {
-      const auto g = grads[i].to(lookup_dtype(v)).contiguous();
-      const auto x = disp.to(lookup_dtype(v)).contiguous();
-      AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cpu",
-                                      [&] {
-                                        geo_volume_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>,
-                                                                              false>(g, x, scales[i], levels[i],
-                                                                                     radius, grad_volume);
-                                      });
-    }
-    grad_volumes.push_back(grad_volume);
-  }
-  return grad_volumes;
+  return geo_volume_lookup_backward_host(
+      grads, volumes, disp, scales, levels,
+      [&](const at::Tensor& v, const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count,
+          at::Tensor& grad_volume) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cpu",
+                                        [&] {
+                                          geo_volume_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>,
+                                                                                false>(g, x, scale, level_count,
+                                                                                       radius, grad_volume);
+                                        });
+      });
 }
 
 at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
                                                at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
   check_geo_volumes(volumes, disp, scales, levels, radius);
   check_geo_volume_grads("geo_volume_lookup_disp_backward", grads, volumes, levels, radius);
-  const auto dtype = lookup_dtype(volumes[0]);
-  auto grad_disp = at::zeros(disp.sizes(), disp.options().dtype(dtype));
-  const auto x = disp.to(dtype).contiguous();
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    if (v.numel() == 0) continue;
-    TORCH_CHECK(lookup_dtype(v) == dtype, "geo_volume_lookup_disp_backward: mixing fp64 and other volumes");
-    const auto g = grads[i].to(dtype).contiguous();
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_disp_backward_cpu",
-                                    [&] {
-                                      geo_volume_lookup_disp_backward_cpu_kernel<scalar_t>(g, v, x, scales[i], levels[i],
-                                                                                          radius, grad_disp);
-                                    });
-  }
-  return grad_disp.to(disp.scalar_type());
+  return geo_volume_lookup_disp_backward_host(
+      grads, volumes, disp, scales, levels,
+      [&](const at::Tensor& g, const at::Tensor& v, const at::Tensor& x, double scale, int64_t level_count,
+          at::Tensor& grad_disp) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(),
+                                        "geo_volume_lookup_disp_backward_cpu", [&] {
+                                          geo_volume_lookup_disp_backward_cpu_kernel<scalar_t>(
+                                              g, v, x, scale, level_count, radius, grad_disp);
+                                        });
+      });
 }
 
 void geo_volume_lookup_backward_accumulate_cpu(at::TensorList grad_volumes, at::TensorList grads,
                                                const at::Tensor& disp, at::ArrayRef<double> scales,
                                                at::IntArrayRef levels, int64_t radius) {
   check_geo_volume_accumulation(grad_volumes, grads, disp, scales, levels, radius);
-  for (size_t i = 0; i < grad_volumes.size(); ++i) {
-    auto grad_volume = grad_volumes[i];
-    if (grad_volume.numel() == 0) continue;
-    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
-    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
-    AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cpu", [&] {
-      geo_volume_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, scales[i], levels[i], radius,
-                                                                      grad_volume);
-    });
-  }
+  geo_volume_lookup_backward_accumulate_host(
+      grad_volumes, grads, disp, scales, levels,
+      [&](const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& grad_volume) {
+        AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cpu", [&] {
+          geo_volume_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, scale, level_count, radius,
+                                                                          grad_volume);
+        });
+      });
 }
 
 }  // namespace

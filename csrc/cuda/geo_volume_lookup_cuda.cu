@@ -1,9 +1,8 @@
 // geo_volume_lookup on CUDA (docs/ops.md §4): the host entries (checks, guard, stream, dispatch and launch)
-// of its kernels in geometry_lookup_kernels.cuh.
+// of its kernels in geometry_lookup_kernels.cuh; the loops over the volumes are geo_volume_lookup.h's.
 #include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/cuda/CUDAContext.h>
-#include <ATen/ops/zeros.h>
 #include <c10/cuda/CUDAException.h>
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
@@ -11,7 +10,6 @@
 #include <vector>
 
 #include "../geo_volume_lookup.h"
-#include "../output_tensor.h"
 #include "geometry_lookup_kernels.cuh"
 #include "grid_stride.cuh"
 
@@ -30,23 +28,19 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, c
   check_geo_volumes(volumes, disp, scales, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  std::vector<at::Tensor> outputs;
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    auto out = empty_output(geo_volume_lookup_shape(v, levels[i], radius), v.options().dtype(lookup_dtype(v)));
-    outputs.push_back(out);
-    if (out.numel() == 0) continue;
-    const auto x = disp.to(lookup_dtype(v)).contiguous();
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cuda", [&] {
-      using acc_t = at::opmath_type<scalar_t>;
-      geo_volume_lookup_forward_cuda_kernel<scalar_t, acc_t>
-          <<<volume_forward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
-              v.const_data_ptr<scalar_t>(), volume_strides(v), volume_shape(v), x.const_data_ptr<acc_t>(),
-              static_cast<acc_t>(scales[i]), levels[i], radius, out.mutable_data_ptr<acc_t>());
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  }
-  return outputs;
+  return geo_volume_lookup_forward_host(
+      volumes, disp, scales, levels, radius,
+      [&](const at::Tensor& v, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_forward_cuda",
+                                        [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          geo_volume_lookup_forward_cuda_kernel<scalar_t, acc_t>
+              <<<volume_forward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
+                  v.const_data_ptr<scalar_t>(), volume_strides(v), volume_shape(v), x.const_data_ptr<acc_t>(),
+                  static_cast<acc_t>(scale), level_count, radius, out.mutable_data_ptr<acc_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at::TensorList volumes,
@@ -56,24 +50,20 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
   check_geo_volume_grads("geo_volume_lookup_backward", grads, volumes, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  std::vector<at::Tensor> grad_volumes;
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    auto grad_volume = empty_output(v.sizes(), v.options());
-    grad_volumes.push_back(grad_volume);
-    if (grad_volume.numel() == 0) continue;
-    const auto g = grads[i].to(lookup_dtype(v)).contiguous();
-    const auto x = disp.to(lookup_dtype(v)).contiguous();
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda", [&] {
-      using acc_t = at::opmath_type<scalar_t>;
-      geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
-          <<<volume_backward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
-              g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scales[i]),
-              levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  }
-  return grad_volumes;
+  return geo_volume_lookup_backward_host(
+      grads, volumes, disp, scales, levels,
+      [&](const at::Tensor& v, const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count,
+          at::Tensor& grad_volume) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda",
+                                        [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
+              <<<volume_backward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scale),
+                  level_count, radius, grad_volume.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 at::Tensor geo_volume_lookup_disp_backward_cuda(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
@@ -82,27 +72,21 @@ at::Tensor geo_volume_lookup_disp_backward_cuda(at::TensorList grads, at::Tensor
   check_geo_volume_grads("geo_volume_lookup_disp_backward", grads, volumes, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  const auto dtype = lookup_dtype(volumes[0]);
-  auto grad_disp = at::zeros(disp.sizes(), disp.options().dtype(dtype));
-  const auto x = disp.to(dtype).contiguous();
-  for (size_t i = 0; i < volumes.size(); ++i) {
-    const auto& v = volumes[i];
-    if (v.numel() == 0) continue;
-    TORCH_CHECK(lookup_dtype(v) == dtype, "geo_volume_lookup_disp_backward: mixing fp64 and other volumes");
-    const auto g = grads[i].to(dtype).contiguous();
-    AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_disp_backward_cuda",
-                                    [&] {
-                                      using acc_t = at::opmath_type<scalar_t>;
-                                      geo_volume_lookup_disp_backward_cuda_kernel<scalar_t, acc_t>
-                                          <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
-                                              g.const_data_ptr<acc_t>(), v.const_data_ptr<scalar_t>(),
-                                              volume_strides(v), volume_shape(v), x.const_data_ptr<acc_t>(),
-                                              static_cast<acc_t>(scales[i]), levels[i], radius,
-                                              grad_disp.mutable_data_ptr<acc_t>());
-                                      C10_CUDA_KERNEL_LAUNCH_CHECK();
-                                    });
-  }
-  return grad_disp.to(disp.scalar_type());
+  return geo_volume_lookup_disp_backward_host(
+      grads, volumes, disp, scales, levels,
+      [&](const at::Tensor& g, const at::Tensor& v, const at::Tensor& x, double scale, int64_t level_count,
+          at::Tensor& grad_disp) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(),
+                                        "geo_volume_lookup_disp_backward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          geo_volume_lookup_disp_backward_cuda_kernel<scalar_t, acc_t>
+              <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<acc_t>(), v.const_data_ptr<scalar_t>(), volume_strides(v), volume_shape(v),
+                  x.const_data_ptr<acc_t>(), static_cast<acc_t>(scale), level_count, radius,
+                  grad_disp.mutable_data_ptr<acc_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at::TensorList grads,
@@ -111,20 +95,18 @@ void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at:
   check_geo_volume_accumulation(grad_volumes, grads, disp, scales, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  for (size_t i = 0; i < grad_volumes.size(); ++i) {
-    const auto& grad_volume = grad_volumes[i];
-    if (grad_volume.numel() == 0) continue;
-    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
-    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
-    AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cuda", [&] {
-      const auto shape = volume_shape(grad_volume);
-      geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
-          <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
-              g.const_data_ptr<scalar_t>(), shape, x.const_data_ptr<scalar_t>(), static_cast<scalar_t>(scales[i]),
-              levels[i], radius, grad_volume.mutable_data_ptr<scalar_t>());
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  }
+  geo_volume_lookup_backward_accumulate_host(
+      grad_volumes, grads, disp, scales, levels,
+      [&](const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& grad_volume) {
+        AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cuda", [&] {
+          const auto shape = volume_shape(grad_volume);
+          geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
+              <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<scalar_t>(), shape, x.const_data_ptr<scalar_t>(), static_cast<scalar_t>(scale),
+                  level_count, radius, grad_volume.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 }  // namespace
