@@ -1,5 +1,6 @@
 // corr_lookup and its backward, disparity-backward and accumulating ops (docs/ops.md §4): the output
-// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup.
+// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the correlation
+// gradients' host side (the forward's and disparity gradient's are lookup.h's).
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -8,6 +9,7 @@
 #include <array>
 
 #include "lookup.h"
+#include "output_tensor.h"
 
 namespace igev_ext {
 
@@ -33,6 +35,31 @@ inline void check_corr_accumulation(const at::Tensor& grad_corr, const at::Tenso
   check_corr(grad_corr, disp, levels, radius);
   check_lookup_grad("corr_lookup_backward_accumulate", grad, corr_lookup_shape(grad_corr, levels, radius));
   check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
+}
+
+// The correlation gradient's host side, shared by the devices: a gradient of corr's shape and dtype, the output
+// gradient and disp cast to corr's lookup dtype; `launch(g, x, grad_corr)` runs the kernel, skipped for an empty
+// corr.
+template <typename Launch>
+at::Tensor corr_lookup_backward_host(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
+                                     Launch&& launch) {
+  auto grad_corr = empty_output(corr.sizes(), corr.options());
+  if (grad_corr.numel() == 0) return grad_corr;
+  const auto x = disp.to(lookup_dtype(corr)).contiguous();
+  const auto g = grad.to(lookup_dtype(corr)).contiguous();
+  launch(g, x, grad_corr);
+  return grad_corr;
+}
+
+// corr_lookup_backward_accumulate's host side, shared by the devices: the output gradient and disp cast to the
+// buffer's dtype; `launch(g, x)` adds into the buffer, skipped for an empty one.
+template <typename Launch>
+void corr_lookup_backward_accumulate_host(const at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+                                          Launch&& launch) {
+  if (grad_corr.numel() == 0) return;
+  const auto x = disp.to(grad_corr.scalar_type()).contiguous();
+  const auto g = grad.to(grad_corr.scalar_type()).contiguous();
+  launch(g, x);
 }
 
 }  // namespace igev_ext

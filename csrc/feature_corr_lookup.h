@@ -1,13 +1,16 @@
 // feature_corr_lookup and its backward and disparity-backward ops (docs/ops.md §4): the output shape and
-// preconditions, shared by the CPU and CUDA entries and by geometry_lookup.
+// preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the feature gradients' host
+// side (the forward's and disparity gradient's are lookup.h's).
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
 #include <array>
+#include <tuple>
 
 #include "lookup.h"
+#include "output_tensor.h"
 
 namespace igev_ext {
 
@@ -34,6 +37,26 @@ inline void check_corr_features(const at::Tensor& left, const at::Tensor& right,
   check_levels(op, levels_name, levels, right.size(3), "right", pixels(disp));
   check_radius(op, radius);
   check_lookup_output(op, feature_corr_lookup_shape(left, levels, radius), radius);
+}
+
+// The feature gradients' host side, shared by the devices: gradients of the features' shapes and dtype (zero
+// where a side has no pixels: nothing correlates), the output gradient and disp cast to the lookup dtype;
+// `launch(g, x, grad_left, grad_right)` runs the kernels.
+template <typename Launch>
+std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_host(const at::Tensor& grad, const at::Tensor& left,
+                                                                     const at::Tensor& right, const at::Tensor& disp,
+                                                                     Launch&& launch) {
+  auto grad_left = empty_output(left.sizes(), left.options());
+  auto grad_right = empty_output(right.sizes(), right.options());
+  if (grad_left.numel() == 0 || grad_right.numel() == 0) {
+    grad_left.zero_();
+    grad_right.zero_();
+    return {grad_left, grad_right};
+  }
+  const auto x = disp.to(lookup_dtype(left)).contiguous();
+  const auto g = grad.to(lookup_dtype(left)).contiguous();
+  launch(g, x, grad_left, grad_right);
+  return {grad_left, grad_right};
 }
 
 }  // namespace igev_ext

@@ -1,6 +1,7 @@
 // What the lookup ops (docs/ops.md §4: geo_volume_lookup, corr_lookup, feature_corr_lookup and
 // geometry_lookup, which composes them) share: the lookup dtype, the disparity checks, the output-size
-// bound and the gradient-buffer checks. Each op's own shape and checks are in csrc/<op>.h.
+// bound, the gradient-buffer checks and the host side of the forward and disparity gradient of a lookup of one
+// source (corr_lookup, feature_corr_lookup). Each op's own shape and checks are in csrc/<op>.h.
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -10,6 +11,7 @@
 #include <string>
 
 #include "checks.h"
+#include "output_tensor.h"
 #include "taps.h"
 
 namespace igev_ext {
@@ -51,6 +53,33 @@ inline void check_accumulation_buffer(const char* op, const at::Tensor& buffer, 
   TORCH_CHECK(buffer.is_contiguous() && (buffer.scalar_type() == at::kFloat || buffer.scalar_type() == at::kDouble),
               op, ": accumulation buffer ", index, " must be a contiguous float32 or float64 tensor, got ",
               buffer.scalar_type(), " with strides ", buffer.strides());
+}
+
+// A lookup forward's host side, shared by the devices: the output of `shape` in `source`'s lookup dtype and disp
+// cast to it; `launch(x, out)` runs the kernel, skipped for an empty output.
+template <typename Launch>
+at::Tensor lookup_forward_host(const at::Tensor& source, at::IntArrayRef shape, const at::Tensor& disp,
+                               Launch&& launch) {
+  auto out = empty_output(shape, source.options().dtype(lookup_dtype(source)));
+  if (out.numel() == 0) return out;
+  const auto x = disp.to(lookup_dtype(source)).contiguous();
+  launch(x, out);
+  return out;
+}
+
+// A lookup's disparity gradient's host side, shared by the devices: computed in `source`'s lookup dtype, the
+// output gradient and disp cast to it, returned in disp's dtype; `launch(g, x, grad_disp)` runs the kernel,
+// skipped for an empty disp.
+template <typename Launch>
+at::Tensor lookup_disp_backward_host(const at::Tensor& source, const at::Tensor& grad, const at::Tensor& disp,
+                                     Launch&& launch) {
+  const auto dtype = lookup_dtype(source);
+  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
+  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
+  const auto x = disp.to(dtype).contiguous();
+  const auto g = grad.to(dtype).contiguous();
+  launch(g, x, grad_disp);
+  return grad_disp.to(disp.scalar_type());
 }
 
 }  // namespace igev_ext

@@ -11,7 +11,6 @@
 #include <vector>
 
 #include "../corr_lookup.h"
-#include "../output_tensor.h"
 #include "linear_sampling.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
@@ -114,52 +113,46 @@ void corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
 
 at::Tensor corr_lookup_forward_cpu(const at::Tensor& corr, const at::Tensor& disp, int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  auto out = empty_output(corr_lookup_shape(corr, levels, radius), corr.options().dtype(lookup_dtype(corr)));
-  if (out.numel() == 0) return out;
-  const auto x = disp.to(lookup_dtype(corr)).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_forward_cpu", [&] {
-    corr_lookup_forward_cpu_kernel<scalar_t>(corr, x, levels, radius, out);
-  });
-  return out;
+  return lookup_forward_host(
+      corr, corr_lookup_shape(corr, levels, radius), disp, [&](const at::Tensor& x, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_forward_cpu", [&] {
+          corr_lookup_forward_cpu_kernel<scalar_t>(corr, x, levels, radius, out);
+        });
+      });
 }
 
 at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                     int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
   check_lookup_grad("corr_lookup_backward", grad, corr_lookup_shape(corr, levels, radius));
-  auto grad_corr = empty_output(corr.sizes(), corr.options());
-  if (grad_corr.numel() == 0) return grad_corr;
-  const auto x = disp.to(lookup_dtype(corr)).contiguous();
-  const auto g = grad.to(lookup_dtype(corr)).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cpu", [&] {
-    corr_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>, false>(g, x, levels, radius, grad_corr);
-  });
-  return grad_corr;
+  return corr_lookup_backward_host(
+      grad, corr, disp, [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_corr) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cpu", [&] {
+          corr_lookup_backward_cpu_kernel<scalar_t, at::opmath_type<scalar_t>, false>(g, x, levels, radius, grad_corr);
+        });
+      });
 }
 
 void corr_lookup_backward_accumulate_cpu(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
                                          int64_t levels, int64_t radius) {
   check_corr_accumulation(grad_corr, grad, disp, levels, radius);
-  if (grad_corr.numel() == 0) return;
-  const auto x = disp.to(grad_corr.scalar_type()).contiguous();
-  const auto g = grad.to(grad_corr.scalar_type()).contiguous();
-  AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cpu", [&] {
-    corr_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, levels, radius, grad_corr);
+  corr_lookup_backward_accumulate_host(grad_corr, grad, disp, [&](const at::Tensor& g, const at::Tensor& x) {
+    AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cpu", [&] {
+      corr_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, levels, radius, grad_corr);
+    });
   });
 }
 
 at::Tensor corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,
                                          int64_t levels, int64_t radius) {
   check_corr(corr, disp, levels, radius);
-  const auto dtype = lookup_dtype(corr);
-  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
-  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
-  const auto x = disp.to(dtype).contiguous();
-  const auto g = grad.to(dtype).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_disp_backward_cpu", [&] {
-    corr_lookup_disp_backward_cpu_kernel<scalar_t>(g, corr, x, levels, radius, grad_disp);
-  });
-  return grad_disp.to(disp.scalar_type());
+  return lookup_disp_backward_host(
+      corr, grad, disp, [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_disp) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_disp_backward_cpu",
+                                        [&] {
+          corr_lookup_disp_backward_cpu_kernel<scalar_t>(g, corr, x, levels, radius, grad_disp);
+        });
+      });
 }
 
 }  // namespace

@@ -14,7 +14,6 @@
 #include <vector>
 
 #include "../feature_corr_lookup.h"
-#include "../output_tensor.h"
 #include "linear_sampling.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
@@ -210,15 +209,14 @@ void feature_corr_lookup_disp_backward_cpu_kernel(const at::Tensor& grad, const 
 at::Tensor feature_corr_lookup_forward_cpu(const at::Tensor& left, const at::Tensor& right, const at::Tensor& disp,
                                            int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius), left.options().dtype(lookup_dtype(left)));
-  if (out.numel() == 0) return out;
-  const auto x = disp.to(lookup_dtype(left)).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_forward_cpu",
-                                  [&] {
-                                    feature_corr_lookup_forward_cpu_kernel<scalar_t>(left, right, x, levels, radius,
-                                                                                     out);
-                                  });
-  return out;
+  return lookup_forward_host(
+      left, feature_corr_lookup_shape(left, levels, radius), disp, [&](const at::Tensor& x, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_forward_cpu", [&] {
+                                          feature_corr_lookup_forward_cpu_kernel<scalar_t>(left, right, x, levels,
+                                                                                           radius, out);
+                                        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& left,
@@ -226,37 +224,28 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cpu(const at::Te
                                                                     int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
   check_lookup_grad("feature_corr_lookup_backward", grad, feature_corr_lookup_shape(left, levels, radius));
-  auto grad_left = empty_output(left.sizes(), left.options());
-  auto grad_right = empty_output(right.sizes(), right.options());
-  if (grad_left.numel() == 0 || grad_right.numel() == 0) {
-    grad_left.zero_();
-    grad_right.zero_();
-    return {grad_left, grad_right};
-  }
-  const auto x = disp.to(lookup_dtype(left)).contiguous();
-  const auto g = grad.to(lookup_dtype(left)).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_backward_cpu",
-                                  [&] {
-                                    feature_corr_lookup_backward_cpu_kernel<scalar_t>(g, left, right, x, levels, radius,
-                                                                                      grad_left, grad_right);
-                                  });
-  return {grad_left, grad_right};
+  return feature_corr_lookup_backward_host(
+      grad, left, right, disp,
+      [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_left, at::Tensor& grad_right) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_backward_cpu", [&] {
+                                          feature_corr_lookup_backward_cpu_kernel<scalar_t>(
+                                              g, left, right, x, levels, radius, grad_left, grad_right);
+                                        });
+      });
 }
 
 at::Tensor feature_corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tensor& left, const at::Tensor& right,
                                                 const at::Tensor& disp, int64_t levels, int64_t radius) {
   check_corr_features(left, right, disp, levels, radius);
-  const auto dtype = lookup_dtype(left);
-  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
-  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
-  const auto x = disp.to(dtype).contiguous();
-  const auto g = grad.to(dtype).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_disp_backward_cpu",
-                                  [&] {
-                                    feature_corr_lookup_disp_backward_cpu_kernel<scalar_t>(g, left, right, x, levels,
-                                                                                           radius, grad_disp);
-                                  });
-  return grad_disp.to(disp.scalar_type());
+  return lookup_disp_backward_host(
+      left, grad, disp, [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_disp) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_disp_backward_cpu", [&] {
+                                          feature_corr_lookup_disp_backward_cpu_kernel<scalar_t>(
+                                              g, left, right, x, levels, radius, grad_disp);
+                                        });
+      });
 }
 
 }  // namespace

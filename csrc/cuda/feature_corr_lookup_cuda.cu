@@ -8,7 +8,6 @@
 #include <torch/library.h>
 
 #include "../feature_corr_lookup.h"
-#include "../output_tensor.h"
 #include "feature_corr_lookup_kernels.cuh"
 #include "grid_stride.cuh"
 
@@ -28,20 +27,19 @@ at::Tensor feature_corr_lookup_forward_cuda(const at::Tensor& left, const at::Te
   check_corr_features(left, right, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output(feature_corr_lookup_shape(left, levels, radius), left.options().dtype(lookup_dtype(left)));
-  if (out.numel() == 0) return out;
-  const auto x = disp.to(lookup_dtype(left)).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_forward_cuda",
-                                  [&] {
-                                    using acc_t = at::opmath_type<scalar_t>;
-                                    feature_corr_lookup_forward_cuda_kernel<scalar_t, acc_t>
-                                        <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
-                                            left.const_data_ptr<scalar_t>(), right.const_data_ptr<scalar_t>(),
-                                            feature_strides(left), feature_strides(right), feature_shape(left, right),
-                                            x.const_data_ptr<acc_t>(), levels, radius, out.mutable_data_ptr<acc_t>());
-                                    C10_CUDA_KERNEL_LAUNCH_CHECK();
-                                  });
-  return out;
+  return lookup_forward_host(
+      left, feature_corr_lookup_shape(left, levels, radius), disp, [&](const at::Tensor& x, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_forward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          feature_corr_lookup_forward_cuda_kernel<scalar_t, acc_t>
+              <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
+                  left.const_data_ptr<scalar_t>(), right.const_data_ptr<scalar_t>(), feature_strides(left),
+                  feature_strides(right), feature_shape(left, right), x.const_data_ptr<acc_t>(), levels, radius,
+                  out.mutable_data_ptr<acc_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& left,
@@ -51,39 +49,35 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
   check_lookup_grad("feature_corr_lookup_backward", grad, feature_corr_lookup_shape(left, levels, radius));
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto grad_left = empty_output(left.sizes(), left.options());
-  auto grad_right = empty_output(right.sizes(), right.options());
-  if (grad_left.numel() == 0 || grad_right.numel() == 0) {  // a side without pixels: nothing correlates
-    grad_left.zero_();
-    grad_right.zero_();
-    return {grad_left, grad_right};
-  }
-  const auto x = disp.to(lookup_dtype(left)).contiguous();
-  const auto g = grad.to(lookup_dtype(left)).contiguous();
-  const auto n = feature_shape(left, right);
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(), "feature_corr_lookup_backward_cuda",
-                                  [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    feature_corr_lookup_backward_left_cuda_kernel<scalar_t, acc_t>
-        <<<pixel_grid(n.H * n.W, n.C, n.B), kElementThreads, 0, stream>>>(
-            g.const_data_ptr<acc_t>(), right.const_data_ptr<scalar_t>(), feature_strides(right), n,
-            x.const_data_ptr<acc_t>(), levels, radius, grad_left.mutable_data_ptr<scalar_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-    const auto kernel = feature_corr_lookup_backward_right_cuda_kernel<scalar_t, acc_t>;
-    const size_t bytes = row_sort_bytes<acc_t>(levels, n.W, n.W2, taps(radius));
-    int device_limit = 0;
-    C10_CUDA_CHECK(cudaDeviceGetAttribute(&device_limit, cudaDevAttrMaxSharedMemoryPerBlockOptin, disp.get_device()));
-    TORCH_CHECK(bytes <= static_cast<size_t>(device_limit), "feature_corr_lookup_backward: a row of W = ", n.W,
-                ", W2 = ", n.W2, " at ", levels, " levels needs ", bytes, " bytes of shared memory, the device has ",
-                device_limit, "; use the stored correlation (corr_lookup) for rows this wide");
-    if (bytes > 48 * 1024)
-      C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, bytes));
-    kernel<<<feature_corr_right_grid(n), kRightThreads, bytes, stream>>>(g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(),
-                                                   feature_strides(left), n, x.const_data_ptr<acc_t>(), levels,
-                                                   radius, grad_right.mutable_data_ptr<scalar_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-  });
-  return {grad_left, grad_right};
+  return feature_corr_lookup_backward_host(
+      grad, left, right, disp,
+      [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_left, at::Tensor& grad_right) {
+        const auto n = feature_shape(left, right);
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_backward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          feature_corr_lookup_backward_left_cuda_kernel<scalar_t, acc_t>
+              <<<pixel_grid(n.H * n.W, n.C, n.B), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<acc_t>(), right.const_data_ptr<scalar_t>(), feature_strides(right), n,
+                  x.const_data_ptr<acc_t>(), levels, radius, grad_left.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+          const auto kernel = feature_corr_lookup_backward_right_cuda_kernel<scalar_t, acc_t>;
+          const size_t bytes = row_sort_bytes<acc_t>(levels, n.W, n.W2, taps(radius));
+          int device_limit = 0;
+          C10_CUDA_CHECK(
+              cudaDeviceGetAttribute(&device_limit, cudaDevAttrMaxSharedMemoryPerBlockOptin, disp.get_device()));
+          TORCH_CHECK(bytes <= static_cast<size_t>(device_limit), "feature_corr_lookup_backward: a row of W = ", n.W,
+                      ", W2 = ", n.W2, " at ", levels, " levels needs ", bytes,
+                      " bytes of shared memory, the device has ", device_limit,
+                      "; use the stored correlation (corr_lookup) for rows this wide");
+          if (bytes > 48 * 1024)
+            C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, bytes));
+          kernel<<<feature_corr_right_grid(n), kRightThreads, bytes, stream>>>(
+              g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(), feature_strides(left), n,
+              x.const_data_ptr<acc_t>(), levels, radius, grad_right.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 at::Tensor feature_corr_lookup_disp_backward_cuda(const at::Tensor& grad, const at::Tensor& left,
@@ -92,22 +86,19 @@ at::Tensor feature_corr_lookup_disp_backward_cuda(const at::Tensor& grad, const 
   check_corr_features(left, right, disp, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  const auto dtype = lookup_dtype(left);
-  auto grad_disp = empty_output(disp.sizes(), disp.options().dtype(dtype));
-  if (grad_disp.numel() == 0) return grad_disp.to(disp.scalar_type());
-  const auto x = disp.to(dtype).contiguous();
-  const auto g = grad.to(dtype).contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
-                                  "feature_corr_lookup_disp_backward_cuda", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    feature_corr_lookup_disp_backward_cuda_kernel<scalar_t, acc_t>
-        <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
-            g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(), right.const_data_ptr<scalar_t>(),
-            feature_strides(left), feature_strides(right), feature_shape(left, right), x.const_data_ptr<acc_t>(),
-            levels, radius, grad_disp.mutable_data_ptr<acc_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-  });
-  return grad_disp.to(disp.scalar_type());
+  return lookup_disp_backward_host(
+      left, grad, disp, [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_disp) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, left.scalar_type(),
+                                        "feature_corr_lookup_disp_backward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          feature_corr_lookup_disp_backward_cuda_kernel<scalar_t, acc_t>
+              <<<element_blocks(x.numel()), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(), right.const_data_ptr<scalar_t>(),
+                  feature_strides(left), feature_strides(right), feature_shape(left, right), x.const_data_ptr<acc_t>(),
+                  levels, radius, grad_disp.mutable_data_ptr<acc_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 }  // namespace
