@@ -1,12 +1,15 @@
-// context_upsample (docs/ops.md §5): its output shape and preconditions, shared by the devices.
+// context_upsample (docs/ops.md §5): its output shape and preconditions, and the entries' host side after the
+// checks (outputs, contiguous inputs), each taking the device's launch: shared by the devices.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
 
 #include <array>
+#include <tuple>
 
 #include "checks.h"
+#include "output_tensor.h"
 
 namespace igev_ext {
 
@@ -46,6 +49,34 @@ inline void check_context_upsample_grad(const at::Tensor& grad, const at::Tensor
   TORCH_CHECK(grad.sizes() == at::IntArrayRef(context_upsample_shape(up_weights)),
               "context_upsample_backward: grad must be [B, 1, H, W] for up_weights ", up_weights.sizes(), ", got ",
               grad.sizes());
+}
+
+// The forward's host side: the output in up_weights' dtype, contiguous inputs; `launch(d, wt, out)` runs the
+// kernel, skipped for an empty output.
+template <typename Launch>
+at::Tensor context_upsample_forward_host(const at::Tensor& disp_low, const at::Tensor& up_weights, Launch&& launch) {
+  auto out = empty_output(context_upsample_shape(up_weights), up_weights.options());
+  if (out.numel() == 0) return out;
+  const auto d = disp_low.contiguous();
+  const auto wt = up_weights.contiguous();
+  launch(d, wt, out);
+  return out;
+}
+
+// The backward's host side: the gradients of disp_low and up_weights (disp_low's zero when there are no fine
+// pixels), grad cast to up_weights' dtype, contiguous inputs; `launch(g, d, wt, grad_disp, grad_weights)` runs
+// the kernels.
+template <typename Launch>
+std::tuple<at::Tensor, at::Tensor> context_upsample_backward_host(const at::Tensor& grad, const at::Tensor& disp_low,
+                                                                  const at::Tensor& up_weights, Launch&& launch) {
+  auto grad_disp = empty_output(disp_low.sizes(), disp_low.options());
+  auto grad_weights = empty_output(up_weights.sizes(), up_weights.options());
+  if (grad_weights.numel() == 0) return {grad_disp.zero_(), grad_weights};
+  const auto g = grad.to(up_weights.scalar_type()).contiguous();
+  const auto d = disp_low.contiguous();
+  const auto wt = up_weights.contiguous();
+  launch(g, d, wt, grad_disp, grad_weights);
+  return {grad_disp, grad_weights};
 }
 
 }  // namespace igev_ext

@@ -8,7 +8,6 @@
 #include <torch/library.h>
 
 #include "../context_upsample.h"
-#include "../output_tensor.h"
 
 namespace igev_ext {
 namespace {
@@ -88,29 +87,27 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
 
 at::Tensor context_upsample_forward_cpu(const at::Tensor& disp_low, const at::Tensor& up_weights) {
   const int64_t f = check_context_upsample(disp_low, up_weights);
-  auto out = empty_output(context_upsample_shape(up_weights), up_weights.options());
-  if (out.numel() == 0) return out;
-  const auto d = disp_low.contiguous();
-  const auto wt = up_weights.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_forward_cpu",
-                                  [&] { context_upsample_forward_cpu_kernel<scalar_t>(d, wt, f, out); });
-  return out;
+  return context_upsample_forward_host(
+      disp_low, up_weights, [&](const at::Tensor& d, const at::Tensor& wt, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_forward_cpu",
+                                        [&] { context_upsample_forward_cpu_kernel<scalar_t>(d, wt, f, out); });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> context_upsample_backward_cpu(const at::Tensor& grad, const at::Tensor& disp_low,
                                                                  const at::Tensor& up_weights) {
   const int64_t f = check_context_upsample(disp_low, up_weights);
   check_context_upsample_grad(grad, up_weights);
-  auto grad_disp = empty_output(disp_low.sizes(), disp_low.options());
-  auto grad_weights = empty_output(up_weights.sizes(), up_weights.options());
-  if (grad_weights.numel() == 0) return {grad_disp.zero_(), grad_weights};
-  const auto g = grad.to(up_weights.scalar_type()).contiguous();
-  const auto d = disp_low.contiguous();
-  const auto wt = up_weights.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_backward_cpu", [&] {
-    context_upsample_backward_cpu_kernel<scalar_t>(g, d, wt, f, grad_disp, grad_weights);
-  });
-  return {grad_disp, grad_weights};
+  return context_upsample_backward_host(
+      grad, disp_low, up_weights,
+      [&](const at::Tensor& g, const at::Tensor& d, const at::Tensor& wt, at::Tensor& grad_disp,
+          at::Tensor& grad_weights) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_backward_cpu",
+                                        [&] {
+                                          context_upsample_backward_cpu_kernel<scalar_t>(g, d, wt, f, grad_disp,
+                                                                                         grad_weights);
+                                        });
+      });
 }
 
 }  // namespace

@@ -8,7 +8,6 @@
 #include <torch/library.h>
 
 #include "../context_upsample.h"
-#include "../output_tensor.h"
 #include "context_upsample_kernels.cuh"
 #include "grid_stride.cuh"
 
@@ -23,18 +22,17 @@ at::Tensor context_upsample_forward_cuda(const at::Tensor& disp_low, const at::T
   const int64_t f = check_context_upsample(disp_low, up_weights);
   const c10::cuda::CUDAGuard device_guard(disp_low.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output(context_upsample_shape(up_weights), up_weights.options());
-  if (out.numel() == 0) return out;
-  const auto d = disp_low.contiguous();
-  const auto wt = up_weights.contiguous();
-  const auto n = upsample_shape(d, wt, f);
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_forward_cuda", [&] {
-    context_upsample_forward_cuda_kernel<scalar_t, at::opmath_type<scalar_t>>
-        <<<upsample_forward_grid(n), kElementThreads, 0, stream>>>(
-            d.const_data_ptr<scalar_t>(), wt.const_data_ptr<scalar_t>(), n, out.mutable_data_ptr<scalar_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-  });
-  return out;
+  return context_upsample_forward_host(
+      disp_low, up_weights, [&](const at::Tensor& d, const at::Tensor& wt, at::Tensor& out) {
+        const auto n = upsample_shape(d, wt, f);
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_forward_cuda",
+                                        [&] {
+          context_upsample_forward_cuda_kernel<scalar_t, at::opmath_type<scalar_t>>
+              <<<upsample_forward_grid(n), kElementThreads, 0, stream>>>(
+                  d.const_data_ptr<scalar_t>(), wt.const_data_ptr<scalar_t>(), n, out.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> context_upsample_backward_cuda(const at::Tensor& grad, const at::Tensor& disp_low,
@@ -43,25 +41,26 @@ std::tuple<at::Tensor, at::Tensor> context_upsample_backward_cuda(const at::Tens
   check_context_upsample_grad(grad, up_weights);
   const c10::cuda::CUDAGuard device_guard(disp_low.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto grad_disp = empty_output(disp_low.sizes(), disp_low.options());
-  auto grad_weights = empty_output(up_weights.sizes(), up_weights.options());
-  if (grad_weights.numel() == 0) return {grad_disp.zero_(), grad_weights};
-  const auto g = grad.to(up_weights.scalar_type()).contiguous();
-  const auto d = disp_low.contiguous();
-  const auto wt = up_weights.contiguous();
-  const auto n = upsample_shape(d, wt, f);
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_backward_cuda", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    context_upsample_backward_weights_cuda_kernel<scalar_t, acc_t>
-        <<<upsample_weights_grid(n), kElementThreads, 0, stream>>>(
-            g.const_data_ptr<scalar_t>(), d.const_data_ptr<scalar_t>(), n, grad_weights.mutable_data_ptr<scalar_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-    context_upsample_backward_disp_cuda_kernel<scalar_t, acc_t>
-        <<<upsample_disp_grid(n), kElementThreads, 0, stream>>>(
-            g.const_data_ptr<scalar_t>(), wt.const_data_ptr<scalar_t>(), n, grad_disp.mutable_data_ptr<scalar_t>());
-    C10_CUDA_KERNEL_LAUNCH_CHECK();
-  });
-  return {grad_disp, grad_weights};
+  return context_upsample_backward_host(
+      grad, disp_low, up_weights,
+      [&](const at::Tensor& g, const at::Tensor& d, const at::Tensor& wt, at::Tensor& grad_disp,
+          at::Tensor& grad_weights) {
+        const auto n = upsample_shape(d, wt, f);
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, d.scalar_type(), "context_upsample_backward_cuda",
+                                        [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          context_upsample_backward_weights_cuda_kernel<scalar_t, acc_t>
+              <<<upsample_weights_grid(n), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<scalar_t>(), d.const_data_ptr<scalar_t>(), n,
+                  grad_weights.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+          context_upsample_backward_disp_cuda_kernel<scalar_t, acc_t>
+              <<<upsample_disp_grid(n), kElementThreads, 0, stream>>>(
+                  g.const_data_ptr<scalar_t>(), wt.const_data_ptr<scalar_t>(), n,
+                  grad_disp.mutable_data_ptr<scalar_t>());
+          C10_CUDA_KERNEL_LAUNCH_CHECK();
+        });
+      });
 }
 
 }  // namespace
