@@ -1,5 +1,6 @@
 // gwc_volume (docs/ops.md §1): its output shape and preconditions, shared by the CPU and CUDA entries (the
-// feature-pair checks also by the patch volumes'): the checks of igev_ext/_checks.py with its messages.
+// feature-pair checks also by the patch volumes'): the checks of igev_ext/_checks.py with its messages; and the
+// entries' host side after the checks, each taking the device's launch (the forward's also patch_volume's).
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -7,8 +8,10 @@
 
 #include <array>
 #include <string>
+#include <tuple>
 
 #include "checks.h"
+#include "output_tensor.h"
 
 namespace igev_ext {
 
@@ -57,6 +60,31 @@ inline void check_gwc_volume_grad(
                    ", got ", py(grad_volume.scalar_type()));
   TORCH_CHECK_VALUE(grad_volume.device() == left.device(), "gwc_volume_backward: grad_volume must be on ",
                     left.device(), ", got ", grad_volume.device());
+}
+
+// The forward's host side of a volume of a feature pair (gwc_volume, patch_volume): the output of `shape` in the
+// features' dtype, contiguous features; `launch(l, r, out)` runs the kernels, skipped for an empty output.
+template <typename Launch>
+at::Tensor feature_volume_forward_host(at::IntArrayRef shape, const at::Tensor& left, const at::Tensor& right,
+                                       Launch&& launch) {
+  auto out = empty_output(shape, left.options());
+  if (out.numel() == 0) return out;
+  const auto l = left.contiguous(), r = right.contiguous();
+  launch(l, r, out);
+  return out;
+}
+
+// gwc_volume_backward's host side: the features' gradients, contiguous inputs; `launch(g, l, r, grad_left,
+// grad_right)` runs the kernels, skipped for empty features.
+template <typename Launch>
+std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_host(const at::Tensor& grad_volume, const at::Tensor& left,
+                                                            const at::Tensor& right, Launch&& launch) {
+  auto grad_left = empty_output(left.sizes(), left.options());
+  auto grad_right = empty_output(right.sizes(), right.options());
+  if (grad_left.numel() == 0) return {grad_left, grad_right};
+  const auto g = grad_volume.contiguous(), l = left.contiguous(), r = right.contiguous();
+  launch(g, l, r, grad_left, grad_right);
+  return {grad_left, grad_right};
 }
 
 }  // namespace igev_ext

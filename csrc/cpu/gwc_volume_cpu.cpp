@@ -13,7 +13,6 @@
 #include <vector>
 
 #include "../gwc_volume.h"
-#include "../output_tensor.h"
 #include "row_buffers.h"
 #include "vectorized_loops.h"
 
@@ -105,13 +104,13 @@ void gwc_volume_backward_cpu_kernel(const at::Tensor& grad_volume, const at::Ten
 at::Tensor gwc_volume_forward_cpu(const at::Tensor& left, const at::Tensor& right, int64_t max_disp, int64_t num_groups) {
   check_gwc_volume_inputs(left, right, max_disp, num_groups);
   TORCH_CHECK(left.device().is_cpu(), "gwc_volume (CPU kernel): inputs must be CPU tensors, got ", left.device());
-  auto volume = empty_output(gwc_volume_shape(left, max_disp, num_groups), left.options());
-  if (volume.numel() == 0) return volume;
-  const auto l = left.contiguous(), r = right.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cpu", [&] {
-    gwc_volume_forward_cpu_kernel<scalar_t>(l, r, volume, max_disp, num_groups);
-  });
-  return volume;
+  return feature_volume_forward_host(
+      gwc_volume_shape(left, max_disp, num_groups), left, right,
+      [&](const at::Tensor& l, const at::Tensor& r, at::Tensor& volume) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cpu", [&] {
+          gwc_volume_forward_cpu_kernel<scalar_t>(l, r, volume, max_disp, num_groups);
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cpu(const at::Tensor& grad_volume, const at::Tensor& left,
@@ -119,14 +118,14 @@ std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cpu(const at::Tensor& gra
                                                            int64_t num_groups) {
   check_gwc_volume_inputs(left, right, max_disp, num_groups);
   check_gwc_volume_grad(grad_volume, left, max_disp, num_groups);
-  auto grad_left = empty_output(left.sizes(), left.options());
-  auto grad_right = empty_output(right.sizes(), right.options());
-  if (grad_left.numel() == 0) return {grad_left, grad_right};
-  const auto g = grad_volume.contiguous(), l = left.contiguous(), r = right.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cpu", [&] {
-    gwc_volume_backward_cpu_kernel<scalar_t>(g, l, r, grad_left, grad_right, max_disp, num_groups);
-  });
-  return {grad_left, grad_right};
+  return gwc_volume_backward_host(
+      grad_volume, left, right,
+      [&](const at::Tensor& g, const at::Tensor& l, const at::Tensor& r, at::Tensor& grad_left,
+          at::Tensor& grad_right) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cpu", [&] {
+          gwc_volume_backward_cpu_kernel<scalar_t>(g, l, r, grad_left, grad_right, max_disp, num_groups);
+        });
+      });
 }
 
 }  // namespace

@@ -244,19 +244,19 @@ at::Tensor patch_volume_forward_cpu(const at::Tensor& left, const at::Tensor& ri
                                     int64_t max_disp, int64_t num_groups) {
   check_patch_volume_inputs(left, right, weight, max_disp, num_groups);
   TORCH_CHECK(left.device().is_cpu(), "patch_volume (CPU kernel): inputs must be CPU tensors, got ", left.device());
-  const auto w3 = patch_weight_3d(weight);
-  const int64_t O = w3.size(0), J = max_disp / w3.size(2);
-  auto out = empty_output(patch_volume_shape(left, weight, max_disp), left.options());
-  if (out.numel() == 0) return out;
-  const auto l = left.contiguous(), r = right.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cpu", [&] {
-    const auto wt = accumulation_weight<at::opmath_type<scalar_t>>(weight);
-    const std::vector<PatchRange<scalar_t>> specs{
-        {wt.const_data_ptr<at::opmath_type<scalar_t>>(), O, w3.size(2), J, out.mutable_data_ptr<scalar_t>(), nullptr,
-         nullptr}};
-    multi_range_volumes_forward_cpu_kernel<scalar_t>(l, r, specs, num_groups);
-  });
-  return out;
+  return feature_volume_forward_host(
+      patch_volume_shape(left, weight, max_disp), left, right,
+      [&](const at::Tensor& l, const at::Tensor& r, at::Tensor& out) {
+        const auto w3 = patch_weight_3d(weight);
+        const int64_t O = w3.size(0), J = max_disp / w3.size(2);
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cpu", [&] {
+          const auto wt = accumulation_weight<at::opmath_type<scalar_t>>(weight);
+          const std::vector<PatchRange<scalar_t>> specs{{wt.const_data_ptr<at::opmath_type<scalar_t>>(), O,
+                                                         w3.size(2), J, out.mutable_data_ptr<scalar_t>(), nullptr,
+                                                         nullptr}};
+          multi_range_volumes_forward_cpu_kernel<scalar_t>(l, r, specs, num_groups);
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cpu(

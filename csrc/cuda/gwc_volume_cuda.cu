@@ -8,7 +8,6 @@
 #include <torch/library.h>
 
 #include "../gwc_volume.h"
-#include "../output_tensor.h"
 #include "correlation_gather_launch.cuh"
 #include "grid_check.h"
 #include "gwc_volume_kernels.cuh"
@@ -23,27 +22,28 @@ at::Tensor gwc_volume_forward_cuda(const at::Tensor& left, const at::Tensor& rig
   TORCH_CHECK(left.is_cuda(), "gwc_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto volume = empty_output(gwc_volume_shape(left, max_disp, num_groups), left.options());
-  if (volume.numel() == 0) return volume;
-  const auto l = left.contiguous(), r = right.contiguous();
-  const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
-  const TileGrid grid = gwc_forward_grid(B, num_groups, H, W);
-  check_cuda_grid(grid, "gwc_volume");
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cuda", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const GwcVolumeForwardParams<scalar_t, acc_t> params{
-        l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), volume.mutable_data_ptr<scalar_t>(), C, H, W,
-        max_disp, num_groups, acc_t(1) / static_cast<acc_t>(C / num_groups)};
-    const bool vector4 = W % 4 == 0 && aligned4(params.left, l.element_size()) &&
-                         aligned4(params.right, r.element_size()) && aligned4(params.volume, volume.element_size());
-    const bool pairs8 = W % 8 == 0 && aligned4(params.volume, 2 * volume.element_size());
-    dispatch_row_layout<scalar_t>(vector4, pairs8, [&](auto layout) {
-      gwc_volume_forward_cuda_kernel<scalar_t, acc_t, decltype(layout)::value>
-          <<<grid.dims(), kTileThreads, 0, stream>>>(params);
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  });
-  return volume;
+  return feature_volume_forward_host(
+      gwc_volume_shape(left, max_disp, num_groups), left, right,
+      [&](const at::Tensor& l, const at::Tensor& r, at::Tensor& volume) {
+        const int64_t B = l.size(0), C = l.size(1), H = l.size(2), W = l.size(3);
+        const TileGrid grid = gwc_forward_grid(B, num_groups, H, W);
+        check_cuda_grid(grid, "gwc_volume");
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_forward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          const GwcVolumeForwardParams<scalar_t, acc_t> params{
+              l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(), volume.mutable_data_ptr<scalar_t>(), C, H,
+              W, max_disp, num_groups, acc_t(1) / static_cast<acc_t>(C / num_groups)};
+          const bool vector4 = W % 4 == 0 && aligned4(params.left, l.element_size()) &&
+                               aligned4(params.right, r.element_size()) &&
+                               aligned4(params.volume, volume.element_size());
+          const bool pairs8 = W % 8 == 0 && aligned4(params.volume, 2 * volume.element_size());
+          dispatch_row_layout<scalar_t>(vector4, pairs8, [&](auto layout) {
+            gwc_volume_forward_cuda_kernel<scalar_t, acc_t, decltype(layout)::value>
+                <<<grid.dims(), kTileThreads, 0, stream>>>(params);
+            C10_CUDA_KERNEL_LAUNCH_CHECK();
+          });
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cuda(const at::Tensor& grad_volume, const at::Tensor& left,
@@ -54,19 +54,19 @@ std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cuda(const at::Tensor& gr
   TORCH_CHECK(left.is_cuda(), "gwc_volume_backward (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto grad_left = empty_output(left.sizes(), left.options());
-  auto grad_right = empty_output(right.sizes(), right.options());
-  if (grad_left.numel() == 0) return {grad_left, grad_right};
-  const auto g = grad_volume.contiguous(), l = left.contiguous(), r = right.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const StoredVolumeGradient<scalar_t, acc_t> gradient{
-        g.const_data_ptr<scalar_t>(), num_groups, max_disp, l.size(2),
-        l.size(3) % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
-    launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
-                                               "gwc_volume_backward");
-  });
-  return {grad_left, grad_right};
+  return gwc_volume_backward_host(
+      grad_volume, left, right,
+      [&](const at::Tensor& g, const at::Tensor& l, const at::Tensor& r, at::Tensor& grad_left,
+          at::Tensor& grad_right) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "gwc_volume_backward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          const StoredVolumeGradient<scalar_t, acc_t> gradient{
+              g.const_data_ptr<scalar_t>(), num_groups, max_disp, l.size(2),
+              l.size(3) % 4 == 0 && aligned4(g.const_data_ptr(), g.element_size())};
+          launch_correlation_gather<scalar_t, acc_t>(gradient, l, r, grad_left, grad_right, num_groups, stream,
+                                                     "gwc_volume_backward");
+        });
+      });
 }
 
 }  // namespace

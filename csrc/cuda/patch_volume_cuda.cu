@@ -114,15 +114,15 @@ at::Tensor patch_volume_forward_cuda(const at::Tensor& left, const at::Tensor& r
   TORCH_CHECK(left.is_cuda(), "patch_volume (CUDA kernel): inputs must be CUDA tensors, got ", left.device());
   const c10::cuda::CUDAGuard device_guard(left.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  auto out = empty_output(patch_volume_shape(left, weight, max_disp), left.options());
-  if (out.numel() == 0) return out;
-  const auto l = left.contiguous(), r = right.contiguous();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
-    using acc_t = at::opmath_type<scalar_t>;
-    const auto wt = accumulation_weight<acc_t>(weight);
-    launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, out, max_disp, num_groups, stream);
-  });
-  return out;
+  return feature_volume_forward_host(
+      patch_volume_shape(left, weight, max_disp), left, right,
+      [&](const at::Tensor& l, const at::Tensor& r, at::Tensor& out) {
+        AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, l.scalar_type(), "patch_volume_forward_cuda", [&] {
+          using acc_t = at::opmath_type<scalar_t>;
+          const auto wt = accumulation_weight<acc_t>(weight);
+          launch_patch_volume_forward<scalar_t, acc_t>(l, r, wt, out, max_disp, num_groups, stream);
+        });
+      });
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cuda(
