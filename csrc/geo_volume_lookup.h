@@ -54,6 +54,14 @@ inline void check_geo_volume_grads(const char* op, at::TensorList grads, at::Ten
   }
 }
 
+// geo_volume_lookup_backward and _disp_backward: the volumes, and one output gradient per volume.
+inline void check_geo_volume_backward(const char* op, at::TensorList grads, at::TensorList volumes,
+                                      const at::Tensor& disp, at::ArrayRef<double> scales, at::IntArrayRef levels,
+                                      int64_t radius) {
+  check_geo_volumes(volumes, disp, scales, levels, radius);
+  check_geo_volume_grads(op, grads, volumes, levels, radius);
+}
+
 // geo_volume_lookup_backward_accumulate: the buffers stand for the volumes.
 inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::TensorList grads, const at::Tensor& disp,
                                           at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {

@@ -172,8 +172,7 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cpu(at::TensorList volumes, co
 std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at::TensorList volumes,
                                                        const at::Tensor& disp, at::ArrayRef<double> scales,
                                                        at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_backward", grads, volumes, levels, radius);
+  check_geo_volume_backward("geo_volume_lookup_backward", grads, volumes, disp, scales, levels, radius);
   return geo_volume_lookup_backward_host(
       grads, volumes, disp, scales, levels,
       [&](const at::Tensor& v, const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count,
@@ -189,8 +188,7 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cpu(at::TensorList grads, at:
 
 at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
                                                at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_disp_backward", grads, volumes, levels, radius);
+  check_geo_volume_backward("geo_volume_lookup_disp_backward", grads, volumes, disp, scales, levels, radius);
   return geo_volume_lookup_disp_backward_host(
       grads, volumes, disp, scales, levels,
       [&](const at::Tensor& g, const at::Tensor& v, const at::Tensor& x, double scale, int64_t level_count,

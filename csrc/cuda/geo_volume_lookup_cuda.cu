@@ -46,8 +46,7 @@ std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, c
 std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at::TensorList volumes,
                                                         const at::Tensor& disp, at::ArrayRef<double> scales,
                                                         at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_backward", grads, volumes, levels, radius);
+  check_geo_volume_backward("geo_volume_lookup_backward", grads, volumes, disp, scales, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   return geo_volume_lookup_backward_host(
@@ -68,8 +67,7 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
 
 at::Tensor geo_volume_lookup_disp_backward_cuda(at::TensorList grads, at::TensorList volumes, const at::Tensor& disp,
                                                 at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_disp_backward", grads, volumes, levels, radius);
+  check_geo_volume_backward("geo_volume_lookup_disp_backward", grads, volumes, disp, scales, levels, radius);
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   return geo_volume_lookup_disp_backward_host(
