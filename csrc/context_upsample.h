@@ -1,9 +1,12 @@
-// context_upsample (docs/ops.md §5): its output shape and preconditions, and the entries' host side after the
-// checks (outputs, contiguous inputs), each taking the device's launch: shared by the devices.
+// context_upsample's front (docs/ops.md §5): its schemas, output shape and preconditions, and the entries' host
+// side after the checks (outputs, contiguous inputs), each taking the device's launch: shared by the devices'
+// entries, cpu/context_upsample_cpu.cpp and cuda/context_upsample_cuda.cu. Autograd and fake kernel:
+// igev_ext/ops/context_upsample.py.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
+#include <torch/library.h>
 
 #include <array>
 #include <tuple>
@@ -12,6 +15,14 @@
 #include "output_tensor.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/context_upsample_cpu.cpp (compiled in every build).
+inline void define_context_upsample_schemas(torch::Library& m) {
+  // docs/ops.md §5: out[b,0,y,x] = sum_{k<9} up_weights[b,k,y,x] * disp_low[b,0, y/f + k/3 - 1, x/f + k%3 - 1]
+  // (zero outside), f = up_weights.size(2) / disp_low.size(2) (4 in the models).
+  m.def("context_upsample(Tensor disp_low, Tensor up_weights) -> Tensor");
+  m.def("context_upsample_backward(Tensor grad, Tensor disp_low, Tensor up_weights) -> (Tensor, Tensor)");
+}
 
 // The upsampled disparity [B, 1, H, W] of up_weights [B, 9, H, W].
 inline std::array<int64_t, 4> context_upsample_shape(const at::Tensor& up_weights) {

@@ -1,10 +1,13 @@
-// corr_lookup and its backward, disparity-backward and accumulating ops (docs/ops.md §4): the output
-// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the correlation
-// gradients' host side (the forward's and disparity gradient's are lookup.h's).
+// corr_lookup's front (docs/ops.md §4): the schemas of it and its backward, disparity-backward and accumulating
+// ops, the output shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the
+// correlation gradients' host side (the forward's and disparity gradient's are lookup.h's). Kernels:
+// cpu/corr_lookup_cpu.cpp, cuda/corr_lookup_cuda.cu (device code: cuda/geometry_lookup_kernels.cuh); autograd and
+// fake kernels: igev_ext/ops/corr_lookup.py.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
+#include <torch/library.h>
 
 #include <array>
 
@@ -12,6 +15,21 @@
 #include "output_tensor.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/corr_lookup_cpu.cpp (compiled in every build).
+inline void define_corr_lookup_schemas(torch::Library& m) {
+  // The stored all-pairs correlation [B, H, W, W2] and its pyramid (avg-pool 2 along W2) sampled at
+  // w / 2^l - disp / 2^l + t -> [B, levels*(2r+1), H, W] fp32, channel l*T + t + r.
+  m.def("corr_lookup(Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+  m.def("corr_lookup_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+  // The same gradients added in place to contiguous fp32 (fp64) buffers of the sources' shapes (each bin the
+  // lookup touched): a training step's iterations summed without a full-size gradient per iteration.
+  m.def(
+      "corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) "
+      "-> ()");
+  // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
+  m.def("corr_lookup_disp_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
+}
 
 // The lookup of corr [B, H, W, W2] at `levels` levels: [B, levels * (2r+1), H, W], channel l*T + t + r.
 inline std::array<int64_t, 4> corr_lookup_shape(const at::Tensor& corr, int64_t levels, int64_t radius) {

@@ -1,10 +1,13 @@
-// feature_corr_lookup and its backward and disparity-backward ops (docs/ops.md §4): the output shape and
-// preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the feature gradients' host
-// side (the forward's and disparity gradient's are lookup.h's).
+// feature_corr_lookup's front (docs/ops.md §4): the schemas of it and its backward and disparity-backward ops, the
+// output shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the feature
+// gradients' host side (the forward's and disparity gradient's are lookup.h's). Kernels:
+// cpu/feature_corr_lookup_cpu.cpp, cuda/feature_corr_lookup_cuda.cu; autograd and fake kernels:
+// igev_ext/ops/feature_corr_lookup.py.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
+#include <torch/library.h>
 
 #include <array>
 #include <tuple>
@@ -13,6 +16,19 @@
 #include "output_tensor.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/feature_corr_lookup_cpu.cpp (compiled in every build).
+inline void define_feature_corr_lookup_schemas(torch::Library& m) {
+  // The same lookup with the correlation computed on the fly from the features [B, C, H, W] / [B, C, H, W2]:
+  // level l correlates against right pooled l times along width (linearity), nothing O(H*W*W2) is stored.
+  m.def("feature_corr_lookup(Tensor left, Tensor right, Tensor disp, int levels, int radius) -> Tensor");
+  m.def(
+      "feature_corr_lookup_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, int radius) "
+      "-> (Tensor, Tensor)");
+  m.def(
+      "feature_corr_lookup_disp_backward(Tensor grad, Tensor left, Tensor right, Tensor disp, int levels, "
+      "int radius) -> Tensor");
+}
 
 // The lookup of the correlation of left [B, C, H, W] with right [B, C, H, W2] at `levels` levels:
 // [B, levels * (2r+1), H, W], channel l*T + t + r, as corr_lookup's.

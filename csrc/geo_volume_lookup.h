@@ -1,11 +1,14 @@
-// geo_volume_lookup and its backward, disparity-backward and accumulating ops (docs/ops.md §4): the output
-// shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup, and the entries' host
-// side after the checks (outputs, casts, the loop over the volumes), each taking the device's launch.
+// geo_volume_lookup's front (docs/ops.md §4): the schemas of it and its backward, disparity-backward and
+// accumulating ops, the output shape and preconditions, shared by the CPU and CUDA entries and by geometry_lookup,
+// and the entries' host side after the checks (outputs, casts, the loop over the volumes), each taking the
+// device's launch. Kernels: cpu/geo_volume_lookup_cpu.cpp, cuda/geo_volume_lookup_cuda.cu (device code:
+// cuda/geometry_lookup_kernels.cuh); autograd and fake kernels: igev_ext/ops/geo_volume_lookup.py.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/zeros.h>
 #include <c10/util/Exception.h>
+#include <torch/library.h>
 
 #include <array>
 #include <cmath>
@@ -16,6 +19,26 @@
 #include "output_tensor.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/geo_volume_lookup_cpu.cpp (compiled in every build).
+inline void define_geo_volume_lookup_schemas(torch::Library& m) {
+  // docs/ops.md §4: per volume [B, C, D, H, W], its `levels` pyramid (avg-pool 2 along D) sampled at
+  // disp * scale / 2^l + t, t = -radius..radius -> [B, levels*C*(2r+1), H, W] fp32, channel (l*C + c)*T + t + r.
+  m.def(
+      "geo_volume_lookup(Tensor[] volumes, Tensor disp, float[] scales, int[] levels, int radius) -> Tensor[]");
+  m.def(
+      "geo_volume_lookup_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius) -> Tensor[]");
+  // The same gradients added in place to contiguous fp32 (fp64) buffers of the sources' shapes (each bin the
+  // lookup touched): a training step's iterations summed without a full-size gradient per iteration.
+  m.def(
+      "geo_volume_lookup_backward_accumulate(Tensor(a!)[] grad_volumes, Tensor[] grads, Tensor disp, float[] scales, "
+      "int[] levels, int radius) -> ()");
+  // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
+  m.def(
+      "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
+      "int radius) -> Tensor");
+}
 
 // The lookup of volume [B, C, D, H, W] at `levels` levels: [B, levels * C * (2r+1), H, W], channel
 // (l*C + c)*T + t + r.

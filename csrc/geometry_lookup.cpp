@@ -1,5 +1,5 @@
-// geometry_lookup: everything one GRU iteration looks up (docs/ops.md §4), as one dispatcher call: its
-// schemas and its one kernel for both devices (checks: geometry_lookup.h).
+// geometry_lookup: everything one GRU iteration looks up (docs/ops.md §4), as one dispatcher call. Its
+// front: its schemas, its checks and its one kernel for both devices.
 //
 // It composes the lookup ops' kernels on either device, calling them through the dispatcher below
 // autograd: the fused op carries its own autograd (igev_ext/ops/geometry_lookup.py), so an iteration pays
@@ -10,10 +10,13 @@
 #include <c10/core/impl/LocalDispatchKeySet.h>
 #include <torch/library.h>
 
+#include <optional>
 #include <tuple>
 #include <vector>
 
-#include "geometry_lookup.h"
+#include "corr_lookup.h"
+#include "feature_corr_lookup.h"
+#include "geo_volume_lookup.h"
 
 TORCH_LIBRARY_FRAGMENT(igev_ext, m) {
   // One call per GRU iteration: every volume lookup, then (with corr, or with left and right for the
@@ -50,12 +53,38 @@ c10::TypedOperatorHandle<Signature> component(const char* name) {
 // The correlation source the op was given: the stored correlation, the features, or none.
 enum class Source { kNone, kStored, kFeatures };
 
-Source correlation_source(const c10::optional<at::Tensor>& corr, const c10::optional<at::Tensor>& left,
-                          const c10::optional<at::Tensor>& right) {
-  if (corr.has_value()) return Source::kStored;
-  TORCH_CHECK_VALUE(left.has_value() == right.has_value(),
-                    "geometry_lookup: the on-the-fly correlation needs both left and right, got ",
+// geometry_lookup: the volumes (may be none), then one correlation source (corr, or left and right) or none.
+inline void check_geometry_lookup(at::TensorList volumes, const at::Tensor& disp, at::ArrayRef<double> scales,
+                                  at::IntArrayRef levels, int64_t radius, const std::optional<at::Tensor>& corr,
+                                  const std::optional<at::Tensor>& left, const std::optional<at::Tensor>& right,
+                                  int64_t corr_levels) {
+  constexpr const char* op = "geometry_lookup";
+  TORCH_CHECK_VALUE(!(corr.has_value() && (left.has_value() || right.has_value())), op,
+                    ": give one correlation source, corr or left and right, not both");
+  TORCH_CHECK_VALUE(left.has_value() == right.has_value(), op,
+                    ": the on-the-fly correlation needs both left and right, got ",
                     left.has_value() ? "left without right" : "right without left");
+  TORCH_CHECK_VALUE(!volumes.empty() || corr.has_value() || left.has_value(), op,
+                    ": nothing to look up: no volumes and no correlation source");
+  if (!volumes.empty()) {
+    check_geo_volumes(volumes, disp, scales, levels, radius, op);
+  } else {
+    TORCH_CHECK_VALUE(scales.empty() && levels.empty(), op,
+                      ": volumes, scales and levels must be of one length, got 0, ", scales.size(), " and ",
+                      levels.size());
+  }
+  if (corr.has_value()) {
+    check_corr(*corr, disp, corr_levels, radius, op, "corr_levels");
+  } else if (left.has_value()) {
+    check_corr_features(*left, *right, disp, corr_levels, radius, op, "corr_levels");
+  } else {
+    check_int(op, "corr_levels", corr_levels, 1, 63);
+  }
+}
+
+// (after check_geometry_lookup: one source, both features or neither)
+Source correlation_source(const c10::optional<at::Tensor>& corr, const c10::optional<at::Tensor>& left) {
+  if (corr.has_value()) return Source::kStored;
   return left.has_value() ? Source::kFeatures : Source::kNone;
 }
 
@@ -64,7 +93,7 @@ std::vector<at::Tensor> geometry_lookup(at::TensorList volumes, const at::Tensor
                                         const c10::optional<at::Tensor>& left, const c10::optional<at::Tensor>& right,
                                         int64_t corr_levels) {
   check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels);
-  const Source source = correlation_source(corr, left, right);
+  const Source source = correlation_source(corr, left);
   const at::AutoDispatchBelowADInplaceOrView below_autograd;  // the components' kernels, not their autograd
   std::vector<at::Tensor> outputs;
   if (!volumes.empty()) {
@@ -87,7 +116,8 @@ std::tuple<std::vector<at::Tensor>, std::vector<at::Tensor>> geometry_lookup_bac
     const c10::List<c10::optional<at::Tensor>>& grads, at::TensorList volumes, const at::Tensor& disp,
     at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius, const c10::optional<at::Tensor>& corr,
     const c10::optional<at::Tensor>& left, const c10::optional<at::Tensor>& right, int64_t corr_levels) {
-  const Source source = correlation_source(corr, left, right);
+  check_geometry_lookup(volumes, disp, scales, levels, radius, corr, left, right, corr_levels);
+  const Source source = correlation_source(corr, left);
   const size_t expected = volumes.size() + (source == Source::kNone ? 0 : 1);
   TORCH_CHECK(grads.size() == expected, "geometry_lookup_backward: expected ", expected,
               " gradients (one per output), got ", grads.size());

@@ -1,10 +1,13 @@
-// gwc_volume (docs/ops.md §1): its output shape and preconditions, shared by the CPU and CUDA entries (the
-// feature-pair checks also by the patch volumes'): the checks of igev_ext/_checks.py with its messages; and the
-// entries' host side after the checks, each taking the device's launch (the forward's also patch_volume's).
+// gwc_volume's front (docs/ops.md §1): its schemas, output shape and preconditions, shared by the CPU and CUDA
+// entries (the feature-pair checks also by the patch volumes'): the checks of igev_ext/_checks.py with its
+// messages; and the entries' host side after the checks, each taking the device's launch (the forward's also
+// patch_volume's). Kernels: cpu/gwc_volume_cpu.cpp, cuda/gwc_volume_cuda.cu; autograd and fake kernel:
+// igev_ext/ops/gwc_volume.py.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 #include <c10/util/Exception.h>
+#include <torch/library.h>
 
 #include <array>
 #include <string>
@@ -14,6 +17,15 @@
 #include "output_tensor.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/gwc_volume_cpu.cpp (compiled in every build).
+inline void define_gwc_volume_schemas(torch::Library& m) {
+  // docs/ops.md §1: V[b,g,d,h,w] = mean_{c in g} L[b,c,h,w] * R[b,c,h,w-d], 0 for w < d.
+  m.def("gwc_volume(Tensor left, Tensor right, int max_disp, int num_groups) -> Tensor");
+  m.def(
+      "gwc_volume_backward(Tensor grad_volume, Tensor left, Tensor right, int max_disp, "
+      "int num_groups) -> (Tensor, Tensor)");
+}
 
 // V [B, num_groups, max_disp, H, W] of left [B, C, H, W].
 inline std::array<int64_t, 5> gwc_volume_shape(const at::Tensor& left, int64_t max_disp, int64_t num_groups) {

@@ -1,5 +1,5 @@
-// The igev_ext operator library. Each op declares its own schemas in its front, csrc/<op>.cpp
-// (TORCH_LIBRARY_FRAGMENT), next to its checks and output shapes in csrc/<op>.h; its kernels register
+// The igev_ext operator library. Each op's front, csrc/<op>.h, holds its schemas (declared by its CPU unit,
+// csrc/cpu/<op>_cpu.cpp, which every build compiles), checks, output shapes and host side; its kernels register
 // per device in csrc/cpu and csrc/cuda; fake kernels and autograd are registered from Python
 // (igev_ext/ops/<op>.py). This definition only claims the namespace, once per library.
 #include <torch/library.h>

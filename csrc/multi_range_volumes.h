@@ -1,8 +1,11 @@
-// multi_range_volumes (docs/ops.md §2): its output shapes and preconditions, shared by the CPU and CUDA
-// entries. Output 0 is the gwc volume's first ranges[0] bins, each later output a patch volume.
+// multi_range_volumes' front (docs/ops.md §2): its schemas, output shapes and preconditions, shared by the CPU and
+// CUDA entries. Output 0 is the gwc volume's first ranges[0] bins, each later output a patch volume. Kernels (the
+// patch volumes'): cpu/patch_volume_cpu.cpp, cuda/patch_volume_cuda.cu; autograd and fake kernel:
+// igev_ext/ops/multi_range_volumes.py.
 #pragma once
 
 #include <ATen/core/List.h>
+#include <torch/library.h>
 
 #include <array>
 #include <optional>
@@ -13,6 +16,17 @@
 #include "patch_volume.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/patch_volume_cpu.cpp (compiled in every build).
+inline void define_multi_range_volumes_schemas(torch::Library& m) {
+  // IGEV++'s volumes in one pass over V (max(ranges) bins): V[:, :, :J], J = ranges[0], then per later range r
+  // (k = r / J) the patch volume of weights[i] over V[:, :, :r]. Backward: grads of unused outputs may be None.
+  m.def(
+      "multi_range_volumes(Tensor left, Tensor right, Tensor[] weights, int[] ranges, int num_groups) -> Tensor[]");
+  m.def(
+      "multi_range_volumes_backward(Tensor?[] grads, Tensor left, Tensor right, Tensor[] weights, int[] ranges, "
+      "int num_groups) -> (Tensor, Tensor, Tensor[])");
+}
 
 // Output i [B, O_i, ranges[0], H, W]: O_0 = num_groups (the slice), O_i the out channels of weights[i - 1].
 inline std::array<int64_t, 5> multi_range_volume_shape(const at::Tensor& left, at::TensorList weights,

@@ -1,6 +1,10 @@
-// patch_volume (docs/ops.md §2): its output shape, preconditions and the weight layout its kernels take,
-// shared by the CPU and CUDA entries (and by multi_range_volumes, whose later ranges are patch volumes).
+// patch_volume's front (docs/ops.md §2): its schemas, output shape, preconditions and the weight layout its kernels
+// take, shared by the CPU and CUDA entries (and by multi_range_volumes, whose later ranges are patch volumes).
+// Kernels: cpu/patch_volume_cpu.cpp, cuda/patch_volume_cuda.cu; autograd and fake kernel:
+// igev_ext/ops/patch_volume.py.
 #pragma once
+
+#include <torch/library.h>
 
 #include <array>
 #include <string>
@@ -9,6 +13,16 @@
 #include "gwc_volume.h"
 
 namespace igev_ext {
+
+// Its schemas, declared by cpu/patch_volume_cpu.cpp (compiled in every build).
+inline void define_patch_volume_schemas(torch::Library& m) {
+  // docs/ops.md §2: Y[b,o,j,h,w] = sum_{c,t} weight[o,c,t] * V[b,c,k*j+t,h,w], V the max_disp-bin volume above,
+  // k = weight.size(2); weight is [O, G, k] or the nn.Conv3d layout [O, G, k, 1, 1].
+  m.def("patch_volume(Tensor left, Tensor right, Tensor weight, int max_disp, int num_groups) -> Tensor");
+  m.def(
+      "patch_volume_backward(Tensor grad, Tensor left, Tensor right, Tensor weight, int max_disp, "
+      "int num_groups) -> (Tensor, Tensor, Tensor)");
+}
 
 // The patch weight as [O, G, k]: accepts the nn.Conv3d layout [O, G, k, 1, 1] too (checked by check_patch_weight).
 inline at::Tensor patch_weight_3d(const at::Tensor& weight) {

@@ -112,6 +112,8 @@ std::tuple<at::Tensor, at::Tensor> context_upsample_backward_cpu(const at::Tenso
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) { define_context_upsample_schemas(m); }
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("context_upsample", &context_upsample_forward_cpu);
   m.impl("context_upsample_backward", &context_upsample_backward_cpu);

@@ -157,6 +157,8 @@ at::Tensor corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tenso
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) { define_corr_lookup_schemas(m); }
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("corr_lookup", &corr_lookup_forward_cpu);
   m.impl("corr_lookup_backward", &corr_lookup_backward_cpu);

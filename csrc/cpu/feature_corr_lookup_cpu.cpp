@@ -250,6 +250,8 @@ at::Tensor feature_corr_lookup_disp_backward_cpu(const at::Tensor& grad, const a
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) { define_feature_corr_lookup_schemas(m); }
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("feature_corr_lookup_disp_backward", &feature_corr_lookup_disp_backward_cpu);
   m.impl("feature_corr_lookup", &feature_corr_lookup_forward_cpu);

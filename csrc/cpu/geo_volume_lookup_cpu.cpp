@@ -217,6 +217,8 @@ void geo_volume_lookup_backward_accumulate_cpu(at::TensorList grad_volumes, at::
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) { define_geo_volume_lookup_schemas(m); }
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("geo_volume_lookup", &geo_volume_lookup_forward_cpu);
   m.impl("geo_volume_lookup_backward", &geo_volume_lookup_backward_cpu);

@@ -130,6 +130,8 @@ std::tuple<at::Tensor, at::Tensor> gwc_volume_backward_cpu(const at::Tensor& gra
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) { define_gwc_volume_schemas(m); }
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("gwc_volume", &gwc_volume_forward_cpu);
   m.impl("gwc_volume_backward", &gwc_volume_backward_cpu);

@@ -286,6 +286,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> patch_volume_backward_cpu(
 
 }  // namespace
 
+TORCH_LIBRARY_FRAGMENT(igev_ext, m) {
+  define_patch_volume_schemas(m);
+  define_multi_range_volumes_schemas(m);
+}
+
 TORCH_LIBRARY_IMPL(igev_ext, CPU, m) {
   m.impl("patch_volume", &patch_volume_forward_cpu);
   m.impl("patch_volume_backward", &patch_volume_backward_cpu);
