@@ -118,7 +118,7 @@ def compile_emulated_kernels(sources, directory):
     directory = Path(directory)
     library = directory / "emulated_kernels.so"
     subprocess.run([emulator_compiler(), "-std=c++17", "-O1", "-shared", "-fPIC", "-fsanitize=undefined",
-                    "-fno-sanitize=vptr", "-I", str(EMULATION.parents[1] / "csrc" / "cuda"), "-I", str(EMULATION),
+                    "-fno-sanitize=vptr", "-DIGEV_EXT_DEVICE_CODE_ONLY", "-I", str(EMULATION.parents[1] / "csrc" / "cuda"), "-I", str(EMULATION),
                     *(str(EMULATION / source) for source in sources), "-o", str(library)], check=True)
     # UBSan reads its options when the library loads it, and then reports to <log>.<pid>.
     ubsan_log = directory / "ubsan"

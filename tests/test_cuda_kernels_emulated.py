@@ -1,8 +1,8 @@
 """The CUDA kernels of the lookups and the context upsampling, run on the CPU, against float64 math.
 
 CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise go untested there.
-``csrc/cuda/geometry_lookup_kernels.cuh``, ``feature_corr_lookup_kernels.cuh`` and
-``context_upsample_kernels.cuh`` have no ATen in them; ``tests/cuda_emulation`` compiles them as plain
+``csrc/cuda/geometry_lookup_kernels.cuh`` and the device code of ``feature_corr_lookup_cuda.cu`` and
+``context_upsample_cuda.cu`` have no ATen in them; ``tests/cuda_emulation`` compiles them as plain
 C++ and runs every thread of their real launch geometry, in float64: a thread after another where
 threads share nothing, as cooperative threads for the on-the-fly correlation's dR (a row's counting
 sort in shared memory, warp scans; see ``test_cuda_volume_kernels_emulated.py``). Outputs are poisoned

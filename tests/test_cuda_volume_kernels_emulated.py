@@ -3,10 +3,10 @@
 These kernels share data between a block's threads (shared-memory tiles, barriers, warp shuffles), so
 ``tests/cuda_emulation/emulation.h`` runs each thread of a block as a coroutine that waits at
 ``__syncthreads`` and at every shuffle as on the GPU (a barrier reached at different lines, a shuffle
-in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches the kernels of
-``csrc/cuda/*_kernels.cuh`` with the host entries' grids and vector-access choices, in float64 and in
-bfloat16 with float accumulation (the 2-byte paths, such as the gwc forward's 16-byte row-pair
-stores). Outputs are poisoned with NaN and bounded by guard zones that must stay intact; inputs sit
+in a broken warp or a deadlock stops the run). ``volume_kernels.cpp`` launches the kernels of the
+device code of ``csrc/cuda/gwc_volume_cuda.cu`` and of ``patch_volume_kernels.cuh`` with the host
+entries' grids and vector-access choices, in float64 and in bfloat16 with float accumulation (the
+2-byte paths, such as the gwc forward's 16-byte row-pair stores). Outputs are poisoned with NaN and bounded by guard zones that must stay intact; inputs sit
 between NaN guards, so a read past them shows; shared memory is poisoned before each block; UBSan
 watches the kernels (``helpers.EmulatedKernels``). Every launch runs under three thread schedules whose
 results must agree bitwise (a race between a block's threads would make them differ). Values and gradients are compared with ``igev_ext.reference`` and its autograd gradients.

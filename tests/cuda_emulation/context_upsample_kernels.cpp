@@ -1,9 +1,9 @@
-// csrc/cuda/context_upsample_kernels.cuh run on the CPU in float64 with the launch geometry of
+// csrc/cuda/context_upsample_cuda.cu's device code run on the CPU in float64 with the launch geometry of
 // context_upsample_cuda.cu, for tests/test_cuda_kernels_emulated.py (ctypes). shape: B, h, w (coarse),
 // H, W (fine), f; tensors contiguous, as the host entries pass them.
 #include "emulation.h"
 
-#include "context_upsample_kernels.cuh"
+#include "context_upsample_cuda.cu"  // its device code: IGEV_EXT_DEVICE_CODE_ONLY
 
 using namespace igev_ext;
 

@@ -1,11 +1,11 @@
-// csrc/cuda/feature_corr_lookup_kernels.cuh run on the CPU, in float64 and with bfloat16 features, with the
+// csrc/cuda/feature_corr_lookup_cuda.cu's device code run on the CPU, in float64 and with bfloat16 features, with the
 // launch geometry of feature_corr_lookup_cuda.cu, for tests/test_cuda_kernels_emulated.py (ctypes): the forward, dL and
 // disparity kernels a thread after another, dR (a row's shared-memory sort, warp scans) with cooperative
 // threads. Features [B, C, H, W] and [B, C, H, W2] with the strides given; shape: B, C, H, W, W2.
 #include "emulation.h"
 
 #include "bfloat16.h"
-#include "feature_corr_lookup_kernels.cuh"
+#include "feature_corr_lookup_cuda.cu"  // its device code: IGEV_EXT_DEVICE_CODE_ONLY
 
 using namespace igev_ext;
 

@@ -1,4 +1,4 @@
-// csrc/cuda/gwc_volume_kernels.cuh, patch_volume_kernels.cuh and correlation_gather.cuh run on the CPU
+// csrc/cuda/gwc_volume_cuda.cu's device code, patch_volume_kernels.cuh and correlation_gather.cuh run on the CPU
 // (cooperative threads: shared memory, barriers and warp shuffles as on the GPU) with the launch geometry
 // and vector-access choices of gwc_volume_cuda.cu, patch_volume_cuda.cu and correlation_gather_launch.cuh,
 // for tests/test_cuda_volume_kernels_emulated.py (ctypes). Features [B, C, H, W] contiguous (shape: B, C, H, W),
@@ -8,7 +8,7 @@
 
 #include "bfloat16.h"
 #include "correlation_gather.cuh"
-#include "gwc_volume_kernels.cuh"
+#include "gwc_volume_cuda.cu"  // its device code: IGEV_EXT_DEVICE_CODE_ONLY
 #include "patch_volume_kernels.cuh"
 
 using namespace igev_ext;
