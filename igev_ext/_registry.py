@@ -3,7 +3,9 @@
 :mod:`igev_ext.export`, the tests' parametrisations).
 
 Each op is one module ``igev_ext/ops/<op>.py`` that calls :func:`register` when imported; :func:`discover`
-imports every module of that package, so adding an op adds a module and edits no list.
+imports every module of that package, so adding an op adds a module and edits no list. The module also marks
+the official-name drop-ins built on its op with :func:`drop_in` (:data:`DROP_INS`, which :mod:`igev_ext.compat`
+shows and :func:`igev_ext.compat.patch` reads).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import pkgutil
-from typing import Callable, Dict, List, Sequence
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import torch
 
@@ -82,8 +84,66 @@ def public(obj):
     return obj
 
 
+# the network families of the official-name drop-ins: IGEV++ and RT-IGEV share theirs, IGEV-Stereo has its own
+FAMILIES = ("igev++", "igev-stereo")
+# family -> {official name: drop-in}, as the op modules mark them with drop_in()
+DROP_INS: Dict[str, Dict[str, object]] = {family: {} for family in FAMILIES}
+# official name -> its place among the names igev_ext.compat.patch replaces (see drop_in's patch_order)
+PATCH_ORDER: Dict[str, int] = {}
+
+
+def drop_in(*families: str, name: Optional[str] = None, patch_order: Optional[int] = None):
+    """Decorator: an object with an official name and signature, built on its module's op, added to
+    :data:`DROP_INS` under each of ``families``.
+
+    :mod:`igev_ext.compat` (``"igev++"``) and :mod:`igev_ext.compat.igev_stereo` (``"igev-stereo"``) show a
+    family's drop-ins as their names; :func:`igev_ext.compat.patch` puts those with a ``patch_order`` into
+    the official modules.
+
+    Args:
+        *families (str): The families whose official code it stands for: ``"igev++"`` (IGEV++ and RT-IGEV)
+            and/or ``"igev-stereo"``.
+        name (str, optional): Its official name, when the module has another object under it (the op
+            itself, or the other family's drop-in); it becomes the object's ``__name__`` and
+            ``__qualname__``. Default: the object's own name.
+        patch_order (int, optional): Its place among the names :func:`igev_ext.compat.patch` replaces
+            (:func:`patched_names`; the same for the name in every family); ``None`` for a drop-in that no
+            official module defines (``build_multi_range_volumes`` stands for lines of a forward).
+
+    Returns:
+        The decorator; it returns the object itself.
+
+    Raises:
+        ValueError: An unknown family, or none.
+        RuntimeError: A name given twice in a family, or with two patch orders.
+    """
+    if not families or any(family not in FAMILIES for family in families):
+        raise ValueError(f"igev_ext: drop_in takes families among {FAMILIES}, got {families}")
+
+    def mark(obj):
+        official = name or obj.__name__
+        obj.__name__ = obj.__qualname__ = official
+        for family in families:
+            if official in DROP_INS[family]:
+                raise RuntimeError(f"igev_ext: drop-in {official} registered twice for {family}")
+            DROP_INS[family][official] = obj
+        if patch_order is not None:
+            if PATCH_ORDER.setdefault(official, patch_order) != patch_order:
+                raise RuntimeError(f"igev_ext: drop-in {official} has patch orders {PATCH_ORDER[official]} and "
+                                   f"{patch_order}")
+        return obj
+
+    return mark
+
+
+def patched_names() -> Tuple[str, ...]:
+    """The official names that :func:`igev_ext.compat.patch` replaces, in their ``patch_order``."""
+    return tuple(sorted(PATCH_ORDER, key=PATCH_ORDER.__getitem__))
+
+
 def discover() -> Dict[str, OpSpec]:
-    """Imports every module of :mod:`igev_ext.ops` (each registers what it holds); returns :data:`OPS`."""
+    """Imports every module of :mod:`igev_ext.ops` (each registers its op, public names and drop-ins);
+    returns :data:`OPS`."""
     from . import ops
 
     for module in pkgutil.iter_modules(ops.__path__):
