@@ -1,35 +1,47 @@
-"""``patch(*modules)``: the official code's volume, lookup and upsampling functions replaced by the ops.
+"""``patch(*modules)``: the official code's objects replaced by the drop-ins built on the ops.
 
-The official networks call ``build_gwc_volume``, ``context_upsample`` and the geometry encoding
-classes through their own module's globals (``core/igev_stereo.py`` star-imports
-``core/submodule.py`` and imports the encoding from ``core/geometry.py``), so a patch rebinds the
-names in each module given, typically the network's: ``patch(sys.modules[IGEVStereo.__module__])``.
+The official networks call the objects that have drop-ins (:data:`NAMES`: those the op modules mark with
+a ``patch_order``, :func:`igev_ext._registry.drop_in`) through their own module's globals
+(``core/igev_stereo.py`` star-imports ``core/submodule.py`` and imports the encoding from
+``core/geometry.py``), so a patch rebinds the names in each module given, typically the network's:
+``patch(sys.modules[IGEVStereo.__module__])``.
 
-Which drop-in: IGEV-Stereo's ``Combined_Geo_Encoding_Volume`` has another signature than IGEV++'s,
-and its ``context_upsample`` returns ``[B, 4h, 4w]`` where IGEV++'s and RT-IGEV's return
-``[B, 1, 4h, 4w]``. A module is taken for IGEV-Stereo's (:mod:`igev_ext.compat.igev_stereo`) when its
-``Combined_Geo_Encoding_Volume`` takes ``(init_fmap1, init_fmap2, geo_volume, ...)`` or, without that
-class (``core/submodule.py``), when its ``disparity_regression`` takes no ``interval``; else for
-IGEV++'s or RT-IGEV's (:mod:`igev_ext.compat`), whose drop-ins are the same. ``network=`` says it
-instead. Every replaced object's parameters must be those of its drop-in, else nothing is patched.
+Which drop-in: some names have one drop-in for IGEV-Stereo (:mod:`igev_ext.compat.igev_stereo`) and
+another for IGEV++ and RT-IGEV (:mod:`igev_ext.compat`), whose drop-ins are the same; IGEV-Stereo's
+``Combined_Geo_Encoding_Volume`` has another signature than IGEV++'s. A module is taken for
+IGEV-Stereo's when its ``Combined_Geo_Encoding_Volume`` takes ``(init_fmap1, init_fmap2, geo_volume,
+...)`` or, without that class (``core/submodule.py``), when its ``disparity_regression`` takes no
+``interval``; else for IGEV++'s or RT-IGEV's. ``network=`` says it instead. Every replaced object's
+parameters must be those of its drop-in, else nothing is patched.
 """
 
 import inspect
 import types
 from typing import Dict, List, Optional, Tuple
 
+from .._registry import DROP_INS, FAMILIES, patched_names
+
 NETWORKS = ("igev++", "rt-igev", "igev-stereo")
-NAMES = ("build_gwc_volume", "context_upsample", "Combined_Geo_Encoding_Volume", "Geo_Encoding_Volume")
+FAMILY = {"igev++": "igev++", "rt-igev": "igev++", "igev-stereo": "igev-stereo"}  # network -> its drop-ins
+NAMES = patched_names()
+# the names whose drop-ins differ between the families: a module with one of them needs its network told
+AMBIGUOUS = tuple(name for name in NAMES if all(name in DROP_INS[family] for family in FAMILIES)
+                  and len({id(DROP_INS[family][name]) for family in FAMILIES}) > 1)
 
 
 def _drop_ins(network: str) -> Dict[str, object]:
-    from . import Combined_Geo_Encoding_Volume, Geo_Encoding_Volume, build_gwc_volume, context_upsample, igev_stereo
+    drop_ins = DROP_INS[FAMILY[network]]
+    return {name: drop_ins[name] for name in NAMES if name in drop_ins}
 
-    if network == "igev-stereo":
-        return {"build_gwc_volume": build_gwc_volume, "context_upsample": igev_stereo.context_upsample,
-                "Combined_Geo_Encoding_Volume": igev_stereo.Combined_Geo_Encoding_Volume}
-    return {"build_gwc_volume": build_gwc_volume, "context_upsample": context_upsample,
-            "Combined_Geo_Encoding_Volume": Combined_Geo_Encoding_Volume, "Geo_Encoding_Volume": Geo_Encoding_Volume}
+
+def _path(obj) -> str:
+    return f"{obj.__module__}.{obj.__qualname__}"
+
+
+def _by_family(names) -> str:
+    """The drop-ins of ``names`` in each family, by path, and the networks they are for."""
+    return "; ".join(f"{', '.join(_path(DROP_INS[family][name]) for name in names)} for "
+                     f"{' and '.join(n for n in NETWORKS if FAMILY[n] == family)}" for family in FAMILIES)
 
 
 def _parameters(obj) -> Tuple[str, ...]:
@@ -77,8 +89,7 @@ class Patch:
 
 def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
     """Replaces, in each of ``modules``, the official objects that :mod:`igev_ext.compat` has a drop-in
-    for (``build_gwc_volume``, ``context_upsample``, ``Combined_Geo_Encoding_Volume``,
-    ``Geo_Encoding_Volume``) by it; names a module lacks are skipped.
+    for (:data:`NAMES`) by it; names a module lacks are skipped.
 
     The drop-ins compute the official values with the ops (see each one's docstring); the geometry
     encodings differentiate with respect to their volumes and features, not the disparity (the
@@ -97,8 +108,9 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
     Raises:
         TypeError: An argument is not a module.
         ValueError: No module given, an unknown ``network``, a module with none of the names, one
-            whose network cannot be told while it has a ``context_upsample`` to replace, or an
-            object whose parameters differ from its drop-in's (then nothing is replaced).
+            whose network cannot be told while it has a name whose drop-ins differ between the networks
+            (``AMBIGUOUS``) to replace, or an object whose parameters differ from its drop-in's (then
+            nothing is replaced).
     """
     if not modules:
         raise ValueError("patch: give at least one official module (e.g. core.igev_stereo)")
@@ -112,10 +124,11 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
         if not present:
             raise ValueError(f"patch: module {module.__name__} has none of {', '.join(NAMES)}")
         chosen = network or network_of(module)
-        if chosen is None and "context_upsample" in present:
+        ambiguous = [name for name in AMBIGUOUS if name in present]
+        if chosen is None and ambiguous:
             raise ValueError(f"patch: cannot tell which official network module {module.__name__} belongs to (it "
-                             f"has no Combined_Geo_Encoding_Volume or disparity_regression), and IGEV-Stereo's "
-                             f"context_upsample returns [B, H, W] where IGEV++'s and RT-IGEV's return [B, 1, H, W]: "
+                             f"has no Combined_Geo_Encoding_Volume or disparity_regression), and the drop-ins of its "
+                             f"{', '.join(ambiguous)} differ between the networks ({_by_family(ambiguous)}): "
                              f"pass network='igev-stereo', 'igev++' or 'rt-igev'")
         drop_ins = _drop_ins(chosen or "igev++")
         for name in present:
@@ -124,7 +137,7 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
             original, drop_in = getattr(module, name), drop_ins[name]
             if _parameters(original) != _parameters(drop_in):
                 raise ValueError(f"patch: {module.__name__}.{name} takes {_parameters(original)}, the "
-                                 f"{chosen or 'igev++'} drop-in {drop_in.__module__}.{drop_in.__qualname__} takes "
+                                 f"{chosen or 'igev++'} drop-in {_path(drop_in)} takes "
                                  f"{_parameters(drop_in)}")
             plan.append((module, name, drop_in))
     saved = []

@@ -1,5 +1,5 @@
 """context_upsample: the convex upsampling of the disparity by a whole factor, saving only its inputs
-(docs/ops.md §5)."""
+(docs/ops.md §5), and the official ``context_upsample`` of IGEV++ / RT-IGEV and of IGEV-Stereo."""
 
 import dataclasses
 
@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from .. import _backend, bench
 from .._autograd import contiguous_like, register_autograd, register_fake
 from .._checks import check_float_dtype, check_tensor
-from .._registry import Case, OpSpec, register
+from .._registry import Case, OpSpec, drop_in, register
 
 
 def check_args(disp_low: torch.Tensor, up_weights: torch.Tensor) -> int:
@@ -64,6 +64,41 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
     """
     check_args(disp_low, up_weights)
     return _backend.implementation("context_upsample", disp_low.device).context_upsample(disp_low, up_weights)
+
+
+@drop_in("igev++", name="context_upsample", patch_order=20)
+def igevpp_context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
+    """``core/submodule.py: context_upsample`` of IGEV++ / RT-IGEV, computed by :func:`igev_ext.context_upsample`.
+
+    Args:
+        disp_low (Tensor[B, 1, h, w]): Coarse disparity (the models pass ``4 * disp``).
+        up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
+
+    Returns:
+        Tensor[B, 1, 4*h, 4*w]: The upsampled disparity, in the inputs' promoted dtype as the official's
+        products give it (:func:`igev_ext.context_upsample` itself takes one dtype).
+    """
+    if all(isinstance(t, torch.Tensor) and t.is_floating_point() for t in (disp_low, up_weights)):
+        dtype = torch.promote_types(disp_low.dtype, up_weights.dtype)
+        disp_low, up_weights = disp_low.to(dtype), up_weights.to(dtype)
+    return context_upsample(disp_low, up_weights)
+
+
+@drop_in("igev-stereo", name="context_upsample", patch_order=20)
+def igev_stereo_context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
+    """IGEV-Stereo's ``core/submodule.py: context_upsample``, computed by :func:`igev_ext.context_upsample`.
+
+    Unlike IGEV++'s it returns no channel axis (the official sums over the neighbourhood without
+    ``keepdim``; its callers ``unsqueeze(1)``).
+
+    Args:
+        disp_low (Tensor[B, 1, h, w]): Coarse disparity (the model passes ``4 * disp``).
+        up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
+
+    Returns:
+        Tensor[B, 4*h, 4*w]: The upsampled disparity.
+    """
+    return context_upsample(disp_low, up_weights).squeeze(1)
 
 
 @register_fake("context_upsample", check_args)

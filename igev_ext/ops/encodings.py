@@ -1,6 +1,7 @@
 """The networks' geometry encodings over :func:`igev_ext.geometry_lookup`: IGEV++'s
 :class:`CombinedGeoEncoding`, RT-IGEV's :class:`GeoEncoding` and IGEV-Stereo's :class:`StereoGeoEncoding`
-(docs/ops.md §4)."""
+(docs/ops.md §4), and their drop-ins with the official names and signatures (``Combined_Geo_Encoding_Volume``
+of IGEV++ and of IGEV-Stereo, ``Geo_Encoding_Volume``)."""
 
 from typing import List, Sequence
 
@@ -8,7 +9,7 @@ import torch
 
 from .._checks import check_int, check_radius, check_sequence
 from .._lookup import lookup_scales
-from .._registry import public
+from .._registry import drop_in, public
 from . import geometry_lookup as geometry
 from . import multi_range_volumes as multi_range
 from .accumulated_lookup import AccumulatedLookup, source_tensors
@@ -154,3 +155,60 @@ class StereoGeoEncoding:
         per_geo, per_corr = geo.shape[1] // self.num_levels, corr.shape[1] // self.num_levels
         return torch.cat([part for level in range(self.num_levels) for part in (
             geo[:, level * per_geo:(level + 1) * per_geo], corr[:, level * per_corr:(level + 1) * per_corr])], dim=1)
+
+
+def check_coords(op: str, coords, disp) -> None:
+    batch, _, height, width = disp.shape
+    if coords.numel() != batch * height * width:
+        raise ValueError(f"{op}: coords of shape {tuple(coords.shape)} must hold one x-coordinate per pixel of "
+                         f"disp {tuple(disp.shape)}")
+
+
+@drop_in("igev++", patch_order=30)
+class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
+    """IGEV++'s ``core/geometry.py: Combined_Geo_Encoding_Volume``, backed by the lookup ops.
+
+    Same constructor and call, same outputs (``geo_feat0, geo_feat1, geo_feat2, init_corr``, float32 for
+    every input dtype as the official's ``.float()``), without the permuted fp32 copies of the volumes,
+    the stored pyramid or the host-syncing assert.
+    ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV++ passes them); the lookup
+    uses each pixel's own column, so its values are not read.
+    """
+
+    def __init__(self, geo_volume0, geo_volume1, geo_volume2, init_fmap1, init_fmap2, radius=4, num_levels=2):
+        self._encoding = CombinedGeoEncoding((geo_volume0, geo_volume1, geo_volume2), init_fmap1, init_fmap2,
+                                             radius=radius, num_levels=num_levels)
+
+    def __call__(self, disp, coords):
+        check_coords("Combined_Geo_Encoding_Volume", coords, disp)
+        return tuple(feature.float() for feature in self._encoding(disp))
+
+
+@drop_in("igev++", patch_order=40)
+class Geo_Encoding_Volume:  # noqa: N801  (the official name)
+    """RT-IGEV's ``core_rt/geometry.py: Geo_Encoding_Volume``, backed by the lookup op (float32 outputs for
+    every input dtype, as the official's ``.float()``)."""
+
+    def __init__(self, geo_volume, num_levels=2, radius=4):
+        self._encoding = GeoEncoding(geo_volume, num_levels=num_levels, radius=radius)
+
+    def __call__(self, disp):
+        return self._encoding(disp).float()
+
+
+@drop_in("igev-stereo", name="Combined_Geo_Encoding_Volume", patch_order=30)
+class Stereo_Combined_Geo_Encoding_Volume:  # noqa: N801  (IGEV-Stereo's official name, given by drop_in)
+    """IGEV-Stereo's ``core/geometry.py: Combined_Geo_Encoding_Volume``: one volume plus the correlation.
+
+    Called as ``(disp, coords)``, it returns ``[B, num_levels * (C*(2r+1) + (2r+1)), H, W]`` float32 for every
+    input dtype as the official's ``.float()`` (162
+    channels for the model's 8-channel volume), ordered per level ``[volume, correlation]``.
+    ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV-Stereo passes them).
+    """
+
+    def __init__(self, init_fmap1, init_fmap2, geo_volume, num_levels=2, radius=4):
+        self._encoding = StereoGeoEncoding(geo_volume, init_fmap1, init_fmap2, radius=radius, num_levels=num_levels)
+
+    def __call__(self, disp, coords):
+        check_coords("Combined_Geo_Encoding_Volume", coords, disp)
+        return self._encoding(disp).float()

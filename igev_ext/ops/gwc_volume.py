@@ -1,4 +1,4 @@
-"""gwc_volume: the group-wise correlation volume (docs/ops.md §1)."""
+"""gwc_volume: the group-wise correlation volume (docs/ops.md §1), and the official ``build_gwc_volume``."""
 
 import dataclasses
 
@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from .. import _backend, bench
 from .._autograd import contiguous_like, register_autograd, register_fake
 from .._checks import check_feature_pair, check_groups, check_int, check_output_size
-from .._registry import Case, OpSpec, register
+from .._registry import Case, OpSpec, drop_in, register
 
 
 def check_args(left: torch.Tensor, right: torch.Tensor, max_disp, num_groups, op: str = "gwc_volume") -> tuple:
@@ -48,6 +48,23 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, max_disp: int, num_group
     """
     max_disp, num_groups = check_args(left, right, max_disp, num_groups)
     return _backend.implementation("gwc_volume", left.device).gwc_volume(left, right, max_disp, num_groups)
+
+
+@drop_in("igev++", "igev-stereo", patch_order=10)
+def build_gwc_volume(refimg_fea: torch.Tensor, targetimg_fea: torch.Tensor, maxdisp: int,
+                     num_groups: int) -> torch.Tensor:
+    """``core/submodule.py: build_gwc_volume`` of IGEV/IGEV++, computed by :func:`igev_ext.gwc_volume`.
+
+    Args:
+        refimg_fea (Tensor[B, C, H, W]): Left (reference) features.
+        targetimg_fea (Tensor[B, C, H, W]): Right (target) features.
+        maxdisp (int): Number of disparity bins.
+        num_groups (int): Number of channel groups.
+
+    Returns:
+        Tensor[B, num_groups, maxdisp, H, W]: The group-wise correlation volume.
+    """
+    return gwc_volume(refimg_fea, targetimg_fea, maxdisp, num_groups)
 
 
 @register_fake("gwc_volume", check_args)

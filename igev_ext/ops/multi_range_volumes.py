@@ -1,4 +1,5 @@
-"""multi_range_volumes: IGEV++'s three range volumes from one pass over the features (docs/ops.md §2)."""
+"""multi_range_volumes: IGEV++'s three range volumes from one pass over the features (docs/ops.md §2), and
+``build_multi_range_volumes``, their drop-in for the official forward's lines."""
 
 import dataclasses
 from typing import Sequence, Tuple
@@ -8,7 +9,7 @@ import torch
 from .. import _backend, bench
 from .._autograd import contiguous_like, register_autograd, register_fake
 from .._checks import check_feature_pair, check_groups, check_int, check_output_size, check_sequence
-from .._registry import Case, OpSpec, register
+from .._registry import Case, OpSpec, drop_in, register
 from . import gwc_volume as gwc
 from .patch_volume import check_weight, patch
 
@@ -89,6 +90,44 @@ def multi_range_volumes(left: torch.Tensor, right: torch.Tensor, weights: Sequen
     weights, ranges, num_groups = check_args(left, right, weights, ranges, num_groups)
     return tuple(_backend.implementation("multi_range_volumes", left.device).multi_range_volumes(
         left, right, list(weights), list(ranges), num_groups))
+
+
+@drop_in("igev++")
+def build_multi_range_volumes(match_left: torch.Tensor, match_right: torch.Tensor, patch0, patch1,
+                              s_disp_range: int = 48, m_disp_range: int = 96, l_disp_range: int = 192):
+    """IGEV++'s ``disp_volume0, disp_volume1, disp_volume2`` (``core/igev_stereo.py``), fused.
+
+    Equals ``V = build_gwc_volume(match_left, match_right, l_disp_range, 8)`` followed by
+    ``V[:, :, :s_disp_range]``, ``patch0(V[:, :, :m_disp_range])`` and ``patch1(V)``, without
+    building ``V``; see :func:`igev_ext.multi_range_volumes`.
+
+    Args:
+        match_left (Tensor[B, C, H, W]): Left matching features (C a multiple of 8).
+        match_right (Tensor[B, C, H, W]): Right matching features.
+        patch0 (nn.Conv3d or Tensor): The model's ``patch0`` (weight ``[8, 8, 2, 1, 1]``) or its weight.
+        patch1 (nn.Conv3d or Tensor): The model's ``patch1`` (weight ``[8, 8, 4, 1, 1]``) or its weight.
+        s_disp_range, m_disp_range, l_disp_range (int): The model's three ranges.
+
+    Returns:
+        tuple of three Tensor[B, 8, s_disp_range, H, W].
+    """
+    weights = tuple(_patch_weight(p, name) for p, name in ((patch0, "patch0"), (patch1, "patch1")))
+    return multi_range_volumes(match_left, match_right, weights, (s_disp_range, m_disp_range, l_disp_range),
+                               num_groups=weights[0].shape[1])
+
+
+def _patch_weight(layer, name: str) -> torch.Tensor:
+    if isinstance(layer, torch.Tensor):
+        return layer
+    if isinstance(layer, torch.nn.Conv3d):
+        if layer.bias is not None:
+            raise ValueError(f"build_multi_range_volumes: {name} must have no bias (IGEV++'s has bias=False)")
+        if tuple(layer.stride) != tuple(layer.kernel_size) or layer.groups != 1:
+            raise ValueError(f"build_multi_range_volumes: {name} must have stride == kernel_size and groups 1, got "
+                             f"kernel {tuple(layer.kernel_size)}, stride {tuple(layer.stride)}, groups {layer.groups}")
+        return layer.weight
+    raise TypeError(f"build_multi_range_volumes: {name} must be an nn.Conv3d or a weight tensor, "
+                    f"got {type(layer).__name__}")
 
 
 @register_fake("multi_range_volumes", check_args)
