@@ -8,8 +8,10 @@ multi-range gathers; the lookups with disparities in range, negative and far out
 disparity gradients; the one-op geometry_lookup (stored and on-the-fly correlation) and the in-place
 gradient sums of training. Then every op of the registry (``igev_ext._registry.OPS``) through its
 ``igev verify`` cases (:func:`igev_ext.verify.check_differential`: forward and backward against float64
-reference math), so an op added to the registry is sanitized without an edit here. Exits non-zero if
-an output or gradient differs from the reference, so a run also checks the values it touched.
+reference math), so an op added to the registry is sanitized without an edit here; an op whose cases
+reach its kernel paths has no targeted part (the convex upsampling: its cases span several CUDA blocks,
+B > 1 and every dtype). Exits non-zero if an output or gradient differs from the reference, so a run
+also checks the values it touched.
 """
 
 import argparse
@@ -51,14 +53,11 @@ def main(argv=None) -> int:
             disp_grad = disp.double().requires_grad_()
             corr_levels = 2 if width >= 2 else 1
             corr = igev_ext.all_pairs_correlation(left, right)
-            disp_low = make(batch, 1, height, width)
-            up_weights = torch.softmax(make(batch, 9, 4 * height, 4 * width), dim=1)
             outputs = (igev_ext.gwc_volume(left, right, max_disp, groups),
                        igev_ext.patch_volume(left, right, weight, 2 * max_disp, groups),
                        igev_ext.geo_volume_lookup([volume], disp, (0.5,), (2,), 3)[0],
                        igev_ext.corr_lookup(corr, disp, corr_levels, 4),
                        igev_ext.feature_corr_lookup(left, right, disp, corr_levels, 4),
-                       igev_ext.context_upsample(disp_low, up_weights),
                        igev_ext.geo_volume_lookup([volume], disp_grad, (0.5,), (2,), 3, disp_grad=True)[0],
                        igev_ext.feature_corr_lookup(left, right, disp_grad, corr_levels, 4, disp_grad=True),
                        igev_ext.patch_volume(left, right, weight4, 4 * max_disp, groups),
@@ -71,7 +70,7 @@ def main(argv=None) -> int:
                                                  corr_levels=corr_levels),
                        *igev_ext.geometry_lookup([volume], disp, (0.5,), (2,), 3, left=left, right=right,
                                                  corr_levels=corr_levels))
-            inputs = (left, right, weight, weight4, weight3, volume, disp_grad, disp_low)
+            inputs = (left, right, weight, weight4, weight3, volume, disp_grad)
             grads = torch.autograd.grad(outputs, inputs, [torch.ones_like(o) for o in outputs])
             # A training step's in-place gradient sums, twice into the same buffers (two iterations).
             volume_sum, corr_sum = torch.ops.igev_ext.gradient_sum_buffers([volume, corr])
@@ -86,14 +85,12 @@ def main(argv=None) -> int:
                 # torch ops (im2col's resize copies uninitialised bytes, which initcheck reports).
                 l64, r64, v64 = (t.double().cpu() for t in (left, right, volume))
                 c64 = reference.all_pairs_correlation(l64, r64)
-                weight, weight4, weight3, disp, disp_low, up_weights = (
-                    t.cpu() for t in (weight, weight4, weight3, disp, disp_low, up_weights))
+                weight, weight4, weight3, disp = (t.cpu() for t in (weight, weight4, weight3, disp))
                 expected = (reference.gwc_volume(l64, r64, max_disp, groups),
                             reference.patch_volume(l64, r64, weight.double(), 2 * max_disp, groups),
                             reference.geo_volume_lookup([v64], disp.double(), (0.5,), (2,), 3)[0],
                             reference.corr_lookup(c64, disp.double(), corr_levels, 4),
                             reference.feature_corr_lookup(l64, r64, disp.double(), corr_levels, 4),
-                            reference.context_upsample(disp_low.double(), up_weights.double()),
                             None, None,  # the disparity-gradient passes: checked by their gradients' finiteness
                             reference.patch_volume(l64, r64, weight4.double(), 4 * max_disp, groups),
                             reference.patch_volume(l64, r64, weight3.double(), 3 * max_disp, groups),

@@ -134,7 +134,12 @@ def export(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
 
 
 def _verify_case(draw) -> Case:
-    b, h, w, f = draw.int(1, 3), draw.int(1, 5), draw.int(1, 7), draw.choice([1, 2, 4])
+    # Every other case a wide row at the models' factor 4 (4 x 61..70 fine columns): the grids span several CUDA
+    # blocks of 256 threads, the backward's over the coarse pixels too (h x w up to 350); not in gradcheck's small
+    # draws.
+    wide = not draw.small and draw.int(0, 1) == 1
+    b, h = draw.int(1, 3), draw.int(1, 5)
+    w, f = (draw.int(61, 70), 4) if wide else (draw.int(1, 7), draw.choice([1, 2, 4]))
     disp_low = draw.tensor(b, 1, h, w, scale=10.0)
     up_weights = torch.softmax(draw.tensor(b, 9, f * h, f * w).float(), dim=1).to(draw.dtype)
     return Case(f"B{b} {h}x{w} x{f}", [disp_low, up_weights],
