@@ -221,15 +221,22 @@ class LookupCase(bench.OpCase):
             encoding = build()
             return bench.compiled_if(implementation, lambda: tuple(encoding(disp)))
 
+        def iterate(keep: bool) -> tuple:
+            # Each iteration's disparity follows from the previous one's features (detached, as the networks
+            # pass it), as the GRU's update makes it: torch.compile then can neither drop the iterations whose
+            # features go unused nor merge the identical lookups of one disparity into one.
+            encoding, current, kept = build(), disp, []
+            for _ in range(self.iterations):
+                features_now = tuple(encoding(current))
+                kept.extend(features_now if keep else ())
+                current = (current + 1e-3 * features_now[0][:, :1].to(current.dtype)).detach()
+            return tuple(kept) if keep else features_now
+
         def forward():  # training: every iteration's features stay alive for the backward
-            encoding = build()
-            return tuple(f for _ in range(self.iterations) for f in encoding(disp))
+            return iterate(keep=True)
 
         def infer():  # inference: each iteration's features are consumed before the next lookup
-            encoding = build()
-            for _ in range(self.iterations):
-                features_now = tuple(encoding(disp))
-            return features_now
+            return iterate(keep=False)
 
         if backward:
             return bench.forward_backward(bench.compiled_if(implementation, forward), (*volumes, *features),
