@@ -80,38 +80,41 @@ __host__ __device__ inline int64_t bin_chunks(int64_t bins) { return (bins + kBi
 // is formed once from taps read once (a level-l bin feeds 2^l raw bins), and the sums run over l in order.
 // kAccumulate: the sum is added to the fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere
 // it is an exact zero and the element is neither read nor written), so the iterations of a training step sum in
-// place. (H100/H200 micro-benchmark at the train point, 2026-12-21: this walk 1.3-1.8x faster than a thread per
-// pixel and chunk, bitwise equal.)
+// place. Index arithmetic is int past the window test, and 2^-l multiplies (benchmarks/NOTES.md: the same walk in
+// int64 with divisions ran 1.7x slower than a thread per (pixel, chunk); this one 1.1-1.5x faster, bitwise equal).
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
                                                        const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
                                                        int64_t radius, out_t* __restrict__ grad_volume) {
-  const int64_t HW = n.H * n.W, T = taps(radius), chunks = bin_chunks(n.D);
+  const int64_t HW = n.H * n.W;
+  const int T = static_cast<int>(taps(radius)), chunks = static_cast<int>(bin_chunks(n.D));
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
     const int64_t b = bc / n.C, c = bc % n.C;
     const acc_t x = disp[b * HW + p] * scale;
-    for (int64_t chunk = 0; chunk < chunks; ++chunk) {
-      const int64_t d0 = chunk * kBinChunk;
+    for (int chunk = 0; chunk < chunks; ++chunk) {
+      const int d0 = chunk * kBinChunk;
       acc_t sum[kBinChunk];
       bool touched[kBinChunk];
 #pragma unroll
       for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
       bool any = false;
-      for (int64_t l = 0; l < levels; ++l) {
-        const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-        const auto window = tap_window(x / size - static_cast<acc_t>(radius));
-        // the chunk's level-l bins d0 >> l .. (d0 + kBinChunk - 1) >> l, against the window's first .. first + T
-        const int64_t low = d0 >> l, high = (d0 + kBinChunk - 1) >> l;
+      for (int l = 0; l < levels; ++l) {
+        // the forward's window at x / 2^l, which x * 2^-l is exactly
+        const acc_t inv_size = acc_t(1) / static_cast<acc_t>(int64_t(1) << l);
+        const auto window = tap_window(x * inv_size - static_cast<acc_t>(radius));
+        // the chunk's level-l bins low .. high against the window's first .. first + T; past this test the
+        // tap index k = j - first lies within [-kBinChunk, T + kBinChunk]: int
+        const int low = d0 >> l, high = (d0 + kBinChunk - 1) >> l, bins = static_cast<int>(n.D >> l);
         if (!window.valid || window.first > high || window.first + T < low) continue;
         const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-        const auto tap = [&](int64_t t) { return t >= 0 && t < T ? g[t * HW] : acc_t(0); };
-        // bin j = low + m is tap window k = j - first's right neighbour and tap k - 1's left: it reads g(k), g(k - 1)
-        int64_t j = low, k = low - window.first;
+        const auto tap = [&](int t) { return t >= 0 && t < T ? g[t * HW] : acc_t(0); };
+        // pooled bin j is tap k = j - first's right neighbour and tap k - 1's left: it reads g(k) and g(k - 1)
+        int j = low, k = static_cast<int>(low - window.first);
         acc_t g_right = tap(k), g_left = tap(k - 1);
-        const auto bin = [&] {  // the pooled bin j's gradient
-          return bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_right : g_left; }) / size;
+        const auto bin = [&] {  // pooled bin j's gradient
+          return bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_right : g_left; }) * inv_size;
         };
         acc_t gradient = bin();
 #pragma unroll
@@ -120,7 +123,7 @@ __global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__
             ++j, ++k, g_left = g_right, g_right = tap(k);
             gradient = bin();
           }
-          if (d0 + i >= n.D || j >= (n.D >> l) || k < 0 || k > T) continue;  // (n.D >> l: the sample pooling drops)
+          if (d0 + i >= n.D || j >= bins || k < 0 || k > T) continue;  // (bins: the sample pooling drops)
           sum[i] += gradient;
           touched[i] = any = true;
         }
