@@ -127,6 +127,18 @@ def test_bench_compiled_side(tmp_path, capsys):
         compiled_if("jit", lambda: None)
 
 
+def test_bench_lookup_iterations_chain():
+    """The lookup cases' iterations depend on one another as a GRU's do (each disparity follows from the
+    previous features), so torch.compile can neither drop the unused iterations of the inference loop nor merge
+    the identical lookups of one disparity: an H100 run of 2026-12-21 timed the compiled reference's 22
+    iterations as one. Two iterations end on other features than one."""
+    from igev_ext.ops.geometry_lookup import LookupCase
+
+    last = {n: LookupCase("small", 1, 8, 24, n, backward=(False,)).runner("reference", False, "cpu")() for n in (1, 2)}
+    assert len(last[1]) == len(last[2]) == 4  # the three volumes' features and the correlation's
+    assert not any(torch.equal(one, two) for one, two in zip(last[1], last[2]))
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without a GPU")
 def test_bench_refuses_cuda_without_a_gpu():
     result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--device", "cuda"], cwd=REPO,
