@@ -1,13 +1,14 @@
 // Micro-benchmark of geo_volume_lookup_backward_cuda_kernel variants at the train point (B8 C8 D48 64x192, r 4, the
 // bench's disparity ramp), as run on 2026-12-21 (README.md next to it): v0 the kernel before 6a0d796 (a thread per
 // pixel and chunk), "v1" the repo's csrc/cuda/geometry_lookup_kernels.cuh at the time, v2 a prototype keeping the
-// windows per level. Built with nvcc -std=c++17 -O3 -arch=sm_90 from this folder.
+// windows per level (call 5 also ran a same-grid prototype, v1 of its table; not kept here). Built with
+// nvcc -std=c++17 -O3 -arch=sm_90 lookup_bwd_bench.cu from this folder.
 #include <cstdio>
 #include <cstdlib>
 #include <vector>
 #include <random>
 #include <cstring>
-#include "../../../../csrc/cuda/geometry_lookup_kernels.cuh"
+#include "../../../csrc/cuda/geometry_lookup_kernels.cuh"
 
 using namespace igev_ext;
 
@@ -56,64 +57,6 @@ __global__ void kernel(const acc_t* __restrict__ grad, VolumeShape n,
 }
 
 }  // namespace v0
-
-namespace v1 {
-// per (pixel, chunk) thread as V0; each pooled bin's gradient computed once from taps loaded once; * 2^-l.
-template <typename out_t, typename acc_t, bool kAccumulate>
-__global__ void kernel(const acc_t* __restrict__ grad, VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
-                       int64_t levels, int64_t radius, out_t* __restrict__ grad_volume) {
-  const int64_t HW = n.H * n.W, chunks = bin_chunks(n.D);
-  const int T = static_cast<int>(taps(radius));
-  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (p >= HW) return;
-  IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
-    const int64_t b = bc / n.C, c = bc % n.C;
-    const acc_t x = disp[b * HW + p] * scale;
-    IGEV_EXT_GRID_Y_LOOP(chunk, chunks) {
-      const int d0 = static_cast<int>(chunk * kBinChunk);
-      acc_t sum[kBinChunk];
-      bool touched[kBinChunk];
-#pragma unroll
-      for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
-      for (int l = 0; l < levels; ++l) {
-        const acc_t size = static_cast<acc_t>(int64_t(1) << l), inv = acc_t(1) / size;
-        const auto window = tap_window(x / size - static_cast<acc_t>(radius));
-        if (!window.valid) continue;
-        const int jb = d0 >> l, je = (d0 + kBinChunk - 1) >> l, bins = static_cast<int>(n.D >> l);
-        if (window.first > je || window.first + T < jb) continue;  // the chunk is outside the window
-        const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-        int k = static_cast<int>(jb - window.first);
-        acc_t g_prev = (k >= 1 && k - 1 < T) ? g[(k - 1) * HW] : acc_t(0);
-        acc_t g_cur = (k >= 0 && k < T) ? g[k * HW] : acc_t(0);
-        int j = jb;
-        acc_t bin = bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_cur : g_prev; }) * inv;
-#pragma unroll
-        for (int i = 0; i < kBinChunk; ++i) {
-          const int ji = (d0 + i) >> l;
-          if (ji != j) {
-            j = ji, ++k, g_prev = g_cur;
-            g_cur = (k >= 0 && k < T) ? g[k * HW] : acc_t(0);
-            bin = bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_cur : g_prev; }) * inv;
-          }
-          if (d0 + i >= n.D || j >= bins || k < 0 || k > T) continue;
-          sum[i] += bin;
-          touched[i] = true;
-        }
-      }
-#pragma unroll
-      for (int i = 0; i < kBinChunk; ++i) {
-        if (d0 + i >= n.D) break;
-        out_t* element = grad_volume + (bc * n.D + d0 + i) * HW + p;
-        if constexpr (kAccumulate) {
-          if (touched[i]) *element += sum[i];
-        } else {
-          *element = static_cast<out_t>(sum[i]);
-        }
-      }
-    }
-  }
-}
-}  // namespace v1
 
 namespace v2 {
 // a thread per (pixel, b*c) loops over the chunks (grid y = 1): disp and the windows read once.
