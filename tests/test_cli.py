@@ -139,6 +139,30 @@ def test_bench_lookup_iterations_chain():
     assert not any(torch.equal(one, two) for one, two in zip(last[1], last[2]))
 
 
+def test_bench_compiled_lookup_inference_writes_every_iteration(monkeypatch):
+    """The compiled side of the lookup inference loop writes each iteration's features in full, as the GRU's
+    convolutions need them: with only the next disparity's channel read, inductor computed just that channel for
+    all but the last iteration. Counted at the compiled graphs' outputs, run by a recording backend."""
+    from igev_ext.ops.geometry_lookup import LookupCase
+
+    written = []
+
+    def recording(graph, example_inputs):
+        def run(*args):
+            outputs = graph(*args)
+            written.append(sum(t.numel() for t in outputs if isinstance(t, torch.Tensor)))
+            return outputs
+        return run
+
+    compile_ = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: compile_(fn, backend=recording, **kw))
+    iterations = 3
+    torch._dynamo.reset()
+    features = LookupCase("small", 1, 8, 24, iterations, backward=(False,)).runner("compiled", False, "cpu")()
+    torch._dynamo.reset()
+    assert sum(written) >= iterations * sum(f.numel() for f in features)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal on a machine without a GPU")
 def test_bench_refuses_cuda_without_a_gpu():
     result = subprocess.run([sys.executable, "-m", "igevpp", "bench", "--device", "cuda"], cwd=REPO,

@@ -228,6 +228,11 @@ class LookupCase(bench.OpCase):
             encoding, current, kept = build(), disp, []
             for _ in range(self.iterations):
                 features_now = tuple(encoding(current))
+                if not keep:
+                    # The GRU's convolutions read all of an iteration's features, so the compiled side must
+                    # write them out: without this break inductor computed only the channel the next
+                    # disparity reads, for every iteration but the last (benchmarks/NOTES.md).
+                    torch._dynamo.graph_break()
                 kept.extend(features_now if keep else ())
                 current = (current + 1e-3 * features_now[0][:, :1].to(current.dtype)).detach()
             return tuple(kept) if keep else features_now
