@@ -66,6 +66,17 @@ def test_bench_sweeps():
         cases("cpu", "huge")
 
 
+def test_bench_match_keeps_the_cases_named(tmp_path):
+    """``--match``: only the cases whose name or shape contains one of the texts (here the quick sweep's
+    lookup case, by its shape)."""
+    from igevpp import cli
+
+    assert cli.main(["bench", "--quick", "--device", "cpu", "--match", "build + 2 iters", "--json",
+                     str(tmp_path / "bench.json")]) == 0
+    rows = json.loads((tmp_path / "bench.json").read_text())["rows"]
+    assert {(r["op"], r["shape"]) for r in rows} == {("geometry_lookup", "B1 16x48, build + 2 iters")}
+
+
 def test_interleaved_timing_times_a_slow_reference_by_its_one_call():
     import time
 

@@ -136,3 +136,22 @@ def test_captured_inference_under_autocast_equals_eager():
     with torch.no_grad():
         eager = model(image1, image2, iters=2, test_mode=True)
     torch.testing.assert_close(run(image1, image2), eager, rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.slow
+def test_bench_compiled_network_row_equals_eager():
+    """`igev bench`'s torch.compile network row runs the compiled network (fullgraph, after its compiling and
+    recording calls) and times the eager disparity, a fresh tensor per call."""
+    from igevpp.bench import ModelCase
+
+    case = ModelCase("small", "rt-igev", 1, 64, 96, 2, mode="torch.compile")
+    assert case.captured and case.describe().endswith(", torch.compile")
+    torch._dynamo.reset()
+    run = case.runner("native", False, "cpu")
+    first, second = run(), run()
+    assert first.data_ptr() != second.data_ptr()
+    eager = ModelCase("small", "rt-igev", 1, 64, 96, 2).runner("native", False, "cpu")()
+    torch.testing.assert_close(first, eager, rtol=1e-4, atol=1e-3)
+    with pytest.raises(ValueError, match="mode must be one of"):
+        ModelCase("small", "rt-igev", 1, 64, 96, 2, mode="graph")
+    torch._dynamo.reset()

@@ -65,6 +65,9 @@ def test_bench_threads_ops_and_outputs(tmp_path, capsys):
     assert refusal(capsys, ["bench", "--quick", "--ops", "context_upsample"]) == (
         "igev bench: --ops context_upsample: the quick sweep has no case of these ops on cpu (it has "
         "geometry_lookup, gwc_volume, multi_range_volumes, network)")
+    line = refusal(capsys, ["bench", "--quick", "--ops", "network", "--match", "kitti", "train"])
+    assert line == ("igev bench: --match kitti train: no case of the quick sweep on cpu matches (its cases: network "
+                    "small: rt-igev B1 64x128, 2 iters)")
     assert refusal(capsys, ["bench", "--json", str(tmp_path)]).endswith("is a directory, expected a file to write")
     assert refusal(capsys, ["bench", "--quick", "--full"]) == (
         "igev bench: argument --full: not allowed with argument --quick (see igev bench --help)")

@@ -36,9 +36,23 @@ class ModelCase:
     iters: int
     train_step: bool = False
     dtype: torch.dtype = torch.float32  # the networks' precision_dtype (autocast when not fp32)
-    captured: bool = False  # native inference replayed as one CUDA graph (igevpp.compile_for_inference)
+    # native inference: "eager", replayed as one CUDA graph (igevpp.compile_for_inference), or "torch.compile"
+    # (the whole network, fullgraph, mode "reduce-overhead": inductor's kernels replayed as CUDA graphs)
+    mode: str = "eager"
     op = "network"
     labels = ("step", "infer")
+    modes = ("eager", "CUDA graph", "torch.compile")
+
+    def __post_init__(self):
+        if self.mode not in self.modes:
+            raise ValueError(f"ModelCase: mode must be one of {', '.join(self.modes)}, got {self.mode!r}")
+        if self.mode != "eager" and self.train_step:
+            raise ValueError(f"ModelCase: mode {self.mode!r} is for inference, not a training step")
+
+    @property
+    def captured(self) -> bool:
+        """Native inference runs as recorded graphs, which hold their memory from recording on (no peak)."""
+        return self.mode != "eager"
 
     @property
     def backward(self) -> tuple:
@@ -63,10 +77,19 @@ class ModelCase:
         shape = (self.batch, 3, self.height, self.width)
         left, right = (torch.rand(shape, generator=generator).to(device) * 255 for _ in range(2))
         if not self.train_step:
-            if self.captured and implementation == "native":
+            if self.mode == "CUDA graph" and implementation == "native":
                 from .inference import compile_for_inference
                 captured = compile_for_inference(network, shape, self.iters)
                 return network, lambda: captured(left, right)
+            if self.mode == "torch.compile" and implementation == "native":
+                compiled = torch.compile(network, mode="reduce-overhead", fullgraph=True, dynamic=False)
+
+                def infer_compiled():
+                    with torch.no_grad():  # a clone: the next replay overwrites the graph's output
+                        return compiled(left, right, iters=self.iters, test_mode=True).clone()
+                for _ in range(3):  # compiles, then records the graphs after warm-up calls
+                    infer_compiled()
+                return network, infer_compiled
 
             def infer():
                 with torch.no_grad():
@@ -94,7 +117,7 @@ class ModelCase:
     def describe(self) -> str:
         """The network and its input (the table's pass column says inference or training step)."""
         return f"{self.model} B{self.batch} {self.height}x{self.width}, {self.iters} iters" + (
-            ", CUDA graph" if self.captured else "")
+            f", {self.mode}" if self.captured else "")
 
     def title(self) -> str:
         """:meth:`describe` and the work (training step or inference), for headings outside the table."""
@@ -130,9 +153,11 @@ def cases(device: str, sweep: str = "default") -> list:
                   ModelCase("train", "igev-stereo", 8, 320, 736, 22, train_step=True, dtype=torch.bfloat16),
                   ModelCase("kitti", "igev++", 1, 384, 1248, 16), ModelCase("kitti", "rt-igev", 1, 384, 1248, 6),
                   ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16),
-                  ModelCase("kitti", "igev++", 1, 384, 1248, 16, captured=True),
-                  ModelCase("kitti", "rt-igev", 1, 384, 1248, 6, captured=True),
-                  ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16, captured=True),
+                  ModelCase("kitti", "igev++", 1, 384, 1248, 16, mode="CUDA graph"),
+                  ModelCase("kitti", "rt-igev", 1, 384, 1248, 6, mode="CUDA graph"),
+                  ModelCase("kitti", "igev-stereo", 1, 384, 1248, 16, mode="CUDA graph"),
+                  ModelCase("kitti", "rt-igev", 1, 384, 1248, 6, mode="torch.compile"),
+                  ModelCase("kitti", "igev++", 1, 384, 1248, 16, mode="torch.compile"),
                   ModelCase("middlebury-F", "igev++", 1, 1984, 2880, 32)]
 
 
@@ -164,7 +189,7 @@ def _write_json(path: str, report: dict) -> None:
 
 def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "default",
          threads: Optional[int] = None, ops: Optional[Sequence[str]] = None, plot: Optional[str] = None,
-         compiled: bool = False) -> int:
+         compiled: bool = False, match: Optional[Sequence[str]] = None) -> int:
     """``igev bench``: see ``igev bench --help``. Returns the exit status.
 
     Args:
@@ -175,6 +200,7 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         ops: Only the cases of these ops (:data:`OPS`).
         plot: Also draw the speed-up and memory chart here (:func:`igevpp.figures.save_bench_chart`).
         compiled: Also time ``torch.compile`` of each op's reference (:func:`igev_ext.bench.run_case`).
+        match: Only the cases whose name or shape (``case.name``, ``case.describe()``) contains one of these.
 
     Raises:
         UsageError: A bad argument (checked before anything runs), or CUDA asked for without a GPU.
@@ -196,6 +222,13 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         offered = sorted({case.op for case in cases(device, sweep)})
         raise UsageError(f"--ops {' '.join(ops)}: the {sweep} sweep has no case of these ops on {device} (it has "
                          f"{', '.join(offered)})")
+    if match:
+        named = selected
+        selected = [case for case in named if any(text in f"{case.name} {case.describe()}" for text in match)]
+        if not selected:
+            offered = "; ".join(f"{case.op} {case.name}: {case.describe()}" for case in named)
+            raise UsageError(f"--match {' '.join(match)}: no case of the {sweep} sweep on {device} matches "
+                             f"(its cases: {offered})")
     if json_path and json_path != "-":
         check_output_path(json_path, "--json")
     if plot:

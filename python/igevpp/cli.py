@@ -32,7 +32,7 @@ def _bench(args) -> int:
     from . import bench
 
     args.sweep = "quick" if args.quick else "full" if args.full else "default"
-    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot", "compiled"))
+    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot", "compiled", "match"))
 
 
 def _add_bench(commands) -> None:
@@ -52,6 +52,9 @@ def _add_bench(commands) -> None:
                        help="the whole sweep: also small shapes (CPU), the networks, at least three rounds per side")
     bench.add_argument("--threads", type=int, default=None, help="CPU threads, >= 1 (default: torch's default)")
     bench.add_argument("--ops", nargs="+", metavar="OP", help=f"only these ops: {', '.join(OPS)}")
+    bench.add_argument("--match", nargs="+", metavar="TEXT",
+                       help="only the cases whose name or shape contains one of these texts (e.g. kitti, "
+                            "'torch.compile')")
     bench.add_argument("--compiled", action="store_true",
                        help="also time torch.compile of the reference (the official formulation) in each op's row, "
                             "after its compiling call, and give native's speed-up over it")
