@@ -29,11 +29,13 @@ inline void define_geo_volume_lookup_schemas(torch::Library& m) {
   m.def(
       "geo_volume_lookup_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
       "int radius) -> Tensor[]");
-  // The same gradients added in place to contiguous fp32 (fp64) buffers of the sources' shapes (each bin the
-  // lookup touched): a training step's iterations summed without a full-size gradient per iteration.
+  // The gradients of several lookups (a training step's iterations; grads[k * len(grad_volumes) + i] the output
+  // gradient of volume i's lookup at disps[k]) added in place to contiguous fp32 (fp64) buffers of the volumes'
+  // shapes, iteration after iteration (each bin a lookup touched): summed without a full-size gradient per
+  // iteration, each element written once.
   m.def(
-      "geo_volume_lookup_backward_accumulate(Tensor(a!)[] grad_volumes, Tensor[] grads, Tensor disp, float[] scales, "
-      "int[] levels, int radius) -> ()");
+      "geo_volume_lookup_backward_accumulate(Tensor(a!)[] grad_volumes, Tensor[] grads, Tensor[] disps, "
+      "float[] scales, int[] levels, int radius) -> ()");
   // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
   m.def(
       "geo_volume_lookup_disp_backward(Tensor[] grads, Tensor[] volumes, Tensor disp, float[] scales, int[] levels, "
@@ -85,13 +87,24 @@ inline void check_geo_volume_backward(const char* op, at::TensorList grads, at::
   check_geo_volume_grads(op, grads, volumes, levels, radius);
 }
 
-// geo_volume_lookup_backward_accumulate: the buffers stand for the volumes.
-inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::TensorList grads, const at::Tensor& disp,
+// geo_volume_lookup_backward_accumulate: the buffers stand for the volumes, looked up at each of disps;
+// grads[k * len(grad_volumes) + i] is lookup k's output gradient for buffer i.
+inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::TensorList grads, at::TensorList disps,
                                           at::ArrayRef<double> scales, at::IntArrayRef levels, int64_t radius) {
-  check_geo_volumes(grad_volumes, disp, scales, levels, radius);
-  check_geo_volume_grads("geo_volume_lookup_backward_accumulate", grads, grad_volumes, levels, radius);
-  for (size_t i = 0; i < grad_volumes.size(); ++i)
-    check_accumulation_buffer("geo_volume_lookup_backward_accumulate", grad_volumes[i], i);
+  const char* op = "geo_volume_lookup_backward_accumulate";
+  TORCH_CHECK_VALUE(!disps.empty(), op, ": disps must be non-empty");
+  TORCH_CHECK_VALUE(grads.size() == disps.size() * grad_volumes.size(), op, ": expected len(disps) * "
+                    "len(grad_volumes) = ", disps.size(), " * ", grad_volumes.size(), " gradients, got ", grads.size());
+  for (size_t k = 0; k < disps.size(); ++k) {
+    check_geo_volumes(grad_volumes, disps[k], scales, levels, radius, op);
+    for (size_t i = 0; i < grad_volumes.size(); ++i) {
+      const size_t index = k * grad_volumes.size() + i;
+      const auto expected = geo_volume_lookup_shape(grad_volumes[i], levels[i], radius);
+      TORCH_CHECK(grads[index].sizes() == at::IntArrayRef(expected), op, ": grads[", index, "] must have shape ",
+                  at::IntArrayRef(expected), ", got ", grads[index].sizes());
+    }
+  }
+  for (size_t i = 0; i < grad_volumes.size(); ++i) check_accumulation_buffer(op, grad_volumes[i], i);
 }
 
 // The forward's host side, shared by the devices: per volume an output in its lookup dtype and disp cast to it;
@@ -151,18 +164,22 @@ at::Tensor geo_volume_lookup_disp_backward_host(at::TensorList grads, at::Tensor
   return grad_disp.to(disp.scalar_type());
 }
 
-// geo_volume_lookup_backward_accumulate's host side, shared by the devices: the output gradient and disp cast to
-// each buffer's dtype; `launch(g, x, scale, levels, grad_volume)` adds into one buffer, skipped for an empty one.
+// geo_volume_lookup_backward_accumulate's host side, shared by the devices: per buffer, its lookups' output
+// gradients and disparities cast to its dtype, in the lookups' order; `launch(gs, xs, scale, levels, grad_volume)`
+// adds them all into one buffer, skipped for an empty one.
 template <typename Launch>
 void geo_volume_lookup_backward_accumulate_host(at::TensorList grad_volumes, at::TensorList grads,
-                                                const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                at::TensorList disps, at::ArrayRef<double> scales,
                                                 at::IntArrayRef levels, Launch&& launch) {
   for (size_t i = 0; i < grad_volumes.size(); ++i) {
     auto grad_volume = grad_volumes[i];
     if (grad_volume.numel() == 0) continue;
-    const auto g = grads[i].to(grad_volume.scalar_type()).contiguous();
-    const auto x = disp.to(grad_volume.scalar_type()).contiguous();
-    launch(g, x, scales[i], levels[i], grad_volume);
+    std::vector<at::Tensor> gs, xs;
+    for (size_t k = 0; k < disps.size(); ++k) {
+      gs.push_back(grads[k * grad_volumes.size() + i].to(grad_volume.scalar_type()).contiguous());
+      xs.push_back(disps[k].to(grad_volume.scalar_type()).contiguous());
+    }
+    launch(gs, xs, scales[i], levels[i], grad_volume);
   }
 }
 

@@ -76,9 +76,9 @@ def main(argv=None) -> int:
             volume_sum, corr_sum = torch.ops.igev_ext.gradient_sum_buffers([volume, corr])
             volume_taps = volume_sum.new_ones(batch, 2 * groups * 7, height, width)
             corr_taps = corr_sum.new_ones(batch, corr_levels * 9, height, width)
+            torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([volume_sum], [volume_taps] * 2, [disp] * 2,
+                                                                     [0.5], [2], 3)
             for _ in range(2):
-                torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([volume_sum], [volume_taps], disp, [0.5],
-                                                                         [2], 3)
                 torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_sum, corr_taps, disp, corr_levels, 4)
             with torch.no_grad():
                 # float64 references on the CPU: the sanitizer then sees our kernels, not the reference's

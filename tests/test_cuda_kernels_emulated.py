@@ -31,6 +31,13 @@ def _pointer(tensor):
     return ctypes.c_void_p(tensor.data_ptr())
 
 
+def _lookups(grads, disps):
+    """The (grads, disps, count) arguments of the emulated volume backward: pointer arrays of its lookups."""
+    pointers = ctypes.c_void_p * len(grads)
+    return (pointers(*(t.data_ptr() for t in grads)), pointers(*(t.data_ptr() for t in disps)),
+            ctypes.c_int(len(grads)))
+
+
 def _nan_like(shape):
     return torch.full(shape, float("nan"), dtype=torch.float64)
 
@@ -87,14 +94,27 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
     grad_volume_ref, grad_disp_ref = torch.autograd.grad(expected, [volume_ref, disp_ref], grad)
     grad_volume = _nan_like(volume.shape)  # contiguous, as the host entry allocates it
-    kernels.volume_backward(_pointer(grad), shape, _pointer(disp), scale_, levels_, radius_, _pointer(grad_volume), 0)
+    kernels.volume_backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
     assert_close(grad_volume, grad_volume_ref, torch.float64)
 
-    # The in-place sums of a training step: an existing buffer gains exactly the gradient.
+    # The in-place sums of a training step: an existing buffer gains exactly the gradients of every lookup, and
+    # one launch over the lookups adds what one launch per lookup adds, bit for bit (the order of the additions).
+    others = [_disparity(generator, batch, height, width, bins / scale) for _ in range(2)]
+    grads = [grad] + [torch.randn(out.shape, generator=generator, dtype=torch.float64) for _ in others]
+    disps = [disp] + others
+    expected_sum = grad_volume_ref.clone()
+    for g, d in zip(grads[1:], others):
+        finite_d, keep_d = _finite(d)
+        volume_d = volume.clone().requires_grad_()
+        expected_sum += torch.autograd.grad(oracle_geo(volume_d, finite_d, scale, levels, radius), volume_d,
+                                            g * keep_d)[0]
     buffer = torch.randn(volume.shape, generator=generator, dtype=torch.float64)
-    summed = buffer.clone()
-    kernels.volume_backward(_pointer(grad), shape, _pointer(disp), scale_, levels_, radius_, _pointer(summed), 1)
-    assert_close(summed, buffer + grad_volume_ref, torch.float64)
+    summed, chained = buffer.clone(), buffer.clone()
+    kernels.volume_backward(*_lookups(grads, disps), shape, scale_, levels_, radius_, _pointer(summed), 1)
+    assert_close(summed, buffer + expected_sum, torch.float64)
+    for g, d in zip(grads, disps):
+        kernels.volume_backward(*_lookups([g], [d]), shape, scale_, levels_, radius_, _pointer(chained), 1)
+    assert torch.equal(summed, chained)
 
     grad_disp = torch.zeros_like(disp)  # the host entry zeroes it, then each volume adds its share
     kernels.volume_disp_backward(_pointer(grad), _pointer(volume), shape, strides, _pointer(disp), scale_, levels_,

@@ -463,8 +463,17 @@ def test_accumulate_ops_opcheck(device, generator):
     buffers = [torch.zeros(1, 4, 16, 2, 5, device=device), torch.zeros(1, 4, 8, 2, 5, device=device)]
     grads = [torch.randn(1, 72, 2, 5, generator=generator).to(device),
              torch.randn(1, 36, 2, 5, generator=generator).to(device)]
+    other = (torch.rand(1, 1, 2, 5, generator=generator) * 10).to(device)
+    more = [torch.randn(g.shape, generator=generator).to(device) for g in grads]
     torch.library.opcheck(torch.ops.igev_ext.geo_volume_lookup_backward_accumulate.default,
-                          (buffers, grads, disp, [1.0, 0.5], [2, 1], 4))
+                          (buffers, grads + more, [disp, other], [1.0, 0.5], [2, 1], 4))
+    with pytest.raises(ValueError, match=r"expected len\(disps\) \* len\(grad_volumes\) = 2 \* 2 gradients, got 2"):
+        torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(buffers, grads, [disp, other], [1.0, 0.5], [2, 1], 4)
+    with pytest.raises(ValueError, match="disps must be non-empty"):
+        torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(buffers, [], [], [1.0, 0.5], [2, 1], 4)
+    with pytest.raises(RuntimeError, match=r"grads\[2\] must have shape \[1, 72, 2, 5\]"):
+        torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(buffers, grads + grads[::-1], [disp, other],
+                                                                 [1.0, 0.5], [2, 1], 4)
     corr_buffer = torch.zeros(1, 2, 5, 8, device=device)
     torch.library.opcheck(torch.ops.igev_ext.corr_lookup_backward_accumulate.default,
                           (corr_buffer, torch.randn(1, 18, 2, 5, generator=generator).to(device), disp, 2, 4))

@@ -202,15 +202,18 @@ at::Tensor geo_volume_lookup_disp_backward_cpu(at::TensorList grads, at::TensorL
 }
 
 void geo_volume_lookup_backward_accumulate_cpu(at::TensorList grad_volumes, at::TensorList grads,
-                                               const at::Tensor& disp, at::ArrayRef<double> scales,
+                                               at::TensorList disps, at::ArrayRef<double> scales,
                                                at::IntArrayRef levels, int64_t radius) {
-  check_geo_volume_accumulation(grad_volumes, grads, disp, scales, levels, radius);
+  check_geo_volume_accumulation(grad_volumes, grads, disps, scales, levels, radius);
   geo_volume_lookup_backward_accumulate_host(
-      grad_volumes, grads, disp, scales, levels,
-      [&](const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& grad_volume) {
+      grad_volumes, grads, disps, scales, levels,
+      [&](const std::vector<at::Tensor>& gs, const std::vector<at::Tensor>& xs, double scale, int64_t level_count,
+          at::Tensor& grad_volume) {
         AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cpu", [&] {
-          geo_volume_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, scale, level_count, radius,
-                                                                          grad_volume);
+          // one lookup after another: each adds the bin rows its windows touched (cache-sized row runs)
+          for (size_t k = 0; k < gs.size(); ++k)
+            geo_volume_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(gs[k], xs[k], scale, level_count,
+                                                                            radius, grad_volume);
         });
       });
 }

@@ -7,6 +7,7 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <vector>
 
 #include "../geo_volume_lookup.h"
@@ -56,10 +57,11 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
         AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "geo_volume_lookup_backward_cuda",
                                         [&] {
           using acc_t = at::opmath_type<scalar_t>;
+          LookupIterations<acc_t> lookup{{g.const_data_ptr<acc_t>()}, {x.const_data_ptr<acc_t>()}, 1};
           geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
               <<<volume_backward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
-                  g.const_data_ptr<acc_t>(), volume_shape(v), x.const_data_ptr<acc_t>(), static_cast<acc_t>(scale),
-                  level_count, radius, grad_volume.mutable_data_ptr<scalar_t>());
+                  lookup, volume_shape(v), static_cast<acc_t>(scale), level_count, radius,
+                  grad_volume.mutable_data_ptr<scalar_t>());
           C10_CUDA_KERNEL_LAUNCH_CHECK();
         });
       });
@@ -88,21 +90,31 @@ at::Tensor geo_volume_lookup_disp_backward_cuda(at::TensorList grads, at::Tensor
 }
 
 void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at::TensorList grads,
-                                                const at::Tensor& disp, at::ArrayRef<double> scales,
+                                                at::TensorList disps, at::ArrayRef<double> scales,
                                                 at::IntArrayRef levels, int64_t radius) {
-  check_geo_volume_accumulation(grad_volumes, grads, disp, scales, levels, radius);
-  const c10::cuda::CUDAGuard device_guard(disp.device());
+  check_geo_volume_accumulation(grad_volumes, grads, disps, scales, levels, radius);
+  const c10::cuda::CUDAGuard device_guard(disps[0].device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   geo_volume_lookup_backward_accumulate_host(
-      grad_volumes, grads, disp, scales, levels,
-      [&](const at::Tensor& g, const at::Tensor& x, double scale, int64_t level_count, at::Tensor& grad_volume) {
+      grad_volumes, grads, disps, scales, levels,
+      [&](const std::vector<at::Tensor>& gs, const std::vector<at::Tensor>& xs, double scale, int64_t level_count,
+          at::Tensor& grad_volume) {
         AT_DISPATCH_FLOATING_TYPES(grad_volume.scalar_type(), "geo_volume_lookup_backward_accumulate_cuda", [&] {
           const auto shape = volume_shape(grad_volume);
-          geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
-              <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
-                  g.const_data_ptr<scalar_t>(), shape, x.const_data_ptr<scalar_t>(), static_cast<scalar_t>(scale),
-                  level_count, radius, grad_volume.mutable_data_ptr<scalar_t>());
-          C10_CUDA_KERNEL_LAUNCH_CHECK();
+          // a launch per kMaxLookupIterations lookups, each adding to the sums of the launches before it
+          for (size_t first = 0; first < gs.size(); first += kMaxLookupIterations) {
+            LookupIterations<scalar_t> lookups{};
+            lookups.count = static_cast<int>(std::min<size_t>(kMaxLookupIterations, gs.size() - first));
+            for (int k = 0; k < lookups.count; ++k) {
+              lookups.grad[k] = gs[first + k].const_data_ptr<scalar_t>();
+              lookups.disp[k] = xs[first + k].const_data_ptr<scalar_t>();
+            }
+            geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
+                <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
+                    lookups, shape, static_cast<scalar_t>(scale), level_count, radius,
+                    grad_volume.mutable_data_ptr<scalar_t>());
+            C10_CUDA_KERNEL_LAUNCH_CHECK();
+          }
         });
       });
 }

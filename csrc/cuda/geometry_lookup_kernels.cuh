@@ -73,71 +73,96 @@ constexpr int kBinChunk = 8;
 
 __host__ __device__ inline int64_t bin_chunks(int64_t bins) { return (bins + kBinChunk - 1) / kBinChunk; }
 
-// grad_volume[b, c, d, h, w] (contiguous) = sum_l (1 / 2^l) d(taps of level l) / d(bin d >> l).
+// Up to kMaxLookupIterations lookups of one volume (a training step's GRU iterations): each one's output gradient
+// and disparity, both contiguous ([B, levels*C*T, H, W] and [B, 1, H, W]), in the order their gradients are summed.
+constexpr int kMaxLookupIterations = 32;
+
+template <typename acc_t>
+struct LookupIterations {
+  const acc_t* grad[kMaxLookupIterations];
+  const acc_t* disp[kMaxLookupIterations];
+  int count;
+};
+
+// grad_volume[b, c, d, h, w] (contiguous) = sum_i sum_l (1 / 2^l) d(taps of level l at iteration i) / d(bin d >> l).
 // A thread per pixel (blockIdx.z decodes to (b, c)) walks its line in chunks of kBinChunk bins: for a given chunk
 // and bin every lane of a warp writes the same plane, so the stores coalesce whatever the pixels' windows (a thread
-// per bin would scatter them over the planes its window covers). Per chunk and level, each pooled bin's gradient
-// is formed once from taps read once (a level-l bin feeds 2^l raw bins), and the sums run over l in order.
+// per bin would scatter them over the planes its window covers). Per chunk, iteration and level, each pooled bin's
+// gradient is formed once from taps read once (a level-l bin feeds 2^l raw bins); an iteration's levels are summed
+// first, in order, then added to the chunk's running sum in the iterations' order, in registers: the additions
+// autograd makes of per-iteration gradients, and each element written once for all iterations (the per-iteration
+// read-modify-write of a buffer was most of a training step's lookup backward: benchmarks/NOTES.md).
 // kAccumulate: the sum is added to the fp32 (fp64) buffer grad_volume where a window touched the element (elsewhere
-// it is an exact zero and the element is neither read nor written), so the iterations of a training step sum in
-// place. Index arithmetic is int past the window test, and 2^-l multiplies (benchmarks/NOTES.md: the same walk in
-// int64 with divisions ran 1.7x slower than a thread per (pixel, chunk); this one 1.1-1.5x faster, bitwise equal).
+// it is an exact zero and the element is neither read nor written). Index arithmetic is int past the window test,
+// and 2^-l multiplies (benchmarks/NOTES.md: the same walk in int64 with divisions ran 1.7x slower).
 template <typename out_t, typename acc_t, bool kAccumulate>
-__global__ void geo_volume_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, VolumeShape n,
-                                                       const acc_t* __restrict__ disp, acc_t scale, int64_t levels,
-                                                       int64_t radius, out_t* __restrict__ grad_volume) {
+__global__ void geo_volume_lookup_backward_cuda_kernel(LookupIterations<acc_t> iterations, VolumeShape n, acc_t scale,
+                                                       int64_t levels, int64_t radius,
+                                                       out_t* __restrict__ grad_volume) {
   const int64_t HW = n.H * n.W;
   const int T = static_cast<int>(taps(radius)), chunks = static_cast<int>(bin_chunks(n.D));
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
     const int64_t b = bc / n.C, c = bc % n.C;
-    const acc_t x = disp[b * HW + p] * scale;
     for (int chunk = 0; chunk < chunks; ++chunk) {
       const int d0 = chunk * kBinChunk;
-      acc_t sum[kBinChunk];
-      bool touched[kBinChunk];
+      out_t* elements = grad_volume + (bc * n.D + d0) * HW + p;  // bin d0 + i at elements[i * HW]
+      acc_t total[kBinChunk];
+      bool hit[kBinChunk];
 #pragma unroll
-      for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
+      for (int i = 0; i < kBinChunk; ++i) total[i] = acc_t(0), hit[i] = false;
       bool any = false;
-      for (int l = 0; l < levels; ++l) {
-        // the forward's window at x / 2^l, which x * 2^-l is exactly
-        const acc_t inv_size = acc_t(1) / static_cast<acc_t>(int64_t(1) << l);
-        const auto window = tap_window(x * inv_size - static_cast<acc_t>(radius));
-        // the chunk's level-l bins low .. high against the window's first .. first + T; past this test the
-        // tap index k = j - first lies within [-kBinChunk, T + kBinChunk]: int
-        const int low = d0 >> l, high = (d0 + kBinChunk - 1) >> l, bins = static_cast<int>(n.D >> l);
-        if (!window.valid || window.first > high || window.first + T < low) continue;
-        const acc_t* g = grad + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-        const auto tap = [&](int t) { return t >= 0 && t < T ? g[t * HW] : acc_t(0); };
-        // pooled bin j is tap k = j - first's right neighbour and tap k - 1's left: it reads g(k) and g(k - 1)
-        int j = low, k = static_cast<int>(low - window.first);
-        acc_t g_right = tap(k), g_left = tap(k - 1);
-        const auto bin = [&] {  // pooled bin j's gradient
-          return bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_right : g_left; }) * inv_size;
-        };
-        acc_t gradient = bin();
+      for (int it = 0; it < iterations.count; ++it) {
+        const acc_t x = iterations.disp[it][b * HW + p] * scale;
+        acc_t sum[kBinChunk];
+        bool touched[kBinChunk];
+#pragma unroll
+        for (int i = 0; i < kBinChunk; ++i) sum[i] = acc_t(0), touched[i] = false;
+        for (int l = 0; l < levels; ++l) {
+          // the forward's window at x / 2^l, which x * 2^-l is exactly
+          const acc_t inv_size = acc_t(1) / static_cast<acc_t>(int64_t(1) << l);
+          const auto window = tap_window(x * inv_size - static_cast<acc_t>(radius));
+          // the chunk's level-l bins low .. high against the window's first .. first + T; past this test the
+          // tap index k = j - first lies within [-kBinChunk, T + kBinChunk]: int
+          const int low = d0 >> l, high = (d0 + kBinChunk - 1) >> l, bins = static_cast<int>(n.D >> l);
+          if (!window.valid || window.first > high || window.first + T < low) continue;
+          const acc_t* g = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
+          const auto tap = [&](int t) { return t >= 0 && t < T ? g[t * HW] : acc_t(0); };
+          // pooled bin j is tap k = j - first's right neighbour and tap k - 1's left: it reads g(k) and g(k - 1)
+          int j = low, k = static_cast<int>(low - window.first);
+          acc_t g_right = tap(k), g_left = tap(k - 1);
+          const auto bin = [&] {  // pooled bin j's gradient
+            return bin_gradient(window.a, k, T, [&](int64_t t) { return t == k ? g_right : g_left; }) * inv_size;
+          };
+          acc_t gradient = bin();
+#pragma unroll
+          for (int i = 0; i < kBinChunk; ++i) {
+            if (((d0 + i) >> l) != j) {  // the next pooled bin: slide the two taps by one
+              ++j, ++k, g_left = g_right, g_right = tap(k);
+              gradient = bin();
+            }
+            if (d0 + i >= n.D || j >= bins || k < 0 || k > T) continue;  // (bins: the sample pooling drops)
+            sum[i] += gradient;
+            touched[i] = true;
+          }
+        }
 #pragma unroll
         for (int i = 0; i < kBinChunk; ++i) {
-          if (((d0 + i) >> l) != j) {  // the next pooled bin: slide the two taps by one
-            ++j, ++k, g_left = g_right, g_right = tap(k);
-            gradient = bin();
-          }
-          if (d0 + i >= n.D || j >= bins || k < 0 || k > T) continue;  // (bins: the sample pooling drops)
-          sum[i] += gradient;
-          touched[i] = any = true;
+          if (!touched[i]) continue;
+          // an element's first touch starts from the buffer's value (kAccumulate) or zero: the sums then run as
+          // the buffer's in-place additions would, one iteration after another
+          const acc_t start = hit[i] ? total[i] : kAccumulate ? static_cast<acc_t>(elements[i * HW]) : acc_t(0);
+          total[i] = start + sum[i];
+          hit[i] = any = true;
         }
       }
       if (kAccumulate && !any) continue;
 #pragma unroll
       for (int i = 0; i < kBinChunk; ++i) {
         if (d0 + i >= n.D) break;
-        out_t* element = grad_volume + (bc * n.D + d0 + i) * HW + p;
-        if constexpr (kAccumulate) {
-          if (touched[i]) *element += sum[i];
-        } else {
-          *element = static_cast<out_t>(sum[i]);
-        }
+        if (kAccumulate && !hit[i]) continue;
+        elements[i * HW] = static_cast<out_t>(total[i]);
       }
     }
   }

@@ -2,9 +2,12 @@
 
 Through the functional op, every iteration's backward returns a full-size gradient of each volume
 (and of the stored correlation) and autograd adds the 22 of a training step: at the train point
-about 0.5 GB written and 1.5 GB read per iteration. Here each iteration's backward adds into one
-fp32 (fp64) buffer per source, only the bins its taps touched, and one node (:class:`_SourceSink`,
-which every iteration's lookup depends on) hands the sums to autograd once, after all of them ran.
+about 0.5 GB written and 1.5 GB read per iteration. Here the sums go into one fp32 (fp64) buffer per
+source, only where taps touched, and one node (:class:`_SourceSink`, which every iteration's lookup
+depends on) hands them to autograd once, after all of them ran. The stored correlation's buffer gains
+each iteration's gradient in its backward; the volumes' output gradients are kept (in place of the
+features the GRU's backward frees) until the sink, which sums all iterations in one pass: each
+element written once instead of read and written by every iteration.
 For fp32 sources the values are autograd's: the same additions in the order autograd makes them
 (latest iteration first). Half-precision sources are summed in fp32 (autograd would sum in their
 dtype) and cast once. Eager only: under ``torch.compile`` the functional op runs (its graph must not
@@ -42,7 +45,8 @@ class SourceGradients:
     def __init__(self, volumes, scales, levels, radius, corr, corr_levels):
         self.volumes, self.scales, self.levels, self.radius = volumes, scales, levels, radius
         self.corr, self.corr_levels = corr, corr_levels
-        self.buffers: Optional[List[torch.Tensor]] = None
+        self.corr_buffer: Optional[torch.Tensor] = None
+        self.lookups: List[tuple] = []  # per iteration: (the volumes' output gradients, its disparity)
         self.graphs: List[List[Optional[torch.Tensor]]] = []  # per iteration, create_graph=True only
 
     def sources(self) -> List[torch.Tensor]:
@@ -51,28 +55,43 @@ class SourceGradients:
     def add(self, grads, disp: torch.Tensor) -> None:
         """Adds one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;
         None where unused)."""
-        if self.buffers is None:
-            self.buffers = torch.ops.igev_ext.gradient_sum_buffers(self.sources())
-        used = [i for i in range(len(self.volumes)) if grads[i] is not None]
-        if used:
-            torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(
-                [self.buffers[i] for i in used], [grads[i] for i in used], disp, [self.scales[i] for i in used],
-                [self.levels[i] for i in used], self.radius)
+        volume_grads = [g if g is None else g.contiguous() for g in grads[:len(self.volumes)]]
+        if any(g is not None for g in volume_grads):
+            self.lookups.append((volume_grads, disp))
         if self.corr is not None and grads[len(self.volumes)] is not None:
-            torch.ops.igev_ext.corr_lookup_backward_accumulate(self.buffers[-1], grads[len(self.volumes)], disp,
+            if self.corr_buffer is None:
+                self.corr_buffer = torch.ops.igev_ext.gradient_sum_buffers([self.corr])[0]
+            torch.ops.igev_ext.corr_lookup_backward_accumulate(self.corr_buffer, grads[len(self.volumes)], disp,
                                                                self.corr_levels, self.radius)
+
+    def _volume_sums(self) -> List[Optional[torch.Tensor]]:
+        """Each volume's buffer with the kept iterations' gradients added, in the order they came (None if none
+        came), the iterations then let go."""
+        lookups, self.lookups = self.lookups, []
+        sums = []
+        for i, volume in enumerate(self.volumes):
+            used = [(grads[i], disp) for grads, disp in lookups if grads[i] is not None]
+            if not used:
+                sums.append(None)
+                continue
+            buffer = torch.ops.igev_ext.gradient_sum_buffers([volume])[0]
+            torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(
+                [buffer], [g for g, _ in used], [d for _, d in used], [self.scales[i]], [self.levels[i]], self.radius)
+            sums.append(buffer)
+        return sums
 
     def take(self) -> List[Optional[torch.Tensor]]:
         """The sums in the sources' dtypes (None each if no iteration added), and a fresh start for the
         next backward pass (``retain_graph``)."""
-        buffers, self.buffers = self.buffers, None
         graphs, self.graphs = self.graphs, []
         if graphs:
             return [None if all(g is None for g in column) else sum(g for g in column if g is not None)
                     for column in zip(*graphs)]
-        if buffers is None:
-            return [None] * len(self.sources())
-        return [b if b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(buffers, self.sources())]
+        buffers = self._volume_sums()
+        if self.corr is not None:
+            buffers.append(self.corr_buffer)
+            self.corr_buffer = None
+        return [b if b is None or b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(buffers, self.sources())]
 
 
 class _SourceSink(torch.autograd.Function):

@@ -98,7 +98,7 @@ def _disp_backward_fake(grads, volumes, disp, scales, levels, radius):
 
 
 @register_fake("geo_volume_lookup_backward_accumulate")
-def _backward_accumulate_fake(grad_volumes, grads, disp, scales, levels, radius):
+def _backward_accumulate_fake(grad_volumes, grads, disps, scales, levels, radius):
     return None
 
 

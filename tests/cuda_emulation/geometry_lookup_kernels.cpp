@@ -23,11 +23,15 @@ void volume_forward(const double* volume, const int64_t* shape, const int64_t* s
                  volume_shape(shape), disp, scale, levels, radius, out);
 }
 
-void volume_backward(const double* grad, const int64_t* shape, const double* disp, double scale, int64_t levels,
-                     int64_t radius, double* grad_volume, int accumulate) {
+// `count` lookups (at most kMaxLookupIterations): grads[k] and disps[k], summed in that order.
+void volume_backward(const double* const* grads, const double* const* disps, int count, const int64_t* shape,
+                     double scale, int64_t levels, int64_t radius, double* grad_volume, int accumulate) {
   const auto kernel = accumulate ? geo_volume_lookup_backward_cuda_kernel<double, double, true>
                                  : geo_volume_lookup_backward_cuda_kernel<double, double, false>;
-  emulate_launch(volume_backward_grid(volume_shape(shape)), kElementThreads, kernel, grad, volume_shape(shape), disp,
+  LookupIterations<double> lookups{};
+  lookups.count = count;
+  for (int k = 0; k < count; ++k) lookups.grad[k] = grads[k], lookups.disp[k] = disps[k];
+  emulate_launch(volume_backward_grid(volume_shape(shape)), kElementThreads, kernel, lookups, volume_shape(shape),
                  scale, levels, radius, grad_volume);
 }
 
