@@ -10,6 +10,7 @@
 #include <torch/library.h>
 
 #include <array>
+#include <vector>
 
 #include "lookup.h"
 #include "output_tensor.h"
@@ -22,11 +23,12 @@ inline void define_corr_lookup_schemas(torch::Library& m) {
   // w / 2^l - disp / 2^l + t -> [B, levels*(2r+1), H, W] fp32, channel l*T + t + r.
   m.def("corr_lookup(Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
   m.def("corr_lookup_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
-  // The same gradients added in place to contiguous fp32 (fp64) buffers of the sources' shapes (each bin the
-  // lookup touched): a training step's iterations summed without a full-size gradient per iteration.
+  // The gradients of several lookups (a training step's iterations: grads[k] the output gradient of the lookup at
+  // disps[k]) added in place to a contiguous fp32 (fp64) buffer of corr's shape, one lookup after another (each bin
+  // a lookup touched): summed without a full-size gradient per iteration, each element written once.
   m.def(
-      "corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor grad, Tensor disp, int levels, int radius) "
-      "-> ()");
+      "corr_lookup_backward_accumulate(Tensor(a!) grad_corr, Tensor[] grads, Tensor[] disps, int levels, "
+      "int radius) -> ()");
   // Gradients with respect to disp (the models detach disp; these serve the optional disp_grad=True).
   m.def("corr_lookup_disp_backward(Tensor grad, Tensor corr, Tensor disp, int levels, int radius) -> Tensor");
 }
@@ -47,12 +49,19 @@ inline void check_corr(const at::Tensor& corr, const at::Tensor& disp, int64_t l
   check_lookup_output(op, corr_lookup_shape(corr, levels, radius), radius);
 }
 
-// corr_lookup_backward_accumulate: the buffer stands for the correlation.
-inline void check_corr_accumulation(const at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+// corr_lookup_backward_accumulate: the buffer stands for the correlation, looked up at each of disps.
+inline void check_corr_accumulation(const at::Tensor& grad_corr, at::TensorList grads, at::TensorList disps,
                                     int64_t levels, int64_t radius) {
-  check_corr(grad_corr, disp, levels, radius);
-  check_lookup_grad("corr_lookup_backward_accumulate", grad, corr_lookup_shape(grad_corr, levels, radius));
-  check_accumulation_buffer("corr_lookup_backward_accumulate", grad_corr, 0);
+  const char* op = "corr_lookup_backward_accumulate";
+  TORCH_CHECK_VALUE(!disps.empty() && grads.size() == disps.size(), op,
+                    ": grads and disps must be non-empty and of one length, got ", grads.size(), " and ", disps.size());
+  const auto expected = corr_lookup_shape(grad_corr, levels, radius);
+  for (size_t k = 0; k < disps.size(); ++k) {
+    check_corr(grad_corr, disps[k], levels, radius, op);
+    TORCH_CHECK(grads[k].sizes() == at::IntArrayRef(expected), op, ": grads[", k, "] must have shape ",
+                at::IntArrayRef(expected), ", got ", grads[k].sizes());
+  }
+  check_accumulation_buffer(op, grad_corr, 0);
 }
 
 // The correlation gradient's host side, shared by the devices: a gradient of corr's shape and dtype, the output
@@ -69,15 +78,19 @@ at::Tensor corr_lookup_backward_host(const at::Tensor& grad, const at::Tensor& c
   return grad_corr;
 }
 
-// corr_lookup_backward_accumulate's host side, shared by the devices: the output gradient and disp cast to the
-// buffer's dtype; `launch(g, x)` adds into the buffer, skipped for an empty one.
+// corr_lookup_backward_accumulate's host side, shared by the devices: the lookups' output gradients and
+// disparities cast to the buffer's dtype, in the lookups' order; `launch(gs, xs)` adds them all into the buffer,
+// skipped for an empty one.
 template <typename Launch>
-void corr_lookup_backward_accumulate_host(const at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+void corr_lookup_backward_accumulate_host(const at::Tensor& grad_corr, at::TensorList grads, at::TensorList disps,
                                           Launch&& launch) {
   if (grad_corr.numel() == 0) return;
-  const auto x = disp.to(grad_corr.scalar_type()).contiguous();
-  const auto g = grad.to(grad_corr.scalar_type()).contiguous();
-  launch(g, x);
+  std::vector<at::Tensor> gs, xs;
+  for (size_t k = 0; k < disps.size(); ++k) {
+    gs.push_back(grads[k].to(grad_corr.scalar_type()).contiguous());
+    xs.push_back(disps[k].to(grad_corr.scalar_type()).contiguous());
+  }
+  launch(gs, xs);
 }
 
 }  // namespace igev_ext

@@ -78,8 +78,7 @@ def main(argv=None) -> int:
             corr_taps = corr_sum.new_ones(batch, corr_levels * 9, height, width)
             torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([volume_sum], [volume_taps] * 2, [disp] * 2,
                                                                      [0.5], [2], 3)
-            for _ in range(2):
-                torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_sum, corr_taps, disp, corr_levels, 4)
+            torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_sum, [corr_taps] * 2, [disp] * 2, corr_levels, 4)
             with torch.no_grad():
                 # float64 references on the CPU: the sanitizer then sees our kernels, not the reference's
                 # torch ops (im2col's resize copies uninitialised bytes, which initcheck reports).

@@ -152,12 +152,24 @@ def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radi
     grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
     grad_corr_ref, grad_disp_ref = torch.autograd.grad(expected, [corr_ref, disp_ref], grad)
     grad_corr = _nan_like(corr.shape)
-    kernels.corr_backward(_pointer(grad), shape, _pointer(disp), levels_, radius_, _pointer(grad_corr), 0)
+    kernels.corr_backward(*_lookups([grad], [disp]), shape, levels_, radius_, _pointer(grad_corr), 0)
     assert_close(grad_corr, grad_corr_ref, torch.float64)
+    # several lookups' in-place sums, as the volumes'
+    others = [_disparity(generator, batch, height, width, width) for _ in range(2)]
+    grads = [grad] + [torch.randn(out.shape, generator=generator, dtype=torch.float64) for _ in others]
+    disps = [disp] + others
+    expected_sum = grad_corr_ref.clone()
+    for g, d in zip(grads[1:], others):
+        finite_d, keep_d = _finite(d)
+        corr_d = corr.clone().requires_grad_()
+        expected_sum += torch.autograd.grad(oracle_corr(corr_d, finite_d, levels, radius), corr_d, g * keep_d)[0]
     buffer = torch.randn(corr.shape, generator=generator, dtype=torch.float64)
-    summed = buffer.clone()
-    kernels.corr_backward(_pointer(grad), shape, _pointer(disp), levels_, radius_, _pointer(summed), 1)
-    assert_close(summed, buffer + grad_corr_ref, torch.float64)
+    summed, chained = buffer.clone(), buffer.clone()
+    kernels.corr_backward(*_lookups(grads, disps), shape, levels_, radius_, _pointer(summed), 1)
+    assert_close(summed, buffer + expected_sum, torch.float64)
+    for g, d in zip(grads, disps):
+        kernels.corr_backward(*_lookups([g], [d]), shape, levels_, radius_, _pointer(chained), 1)
+    assert torch.equal(summed, chained)
 
     grad_disp = _nan_like(disp.shape)
     kernels.corr_disp_backward(_pointer(grad), _pointer(corr), shape, strides, _pointer(disp), levels_, radius_,

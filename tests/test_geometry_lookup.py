@@ -475,11 +475,16 @@ def test_accumulate_ops_opcheck(device, generator):
         torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(buffers, grads + grads[::-1], [disp, other],
                                                                  [1.0, 0.5], [2, 1], 4)
     corr_buffer = torch.zeros(1, 2, 5, 8, device=device)
+    corr_grads = [torch.randn(1, 18, 2, 5, generator=generator).to(device) for _ in range(2)]
     torch.library.opcheck(torch.ops.igev_ext.corr_lookup_backward_accumulate.default,
-                          (corr_buffer, torch.randn(1, 18, 2, 5, generator=generator).to(device), disp, 2, 4))
+                          (corr_buffer, corr_grads, [disp, other], 2, 4))
     with pytest.raises(RuntimeError, match="accumulation buffer 0 must be a contiguous float32 or float64"):
-        torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer.half(), torch.zeros(1, 18, 2, 5, device=device),
-                                                           disp, 2, 4)
+        torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer.half(), corr_grads[:1], [disp], 2, 4)
+    with pytest.raises(ValueError, match="grads and disps must be non-empty and of one length, got 2 and 1"):
+        torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer, corr_grads, [disp], 2, 4)
+    with pytest.raises(RuntimeError, match=r"grads\[1\] must have shape \[1, 18, 2, 5\], got \[1, 9, 2, 5\]"):
+        torch.ops.igev_ext.corr_lookup_backward_accumulate(corr_buffer, [corr_grads[0], corr_grads[1][:, :9]],
+                                                           [disp, other], 2, 4)
 
 
 def test_gradient_sum_buffers(device):

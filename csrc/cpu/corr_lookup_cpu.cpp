@@ -133,14 +133,16 @@ at::Tensor corr_lookup_backward_cpu(const at::Tensor& grad, const at::Tensor& co
       });
 }
 
-void corr_lookup_backward_accumulate_cpu(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+void corr_lookup_backward_accumulate_cpu(at::Tensor& grad_corr, at::TensorList grads, at::TensorList disps,
                                          int64_t levels, int64_t radius) {
-  check_corr_accumulation(grad_corr, grad, disp, levels, radius);
-  corr_lookup_backward_accumulate_host(grad_corr, grad, disp, [&](const at::Tensor& g, const at::Tensor& x) {
-    AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cpu", [&] {
-      corr_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(g, x, levels, radius, grad_corr);
-    });
-  });
+  check_corr_accumulation(grad_corr, grads, disps, levels, radius);
+  corr_lookup_backward_accumulate_host(
+      grad_corr, grads, disps, [&](const std::vector<at::Tensor>& gs, const std::vector<at::Tensor>& xs) {
+        AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cpu", [&] {
+          for (size_t k = 0; k < gs.size(); ++k)  // one lookup after another, each adding the bins it touched
+            corr_lookup_backward_cpu_kernel<scalar_t, scalar_t, true>(gs[k], xs[k], levels, radius, grad_corr);
+        });
+      });
 }
 
 at::Tensor corr_lookup_disp_backward_cpu(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,

@@ -10,6 +10,7 @@
 #include "../corr_lookup.h"
 #include "geometry_lookup_kernels.cuh"
 #include "grid_stride.cuh"
+#include "lookup_iterations.cuh"
 
 namespace igev_ext {
 namespace {
@@ -49,31 +50,35 @@ at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& c
       grad, corr, disp, [&](const at::Tensor& g, const at::Tensor& x, at::Tensor& grad_corr) {
         AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_backward_cuda", [&] {
           using acc_t = at::opmath_type<scalar_t>;
+          LookupIterations<acc_t> lookup{{g.const_data_ptr<acc_t>()}, {x.const_data_ptr<acc_t>()}, 1};
           corr_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
               <<<corr_backward_grid(corr_shape(corr)), kCorrGradThreads, 0, stream>>>(
-                  g.const_data_ptr<acc_t>(), corr_shape(corr), x.const_data_ptr<acc_t>(), levels, radius,
-                  grad_corr.mutable_data_ptr<scalar_t>());
+                  lookup, corr_shape(corr), levels, radius, grad_corr.mutable_data_ptr<scalar_t>());
           C10_CUDA_KERNEL_LAUNCH_CHECK();
         });
       });
 }
 
-void corr_lookup_backward_accumulate_cuda(at::Tensor& grad_corr, const at::Tensor& grad, const at::Tensor& disp,
+void corr_lookup_backward_accumulate_cuda(at::Tensor& grad_corr, at::TensorList grads, at::TensorList disps,
                                           int64_t levels, int64_t radius) {
-  check_corr_accumulation(grad_corr, grad, disp, levels, radius);
-  TORCH_CHECK(grad_corr.numel() == 0 || disp.numel() < (int64_t(1) << 31),
-              "corr_lookup_backward_accumulate: at most 2^31 - 1 pixels (a block each), got ", disp.sizes());
-  const c10::cuda::CUDAGuard device_guard(disp.device());
+  check_corr_accumulation(grad_corr, grads, disps, levels, radius);
+  TORCH_CHECK(grad_corr.numel() == 0 || disps[0].numel() < (int64_t(1) << 31),
+              "corr_lookup_backward_accumulate: at most 2^31 - 1 pixels (a block each), got ", disps[0].sizes());
+  const c10::cuda::CUDAGuard device_guard(disps[0].device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  corr_lookup_backward_accumulate_host(grad_corr, grad, disp, [&](const at::Tensor& g, const at::Tensor& x) {
-    AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cuda", [&] {
-      corr_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
-          <<<corr_backward_grid(corr_shape(grad_corr)), kCorrGradThreads, 0, stream>>>(
-              g.const_data_ptr<scalar_t>(), corr_shape(grad_corr), x.const_data_ptr<scalar_t>(), levels, radius,
-              grad_corr.mutable_data_ptr<scalar_t>());
-      C10_CUDA_KERNEL_LAUNCH_CHECK();
-    });
-  });
+  corr_lookup_backward_accumulate_host(
+      grad_corr, grads, disps, [&](const std::vector<at::Tensor>& gs, const std::vector<at::Tensor>& xs) {
+        AT_DISPATCH_FLOATING_TYPES(grad_corr.scalar_type(), "corr_lookup_backward_accumulate_cuda", [&] {
+          // a launch per kMaxLookupIterations lookups, each adding to the sums of the launches before it
+          for (size_t first = 0; first < gs.size(); first += kMaxLookupIterations) {
+            const auto lookups = lookup_iterations<scalar_t>(gs, xs, first);
+            corr_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
+                <<<corr_backward_grid(corr_shape(grad_corr)), kCorrGradThreads, 0, stream>>>(
+                    lookups, corr_shape(grad_corr), levels, radius, grad_corr.mutable_data_ptr<scalar_t>());
+            C10_CUDA_KERNEL_LAUNCH_CHECK();
+          }
+        });
+      });
 }
 
 at::Tensor corr_lookup_disp_backward_cuda(const at::Tensor& grad, const at::Tensor& corr, const at::Tensor& disp,

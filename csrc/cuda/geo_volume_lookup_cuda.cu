@@ -7,12 +7,12 @@
 #include <c10/cuda/CUDAGuard.h>
 #include <torch/library.h>
 
-#include <algorithm>
 #include <vector>
 
 #include "../geo_volume_lookup.h"
 #include "geometry_lookup_kernels.cuh"
 #include "grid_stride.cuh"
+#include "lookup_iterations.cuh"
 
 namespace igev_ext {
 namespace {
@@ -103,12 +103,7 @@ void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at:
           const auto shape = volume_shape(grad_volume);
           // a launch per kMaxLookupIterations lookups, each adding to the sums of the launches before it
           for (size_t first = 0; first < gs.size(); first += kMaxLookupIterations) {
-            LookupIterations<scalar_t> lookups{};
-            lookups.count = static_cast<int>(std::min<size_t>(kMaxLookupIterations, gs.size() - first));
-            for (int k = 0; k < lookups.count; ++k) {
-              lookups.grad[k] = gs[first + k].const_data_ptr<scalar_t>();
-              lookups.disp[k] = xs[first + k].const_data_ptr<scalar_t>();
-            }
+            const auto lookups = lookup_iterations<scalar_t>(gs, xs, first);
             geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
                 <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
                     lookups, shape, static_cast<scalar_t>(scale), level_count, radius,

@@ -240,36 +240,40 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
 
 constexpr int kCorrGradThreads = 128;
 
-// grad_corr[b, h, w, v] (contiguous): blockIdx.x decodes to the pixel (b, h, w), threads run along v
-// (coalesced writes), and share the pixel's windows and tap gradients. kAccumulate: added to the fp32 (fp64)
-// buffer grad_corr where a window touched the bin, as the volumes' gradient.
+// grad_corr[b, h, w, v] (contiguous) = sum over the lookups (LookupIterations, each grad [B, levels*T, H, W]): blockIdx.x
+// decodes to the pixel (b, h, w), threads run along v (coalesced writes). A lookup's levels are summed first, then
+// added to the running sum in the lookups' order, each element written once (as the volumes' gradient). kAccumulate:
+// added to the fp32 (fp64) buffer grad_corr where a window touched the bin.
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kCorrGradThreads)
-    corr_lookup_backward_cuda_kernel(const acc_t* __restrict__ grad, CorrShape n, const acc_t* __restrict__ disp,
-                                     int64_t levels, int64_t radius, out_t* __restrict__ grad_corr) {
+    corr_lookup_backward_cuda_kernel(LookupIterations<acc_t> iterations, CorrShape n, int64_t levels, int64_t radius,
+                                     out_t* __restrict__ grad_corr) {
   const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
-  const acc_t position = static_cast<acc_t>(p % n.W) - disp[pixel];
   for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
-    acc_t sum = acc_t(0);
-    bool touched = false;
-    for (int64_t l = 0; l < levels; ++l) {
-      const int64_t j = v >> l;
-      if (j >= (n.W2 >> l)) continue;
-      const acc_t size = static_cast<acc_t>(int64_t(1) << l);
-      const auto window = tap_window(position / size - static_cast<acc_t>(radius));
-      const int64_t k = j - window.first;
-      if (!window.valid || k < 0 || k > T) continue;
-      const acc_t* g = grad + (b * levels + l) * T * HW + p;
-      sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
-      touched = true;
-    }
     out_t* element = grad_corr + pixel * n.W2 + v;
-    if constexpr (kAccumulate) {
-      if (touched) *element += sum;
-    } else {
-      *element = static_cast<out_t>(sum);
+    acc_t total = acc_t(0);
+    bool hit = false;
+    for (int it = 0; it < iterations.count; ++it) {
+      const acc_t position = static_cast<acc_t>(p % n.W) - iterations.disp[it][pixel];
+      acc_t sum = acc_t(0);
+      bool touched = false;
+      for (int64_t l = 0; l < levels; ++l) {
+        const int64_t j = v >> l;
+        if (j >= (n.W2 >> l)) continue;
+        const acc_t size = static_cast<acc_t>(int64_t(1) << l);
+        const auto window = tap_window(position / size - static_cast<acc_t>(radius));
+        const int64_t k = j - window.first;
+        if (!window.valid || k < 0 || k > T) continue;
+        const acc_t* g = iterations.grad[it] + (b * levels + l) * T * HW + p;
+        sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+        touched = true;
+      }
+      if (!touched) continue;
+      total = (hit ? total : kAccumulate ? static_cast<acc_t>(*element) : acc_t(0)) + sum;
+      hit = true;
     }
+    if (!kAccumulate || hit) *element = static_cast<out_t>(total);
   }
 }
 

@@ -4,10 +4,9 @@ Through the functional op, every iteration's backward returns a full-size gradie
 (and of the stored correlation) and autograd adds the 22 of a training step: at the train point
 about 0.5 GB written and 1.5 GB read per iteration. Here the sums go into one fp32 (fp64) buffer per
 source, only where taps touched, and one node (:class:`_SourceSink`, which every iteration's lookup
-depends on) hands them to autograd once, after all of them ran. The stored correlation's buffer gains
-each iteration's gradient in its backward; the volumes' output gradients are kept (in place of the
-features the GRU's backward frees) until the sink, which sums all iterations in one pass: each
-element written once instead of read and written by every iteration.
+depends on) hands them to autograd once, after all of them ran. The iterations' output gradients are
+kept until then (in place of the features the GRU's backward frees) and summed there in one pass per
+source: each element written once instead of read and written by every iteration.
 For fp32 sources the values are autograd's: the same additions in the order autograd makes them
 (latest iteration first). Half-precision sources are summed in fp32 (autograd would sum in their
 dtype) and cast once. Eager only: under ``torch.compile`` the functional op runs (its graph must not
@@ -40,43 +39,43 @@ def _gradient_sum_buffers_fake(sources):
 
 
 class SourceGradients:
-    """The accumulation buffers of one encoding's sources (volumes, then the stored correlation)."""
+    """The gradient sums of one encoding's sources (volumes, then the stored correlation): the iterations'
+    output gradients, kept until :meth:`take` sums them."""
 
     def __init__(self, volumes, scales, levels, radius, corr, corr_levels):
         self.volumes, self.scales, self.levels, self.radius = volumes, scales, levels, radius
         self.corr, self.corr_levels = corr, corr_levels
-        self.corr_buffer: Optional[torch.Tensor] = None
-        self.lookups: List[tuple] = []  # per iteration: (the volumes' output gradients, its disparity)
+        self.lookups: List[tuple] = []  # per iteration: (its output gradients, its disparity)
         self.graphs: List[List[Optional[torch.Tensor]]] = []  # per iteration, create_graph=True only
 
     def sources(self) -> List[torch.Tensor]:
         return source_tensors(self.volumes, self.corr)
 
     def add(self, grads, disp: torch.Tensor) -> None:
-        """Adds one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;
-        None where unused)."""
-        volume_grads = [g if g is None else g.contiguous() for g in grads[:len(self.volumes)]]
-        if any(g is not None for g in volume_grads):
-            self.lookups.append((volume_grads, disp))
-        if self.corr is not None and grads[len(self.volumes)] is not None:
-            if self.corr_buffer is None:
-                self.corr_buffer = torch.ops.igev_ext.gradient_sum_buffers([self.corr])[0]
-            torch.ops.igev_ext.corr_lookup_backward_accumulate(self.corr_buffer, grads[len(self.volumes)], disp,
-                                                               self.corr_levels, self.radius)
+        """Keeps one iteration's gradient: ``grads`` are its outputs' (volumes', then the correlation's;
+        None where unused), kept contiguous (one copy now, not one per sum)."""
+        kept = [g if g is None else g.contiguous() for g in grads[:len(self.sources())]]
+        if any(g is not None for g in kept):
+            self.lookups.append((kept, disp))
 
-    def _volume_sums(self) -> List[Optional[torch.Tensor]]:
-        """Each volume's buffer with the kept iterations' gradients added, in the order they came (None if none
-        came), the iterations then let go."""
+    def _sums(self) -> List[Optional[torch.Tensor]]:
+        """Each source's fp32 (fp64) buffer with the kept iterations' gradients added in the order they came (None
+        where none came); the iterations then let go."""
         lookups, self.lookups = self.lookups, []
         sums = []
-        for i, volume in enumerate(self.volumes):
+        for i, source in enumerate(self.sources()):
             used = [(grads[i], disp) for grads, disp in lookups if grads[i] is not None]
             if not used:
                 sums.append(None)
                 continue
-            buffer = torch.ops.igev_ext.gradient_sum_buffers([volume])[0]
-            torch.ops.igev_ext.geo_volume_lookup_backward_accumulate(
-                [buffer], [g for g, _ in used], [d for _, d in used], [self.scales[i]], [self.levels[i]], self.radius)
+            buffer = torch.ops.igev_ext.gradient_sum_buffers([source])[0]
+            grads, disps = [g for g, _ in used], [d for _, d in used]
+            if i < len(self.volumes):
+                torch.ops.igev_ext.geo_volume_lookup_backward_accumulate([buffer], grads, disps, [self.scales[i]],
+                                                                         [self.levels[i]], self.radius)
+            else:
+                torch.ops.igev_ext.corr_lookup_backward_accumulate(buffer, grads, disps, self.corr_levels,
+                                                                   self.radius)
             sums.append(buffer)
         return sums
 
@@ -87,11 +86,7 @@ class SourceGradients:
         if graphs:
             return [None if all(g is None for g in column) else sum(g for g in column if g is not None)
                     for column in zip(*graphs)]
-        buffers = self._volume_sums()
-        if self.corr is not None:
-            buffers.append(self.corr_buffer)
-            self.corr_buffer = None
-        return [b if b is None or b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(buffers, self.sources())]
+        return [b if b is None or b.dtype == s.dtype else b.to(s.dtype) for b, s in zip(self._sums(), self.sources())]
 
 
 class _SourceSink(torch.autograd.Function):

@@ -91,7 +91,7 @@ def _disp_backward_fake(grad, corr, disp, levels, radius):
 
 
 @register_fake("corr_lookup_backward_accumulate")
-def _backward_accumulate_fake(grad_corr, grad, disp, levels, radius):
+def _backward_accumulate_fake(grad_corr, grads, disps, levels, radius):
     return None
 
 

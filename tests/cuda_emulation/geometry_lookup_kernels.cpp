@@ -12,6 +12,12 @@ VolumeShape volume_shape(const int64_t* n) { return {n[0], n[1], n[2], n[3], n[4
 VolumeStrides volume_strides(const int64_t* s) { return {s[0], s[1], s[2], s[3], s[4]}; }
 CorrShape corr_shape(const int64_t* n) { return {n[0], n[1], n[2], n[3]}; }
 CorrStrides corr_strides(const int64_t* s) { return {s[0], s[1], s[2], s[3]}; }
+LookupIterations<double> lookups(const double* const* grads, const double* const* disps, int count) {
+  LookupIterations<double> iterations{};
+  iterations.count = count;
+  for (int k = 0; k < count; ++k) iterations.grad[k] = grads[k], iterations.disp[k] = disps[k];
+  return iterations;
+}
 }  // namespace
 
 extern "C" {
@@ -28,11 +34,8 @@ void volume_backward(const double* const* grads, const double* const* disps, int
                      double scale, int64_t levels, int64_t radius, double* grad_volume, int accumulate) {
   const auto kernel = accumulate ? geo_volume_lookup_backward_cuda_kernel<double, double, true>
                                  : geo_volume_lookup_backward_cuda_kernel<double, double, false>;
-  LookupIterations<double> lookups{};
-  lookups.count = count;
-  for (int k = 0; k < count; ++k) lookups.grad[k] = grads[k], lookups.disp[k] = disps[k];
-  emulate_launch(volume_backward_grid(volume_shape(shape)), kElementThreads, kernel, lookups, volume_shape(shape),
-                 scale, levels, radius, grad_volume);
+  emulate_launch(volume_backward_grid(volume_shape(shape)), kElementThreads, kernel, lookups(grads, disps, count),
+                 volume_shape(shape), scale, levels, radius, grad_volume);
 }
 
 void volume_disp_backward(const double* grad, const double* volume, const int64_t* shape, const int64_t* strides,
@@ -49,12 +52,13 @@ void corr_forward(const double* corr, const int64_t* shape, const int64_t* strid
                  levels, radius, out);
 }
 
-void corr_backward(const double* grad, const int64_t* shape, const double* disp, int64_t levels, int64_t radius,
-                   double* grad_corr, int accumulate) {
+// `count` lookups (at most kMaxLookupIterations): grads[k] and disps[k], summed in that order.
+void corr_backward(const double* const* grads, const double* const* disps, int count, const int64_t* shape,
+                   int64_t levels, int64_t radius, double* grad_corr, int accumulate) {
   const auto kernel = accumulate ? corr_lookup_backward_cuda_kernel<double, double, true>
                                  : corr_lookup_backward_cuda_kernel<double, double, false>;
-  emulate_launch(corr_backward_grid(corr_shape(shape)), kCorrGradThreads, kernel, grad, corr_shape(shape), disp,
-                 levels, radius, grad_corr);
+  emulate_launch(corr_backward_grid(corr_shape(shape)), kCorrGradThreads, kernel, lookups(grads, disps, count),
+                 corr_shape(shape), levels, radius, grad_corr);
 }
 
 void corr_disp_backward(const double* grad, const double* corr, const int64_t* shape, const int64_t* strides,
