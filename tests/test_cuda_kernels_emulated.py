@@ -38,6 +38,27 @@ def _lookups(grads, disps):
             ctypes.c_int(len(grads)))
 
 
+def _check_in_place_sums(generator, source, grad, disp, grad_ref, draw_disp, oracle, accumulate):
+    """A training step's in-place sums: an existing buffer gains exactly the gradients of every lookup (``grad`` at
+    ``disp``, whose oracle gradient is ``grad_ref``, and two more drawn), and one launch over the lookups adds what
+    one launch per lookup adds, bit for bit (the order of the additions). ``accumulate(lookups, buffer)`` runs the
+    accumulating kernel."""
+    disps = [disp, draw_disp(), draw_disp()]
+    grads = [grad] + [torch.randn(grad.shape, generator=generator, dtype=torch.float64) for _ in disps[1:]]
+    expected = grad_ref.clone()
+    for g, d in zip(grads[1:], disps[1:]):
+        finite, keep = _finite(d)
+        leaf = source.clone().requires_grad_()
+        expected += torch.autograd.grad(oracle(leaf, finite), leaf, g * keep)[0]
+    buffer = torch.randn(source.shape, generator=generator, dtype=torch.float64)
+    summed, chained = buffer.clone(), buffer.clone()
+    accumulate(_lookups(grads, disps), summed)
+    assert_close(summed, buffer + expected, torch.float64)
+    for g, d in zip(grads, disps):
+        accumulate(_lookups([g], [d]), chained)
+    assert torch.equal(summed, chained)
+
+
 def _nan_like(shape):
     return torch.full(shape, float("nan"), dtype=torch.float64)
 
@@ -97,24 +118,9 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     kernels.volume_backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
     assert_close(grad_volume, grad_volume_ref, torch.float64)
 
-    # The in-place sums of a training step: an existing buffer gains exactly the gradients of every lookup, and
-    # one launch over the lookups adds what one launch per lookup adds, bit for bit (the order of the additions).
-    others = [_disparity(generator, batch, height, width, bins / scale) for _ in range(2)]
-    grads = [grad] + [torch.randn(out.shape, generator=generator, dtype=torch.float64) for _ in others]
-    disps = [disp] + others
-    expected_sum = grad_volume_ref.clone()
-    for g, d in zip(grads[1:], others):
-        finite_d, keep_d = _finite(d)
-        volume_d = volume.clone().requires_grad_()
-        expected_sum += torch.autograd.grad(oracle_geo(volume_d, finite_d, scale, levels, radius), volume_d,
-                                            g * keep_d)[0]
-    buffer = torch.randn(volume.shape, generator=generator, dtype=torch.float64)
-    summed, chained = buffer.clone(), buffer.clone()
-    kernels.volume_backward(*_lookups(grads, disps), shape, scale_, levels_, radius_, _pointer(summed), 1)
-    assert_close(summed, buffer + expected_sum, torch.float64)
-    for g, d in zip(grads, disps):
-        kernels.volume_backward(*_lookups([g], [d]), shape, scale_, levels_, radius_, _pointer(chained), 1)
-    assert torch.equal(summed, chained)
+    _check_in_place_sums(generator, volume, grad, disp, grad_volume_ref, lambda: _disparity(
+        generator, batch, height, width, bins / scale), lambda source, d: oracle_geo(source, d, scale, levels, radius),
+        lambda lookups, buffer: kernels.volume_backward(*lookups, shape, scale_, levels_, radius_, _pointer(buffer), 1))
 
     grad_disp = torch.zeros_like(disp)  # the host entry zeroes it, then each volume adds its share
     kernels.volume_disp_backward(_pointer(grad), _pointer(volume), shape, strides, _pointer(disp), scale_, levels_,
@@ -154,22 +160,9 @@ def test_corr_lookup_kernels(kernels, batch, height, width, width2, levels, radi
     grad_corr = _nan_like(corr.shape)
     kernels.corr_backward(*_lookups([grad], [disp]), shape, levels_, radius_, _pointer(grad_corr), 0)
     assert_close(grad_corr, grad_corr_ref, torch.float64)
-    # several lookups' in-place sums, as the volumes'
-    others = [_disparity(generator, batch, height, width, width) for _ in range(2)]
-    grads = [grad] + [torch.randn(out.shape, generator=generator, dtype=torch.float64) for _ in others]
-    disps = [disp] + others
-    expected_sum = grad_corr_ref.clone()
-    for g, d in zip(grads[1:], others):
-        finite_d, keep_d = _finite(d)
-        corr_d = corr.clone().requires_grad_()
-        expected_sum += torch.autograd.grad(oracle_corr(corr_d, finite_d, levels, radius), corr_d, g * keep_d)[0]
-    buffer = torch.randn(corr.shape, generator=generator, dtype=torch.float64)
-    summed, chained = buffer.clone(), buffer.clone()
-    kernels.corr_backward(*_lookups(grads, disps), shape, levels_, radius_, _pointer(summed), 1)
-    assert_close(summed, buffer + expected_sum, torch.float64)
-    for g, d in zip(grads, disps):
-        kernels.corr_backward(*_lookups([g], [d]), shape, levels_, radius_, _pointer(chained), 1)
-    assert torch.equal(summed, chained)
+    _check_in_place_sums(generator, corr, grad, disp, grad_corr_ref, lambda: _disparity(
+        generator, batch, height, width, width), lambda source, d: oracle_corr(source, d, levels, radius),
+        lambda lookups, buffer: kernels.corr_backward(*lookups, shape, levels_, radius_, _pointer(buffer), 1))
 
     grad_disp = _nan_like(disp.shape)
     kernels.corr_disp_backward(_pointer(grad), _pointer(corr), shape, strides, _pointer(disp), levels_, radius_,
