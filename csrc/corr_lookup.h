@@ -10,6 +10,7 @@
 #include <torch/library.h>
 
 #include <array>
+#include <string>
 #include <vector>
 
 #include "lookup.h"
@@ -58,8 +59,7 @@ inline void check_corr_accumulation(const at::Tensor& grad_corr, at::TensorList 
   const auto expected = corr_lookup_shape(grad_corr, levels, radius);
   for (size_t k = 0; k < disps.size(); ++k) {
     check_corr(grad_corr, disps[k], levels, radius, op);
-    TORCH_CHECK(grads[k].sizes() == at::IntArrayRef(expected), op, ": grads[", k, "] must have shape ",
-                at::IntArrayRef(expected), ", got ", grads[k].sizes());
+    check_lookup_grad(op, grads[k], expected, "grads[" + std::to_string(k) + "]");
   }
   check_accumulation_buffer(op, grad_corr, 0);
 }

@@ -68,13 +68,13 @@ inline void check_geo_volumes(at::TensorList volumes, const at::Tensor& disp, at
   }
 }
 
-// One output gradient per volume, each of its lookup's shape.
+// One output gradient per volume, each of its lookup's shape; `first`: grads[0]'s index in the op's own list.
 inline void check_geo_volume_grads(const char* op, at::TensorList grads, at::TensorList volumes,
-                                   at::IntArrayRef levels, int64_t radius) {
+                                   at::IntArrayRef levels, int64_t radius, size_t first = 0) {
   TORCH_CHECK(grads.size() == volumes.size(), op, ": expected ", volumes.size(), " gradients, got ", grads.size());
   for (size_t i = 0; i < volumes.size(); ++i) {
     const auto expected = geo_volume_lookup_shape(volumes[i], levels[i], radius);
-    TORCH_CHECK(grads[i].sizes() == at::IntArrayRef(expected), op, ": grads[", i, "] must have shape ",
+    TORCH_CHECK(grads[i].sizes() == at::IntArrayRef(expected), op, ": grads[", first + i, "] must have shape ",
                 at::IntArrayRef(expected), ", got ", grads[i].sizes());
   }
 }
@@ -97,12 +97,8 @@ inline void check_geo_volume_accumulation(at::TensorList grad_volumes, at::Tenso
                     "len(grad_volumes) = ", disps.size(), " * ", grad_volumes.size(), " gradients, got ", grads.size());
   for (size_t k = 0; k < disps.size(); ++k) {
     check_geo_volumes(grad_volumes, disps[k], scales, levels, radius, op);
-    for (size_t i = 0; i < grad_volumes.size(); ++i) {
-      const size_t index = k * grad_volumes.size() + i;
-      const auto expected = geo_volume_lookup_shape(grad_volumes[i], levels[i], radius);
-      TORCH_CHECK(grads[index].sizes() == at::IntArrayRef(expected), op, ": grads[", index, "] must have shape ",
-                  at::IntArrayRef(expected), ", got ", grads[index].sizes());
-    }
+    const size_t first = k * grad_volumes.size();
+    check_geo_volume_grads(op, grads.slice(first, grad_volumes.size()), grad_volumes, levels, radius, first);
   }
   for (size_t i = 0; i < grad_volumes.size(); ++i) check_accumulation_buffer(op, grad_volumes[i], i);
 }

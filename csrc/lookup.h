@@ -43,9 +43,10 @@ inline void check_lookup_output(const char* op, at::IntArrayRef shape, int64_t r
   check_output_size(op, shape, 8, "radius = " + std::to_string(radius));
 }
 
-// A backward's output gradient must have the forward output's shape `expected`.
-inline void check_lookup_grad(const char* op, const at::Tensor& grad, at::IntArrayRef expected) {
-  TORCH_CHECK(grad.sizes() == expected, op, ": grad must have shape ", expected, ", got ", grad.sizes());
+// A backward's output gradient (named `name` in the message) must have the forward output's shape `expected`.
+inline void check_lookup_grad(const char* op, const at::Tensor& grad, at::IntArrayRef expected,
+                              const std::string& name = "grad") {
+  TORCH_CHECK(grad.sizes() == expected, op, ": ", name, " must have shape ", expected, ", got ", grad.sizes());
 }
 
 // A gradient accumulated in place across iterations: a contiguous fp32 (fp64) buffer of its source's shape.
