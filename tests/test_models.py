@@ -383,6 +383,56 @@ def test_lean_sequences_give_the_official_values_bitwise():
             assert all(torch.equal(x, y) for x, y in zip(lean, official))
 
 
+@pytest.mark.parametrize("downsample, height, band_rows", [(2, 45, 7), (2, 64, 1), (2, 33, 20), (3, 64, 5), (3, 45, 3)])
+def test_banded_context_stem_gives_the_official_values(downsample, height, band_rows):
+    """Lean inference runs the context trunk's stem and layer1 in bands of rows (each band from an image
+    slice with a margin): every output equals the official one-piece trunk's, and no convolution of that
+    stage sees more than a band and its margins."""
+    torch.manual_seed(0)
+    encoder = MultiBasicEncoder(output_dim=[(8, 8, 8), (8, 8, 8)], downsample=downsample)
+    for m in encoder.modules():  # non-trivial running statistics: the eval-mode norms are affine maps
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    encoder.eval()
+    image = torch.randn(2, 3, height, 40)
+    stem_rows = encoder.stem_size(height)
+    encoder.band_bytes = band_rows * 2 * 64 * encoder.stem_size(40) * 4  # band_rows rows of [2, 64, ., W'] fp32
+    assert encoder.band_rows(image) == band_rows
+    seen = []
+    hooks = [m.register_forward_hook(lambda m, i, o: seen.append(o.shape[2]))
+             for m in (encoder.conv1, *encoder.layer1.modules()) if isinstance(m, nn.Conv2d)]
+    with torch.no_grad():
+        banded = encoder(image, lean=True)
+        for h in hooks:
+            h.remove()
+        official = encoder(image)
+    margin = -(-3 // encoder.conv1.stride[0]) + 4  # the stem's 3 rows of padding, layer1's four 3x3 convs
+    assert max(seen) <= min(band_rows + 2 * margin, stem_rows)
+    assert len(seen) == 5 * -(-stem_rows // band_rows)
+    for lean, ref in zip(banded, official):
+        for x, y in zip(lean, ref):
+            assert torch.equal(x, y), (x - y).abs().max()
+
+
+def test_context_stem_is_banded_only_where_rows_are_independent():
+    """Banding needs pointwise norms and no autograd: group and instance norms, train-mode batch norm
+    (batch statistics over all rows) and autograd run the trunk in one piece."""
+    image = torch.randn(1, 3, 64, 48)
+    for norm_fn, train in (("group", False), ("instance", False), ("batch", True)):
+        encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], norm_fn=norm_fn, downsample=2).train(train)
+        encoder.band_bytes = 1
+        assert encoder.band_rows(image) == 0
+    encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], norm_fn="none", downsample=2).eval()
+    encoder.band_bytes = 1
+    assert encoder.band_rows(image) == 1
+    calls = []
+    encoder.conv1.register_forward_hook(lambda m, i, o: calls.append(o.shape[2]))
+    encoder(image, lean=True)  # with autograd: one piece
+    assert calls == [64]
+    assert MultiBasicEncoder(output_dim=[(8, 8, 8)], downsample=2).eval().band_rows(image) == 0  # within band_bytes
+
+
 def test_lean_inference_gives_the_official_sequence_bitwise():
     """Native IGEV++ inference without autograd (the lean path: stem recomputed, inputs freed early, GRU
     steps in place) returns exactly what the same network returns with autograd on (official sequences)."""

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from .backbone import MobileNetV2
-from .layers import BasicConv, Conv2x
+from .layers import BasicConv, Conv2x, lean_inference
 
 # MobileNetV2 stages taken by each backbone block (the official ``layers = [1, 2, 3, 5, 6]``).
 BACKBONE_SPLITS = (0, 1, 2, 3, 5, 6)
@@ -121,7 +121,16 @@ class MultiBasicEncoder(nn.Module):
     ``forward(x, num_layers, lean=True)`` runs the trunk's residual blocks in one loop, so no caller
     keeps a block's input alive once the next block has it (the official layering keeps one more
     full-resolution activation during ``layer1``: the networks' peak at large images); same values.
+    Without autograd and with pointwise norms (eval-mode batch norm, or none), it also runs the
+    stem and ``layer1`` in bands of rows once their activation passes ``band_bytes``
+    (:meth:`banded_stem`): at Middlebury-F that stage held three 64-channel full-resolution
+    activations and a convolution workspace twice their size at once, the network's peak
+    (benchmarks/results/2026-12-25-gpu/README.md).
     """
+
+    # lean inference bands the stem and layer1 when their activation ([B, 64, H, W] at the stem's
+    # stride) is larger than this; smaller images (kitti's 122 MiB in fp32) run in one piece
+    band_bytes = 128 * 2**20
 
     def __init__(self, output_dim: Sequence[Sequence[int]] = ((128, 128, 128),), norm_fn: str = "batch",
                  dropout: float = 0.0, downsample: int = 3):
@@ -159,14 +168,63 @@ class MultiBasicEncoder(nn.Module):
         self.in_planes = dim
         return layers
 
-    def forward(self, x: torch.Tensor, num_layers: int = 3, lean: bool = False):
+    def stem(self, x: torch.Tensor) -> torch.Tensor:
         x = self.conv1(x)
         x = self.norm1(x)
-        x = self.relu1(x)
-        if lean:
+        return self.relu1(x)
+
+    def stem_size(self, size: int) -> int:
+        """The stem's output rows (or columns) for an image of ``size`` rows (or columns)."""
+        return (size + 2 * self.conv1.padding[0] - self.conv1.kernel_size[0]) // self.conv1.stride[0] + 1
+
+    def band_rows(self, x: torch.Tensor) -> int:
+        """Rows of the stem's output per band of :meth:`banded_stem` for the image ``x``: 0 when the
+        stage runs in one piece (autograd, a norm over rows, or an activation within ``band_bytes``)."""
+        pointwise = all(not isinstance(m, (nn.GroupNorm, nn.InstanceNorm2d))
+                        and not (isinstance(m, nn.BatchNorm2d) and m.training)
+                        for m in (self.norm1, *self.layer1.modules()))
+        if not pointwise:
+            return 0
+        row_bytes = x.shape[0] * self.conv1.out_channels * self.stem_size(x.shape[3]) * x.element_size()
+        per_band = max(1, self.band_bytes // row_bytes)
+        return per_band if per_band < self.stem_size(x.shape[2]) else 0
+
+    def banded_stem(self, x: torch.Tensor, rows: int) -> torch.Tensor:
+        """``layer1(stem(x))`` computed ``rows`` output rows at a time, each band from a slice of the
+        image with a margin of rows on either side, so only a band's activations and convolution
+        workspace are alive besides the output. Each band runs the modules as they are (their zero
+        padding at the slice's cut edges); the margin is what those zeros can reach: the stem's
+        ``ceil(padding / stride)`` rows plus one row per padding of each ``layer1`` convolution (all of
+        stride 1), so the rows kept are the unbanded ones."""
+        stride = self.conv1.stride[0]
+        margin = -(-self.conv1.padding[0] // stride) + sum(
+            m.padding[0] for m in self.layer1.modules() if isinstance(m, nn.Conv2d))
+        total = self.stem_size(x.shape[2])
+        out = None
+        for start in range(0, total, rows):
+            stop = min(start + rows, total)
+            low, high = max(start - margin, 0), min(stop + margin, total)
+            # stem output row r reads image rows stride * r - padding .. stride * r + padding, so the
+            # slice from image row stride * low gives rows low .. high - 1 (rows low + j at its row j)
+            band = self.layer1(self.stem(x[:, :, stride * low:min(stride * high, x.shape[2])]))
+            if out is None:
+                out = band.new_empty((band.shape[0], band.shape[1], total, band.shape[3]))
+            out[:, :, start:stop] = band[:, :, start - low:stop - low]
+            del band
+        return out
+
+    def forward(self, x: torch.Tensor, num_layers: int = 3, lean: bool = False):
+        rows = self.band_rows(x) if lean_inference(lean) else 0
+        if rows:
+            x = self.banded_stem(x, rows)
+            for block in (*self.layer2, *self.layer3):
+                x = block(x)
+        elif lean:
+            x = self.stem(x)
             for block in (*self.layer1, *self.layer2, *self.layer3):
                 x = block(x)
         else:
+            x = self.stem(x)
             x = self.layer1(x)
             x = self.layer2(x)
             x = self.layer3(x)
