@@ -417,7 +417,7 @@ def test_banded_context_stem_gives_the_official_values(downsample, height, band_
 
 def test_context_stem_is_banded_only_where_rows_are_independent():
     """Banding needs pointwise norms and no autograd: group and instance norms, train-mode batch norm
-    (batch statistics over all rows) and autograd run the trunk in one piece."""
+    (batch statistics over all rows), autograd and an empty batch run the trunk in one piece."""
     image = torch.randn(1, 3, 64, 48)
     for norm_fn, train in (("group", False), ("instance", False), ("batch", True)):
         encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], norm_fn=norm_fn, downsample=2).train(train)
@@ -426,6 +426,7 @@ def test_context_stem_is_banded_only_where_rows_are_independent():
     encoder = MultiBasicEncoder(output_dim=[(8, 8, 8)], norm_fn="none", downsample=2).eval()
     encoder.band_bytes = 1
     assert encoder.band_rows(image) == 1
+    assert encoder.band_rows(image[:0]) == 0  # an empty batch: nothing to band
     calls = []
     encoder.conv1.register_forward_hook(lambda m, i, o: calls.append(o.shape[2]))
     encoder(image, lean=True)  # with autograd: one piece

@@ -183,9 +183,9 @@ class MultiBasicEncoder(nn.Module):
         pointwise = all(not isinstance(m, (nn.GroupNorm, nn.InstanceNorm2d))
                         and not (isinstance(m, nn.BatchNorm2d) and m.training)
                         for m in (self.norm1, *self.layer1.modules()))
-        if not pointwise:
-            return 0
         row_bytes = x.shape[0] * self.conv1.out_channels * self.stem_size(x.shape[3]) * x.element_size()
+        if not pointwise or row_bytes <= 0:  # an empty image has nothing to band
+            return 0
         per_band = max(1, self.band_bytes // row_bytes)
         return per_band if per_band < self.stem_size(x.shape[2]) else 0
 
