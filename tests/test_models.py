@@ -436,12 +436,16 @@ def test_context_stem_is_banded_only_where_rows_are_independent():
 
 def test_lean_inference_gives_the_official_sequence_bitwise():
     """Native IGEV++ inference without autograd (the lean path: stem recomputed, inputs freed early, GRU
-    steps in place) returns exactly what the same network returns with autograd on (official sequences)."""
+    steps in place, the context stem in bands where the image is large) returns exactly what the same
+    network returns with autograd on (official sequences)."""
     torch.manual_seed(0)
     model = IGEVPlusPlus(backend="native").eval()
     left, right = (torch.rand(1, 3, 64, 96) * 255 for _ in range(2))
     with torch.no_grad():
         lean = model(left, right, iters=3, test_mode=True)
+        model.cnet.band_bytes = 1  # the context stem in bands of one row, as at large images
+        banded = model(left, right, iters=3, test_mode=True)
     with torch.enable_grad():
         official = model(left, right, iters=3, test_mode=True)
     assert torch.equal(lean, official.detach())
+    assert torch.equal(banded, official.detach())
