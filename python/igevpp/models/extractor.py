@@ -179,7 +179,8 @@ class MultiBasicEncoder(nn.Module):
 
     def band_rows(self, x: torch.Tensor) -> int:
         """Rows of the stem's output per band of :meth:`banded_stem` for the image ``x``: 0 when the
-        stage runs in one piece (autograd, a norm over rows, or an activation within ``band_bytes``)."""
+        stage runs in one piece (a norm over rows, an empty image, or an activation within ``band_bytes``);
+        ``forward`` asks only without autograd (:func:`lean_inference`)."""
         pointwise = all(not isinstance(m, (nn.GroupNorm, nn.InstanceNorm2d))
                         and not (isinstance(m, nn.BatchNorm2d) and m.training)
                         for m in (self.norm1, *self.layer1.modules()))
@@ -214,14 +215,14 @@ class MultiBasicEncoder(nn.Module):
         return out
 
     def forward(self, x: torch.Tensor, num_layers: int = 3, lean: bool = False):
-        rows = self.band_rows(x) if lean_inference(lean) else 0
-        if rows:
-            x = self.banded_stem(x, rows)
-            for block in (*self.layer2, *self.layer3):
-                x = block(x)
-        elif lean:
-            x = self.stem(x)
-            for block in (*self.layer1, *self.layer2, *self.layer3):
+        if lean:
+            rows = self.band_rows(x) if lean_inference(lean) else 0
+            blocks = (*self.layer2, *self.layer3)
+            if rows:
+                x = self.banded_stem(x, rows)
+            else:
+                x, blocks = self.stem(x), (*self.layer1, *blocks)
+            for block in blocks:
                 x = block(x)
         else:
             x = self.stem(x)
