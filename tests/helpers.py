@@ -101,13 +101,14 @@ class EmulatedKernels:
         function = getattr(self._library, name)
 
         def checked(*args):
-            function(*args)
+            result = function(*args)
             failure = self._library.emulation_take_failure().decode()
             reports = sorted(self._ubsan_log.parent.glob(self._ubsan_log.name + ".*"))
             text = "".join(report.read_text() for report in reports)
             for report in reports:
                 report.unlink()
             assert not failure and not text, f"{name}: {failure}{text}"
+            return result
 
         return checked
 

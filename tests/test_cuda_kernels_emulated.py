@@ -93,8 +93,11 @@ VOLUME_CASES = [
 ]
 
 
+@pytest.mark.parametrize("walk", ["chunks", "line"])
 @pytest.mark.parametrize("batch,channels,bins,height,width,levels,radius,scale,layout", VOLUME_CASES)
-def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, levels, radius, scale, layout):
+def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, levels, radius, scale, layout, walk):
+    """The forward and the disparity gradient, and the volume gradient by either walk of its line (the host entry's
+    choice: ``volume_line_walk_fits``); the line walk's sums equal the chunk walk's bit for bit."""
     generator = torch.Generator().manual_seed(batch * 1000 + bins)
     volume = torch.randn(batch, channels, bins, height, width, generator=generator, dtype=torch.float64)
     if layout == "bins fastest":
@@ -114,13 +117,19 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
 
     grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
     grad_volume_ref, grad_disp_ref = torch.autograd.grad(expected, [volume_ref, disp_ref], grad)
+    backward = kernels.volume_backward if walk == "chunks" else kernels.volume_line_backward
+    assert kernels.volume_line_walk_fits_double(ctypes.c_int64(bins), levels_)  # every case fits the line walk too
     grad_volume = _nan_like(volume.shape)  # contiguous, as the host entry allocates it
-    kernels.volume_backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
+    backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
     assert_close(grad_volume, grad_volume_ref, torch.float64)
+    if walk == "line":
+        by_chunks = _nan_like(volume.shape)
+        kernels.volume_backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(by_chunks), 0)
+        assert torch.equal(grad_volume, by_chunks)
 
     _check_in_place_sums(generator, volume, grad, disp, grad_volume_ref, lambda: _disparity(
         generator, batch, height, width, bins / scale), lambda source, d: oracle_geo(source, d, scale, levels, radius),
-        lambda lookups, buffer: kernels.volume_backward(*lookups, shape, scale_, levels_, radius_, _pointer(buffer), 1))
+        lambda lookups, buffer: backward(*lookups, shape, scale_, levels_, radius_, _pointer(buffer), 1))
 
     grad_disp = torch.zeros_like(disp)  # the host entry zeroes it, then each volume adds its share
     kernels.volume_disp_backward(_pointer(grad), _pointer(volume), shape, strides, _pointer(disp), scale_, levels_,

@@ -23,6 +23,22 @@ inline VolumeStrides volume_strides(const at::Tensor& v) {
 
 inline VolumeShape volume_shape(const at::Tensor& v) { return {v.size(0), v.size(1), v.size(2), v.size(3), v.size(4)}; }
 
+// The volume gradient's launch: the line walk where a line fits (volume_line_walk_fits), else the chunk walk.
+template <typename out_t, typename acc_t, bool kAccumulate>
+void launch_volume_backward(const LookupIterations<acc_t>& lookups, const VolumeShape& shape, acc_t scale,
+                            int64_t levels, int64_t radius, out_t* grad_volume, cudaStream_t stream) {
+  if (volume_line_walk_fits<acc_t>(shape.D, levels)) {
+    geo_volume_lookup_backward_line_cuda_kernel<out_t, acc_t, kAccumulate>
+        <<<volume_line_backward_grid(shape), kLineThreads, volume_line_shared_bytes<acc_t>(shape.D), stream>>>(
+            lookups, shape, scale, levels, radius, grad_volume);
+  } else {
+    geo_volume_lookup_backward_cuda_kernel<out_t, acc_t, kAccumulate>
+        <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(lookups, shape, scale, levels, radius,
+                                                                      grad_volume);
+  }
+  C10_CUDA_KERNEL_LAUNCH_CHECK();
+}
+
 std::vector<at::Tensor> geo_volume_lookup_forward_cuda(at::TensorList volumes, const at::Tensor& disp,
                                                        at::ArrayRef<double> scales, at::IntArrayRef levels,
                                                        int64_t radius) {
@@ -58,11 +74,9 @@ std::vector<at::Tensor> geo_volume_lookup_backward_cuda(at::TensorList grads, at
                                         [&] {
           using acc_t = at::opmath_type<scalar_t>;
           LookupIterations<acc_t> lookup{{g.const_data_ptr<acc_t>()}, {x.const_data_ptr<acc_t>()}, 1};
-          geo_volume_lookup_backward_cuda_kernel<scalar_t, acc_t, false>
-              <<<volume_backward_grid(volume_shape(v)), kElementThreads, 0, stream>>>(
-                  lookup, volume_shape(v), static_cast<acc_t>(scale), level_count, radius,
-                  grad_volume.mutable_data_ptr<scalar_t>());
-          C10_CUDA_KERNEL_LAUNCH_CHECK();
+          launch_volume_backward<scalar_t, acc_t, false>(lookup, volume_shape(v), static_cast<acc_t>(scale),
+                                                         level_count, radius, grad_volume.mutable_data_ptr<scalar_t>(),
+                                                         stream);
         });
       });
 }
@@ -104,11 +118,8 @@ void geo_volume_lookup_backward_accumulate_cuda(at::TensorList grad_volumes, at:
           // a launch per kMaxLookupIterations lookups, each adding to the sums of the launches before it
           for (size_t first = 0; first < gs.size(); first += kMaxLookupIterations) {
             const auto lookups = lookup_iterations<scalar_t>(gs, xs, first);
-            geo_volume_lookup_backward_cuda_kernel<scalar_t, scalar_t, true>
-                <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(
-                    lookups, shape, static_cast<scalar_t>(scale), level_count, radius,
-                    grad_volume.mutable_data_ptr<scalar_t>());
-            C10_CUDA_KERNEL_LAUNCH_CHECK();
+            launch_volume_backward<scalar_t, scalar_t, true>(lookups, shape, static_cast<scalar_t>(scale), level_count,
+                                                             radius, grad_volume.mutable_data_ptr<scalar_t>(), stream);
           }
         });
       });

@@ -1,7 +1,7 @@
 // Device code of the geometry lookups (docs/ops.md §4), included by geo_volume_lookup_cuda.cu and
 // corr_lookup_cuda.cu, and with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run
-// these kernels on the CPU (they use no shared memory, barriers or warp shuffles: a block's threads can
-// run one after another).
+// these kernels on the CPU (they use no barriers or warp shuffles, and the one that uses shared memory
+// keeps a column of it per thread: a block's threads can run one after another).
 //
 // geo_volume_lookup: each volume [B, C, D, H, W] is read in place (any layout and
 // float dtype, no permuted or fp32 copy, no stored pyramid); pixel (b, h, w) samples
@@ -11,12 +11,14 @@
 // Forward: a thread per (pixel, volume channel), which walks its own line, or per
 // correlation output element, with w fastest, so tap writes coalesce and neighbouring
 // pixels read neighbouring addresses of nearby bins. Backward: a thread per element (a
-// chunk of bins for the volumes) of the source's gradient gathers the taps that touched
-// it (each pixel owns its line: deterministic, no atomics, zeros written too, no memset).
+// volume's whole line where it fits, else a chunk of its bins) of the source's gradient
+// gathers the taps that touched it (each pixel owns its line: deterministic, no atomics,
+// zeros written too, no memset).
 #pragma once
 
 #include <cstdint>
 
+#include "dynamic_shared.cuh"
 #include "grid_stride.cuh"
 #include "linear_sampling.cuh"
 
@@ -168,6 +170,100 @@ __global__ void geo_volume_lookup_backward_cuda_kernel(LookupIterations<acc_t> i
   }
 }
 
+// The line walk of the same gradient (geo_volume_lookup_backward_cuda_kernel's sums, bit for bit), for lines that
+// fit it (volume_line_walk_fits): a thread per pixel keeps its whole line's running sums in shared memory laid out
+// [bin][thread], so that whatever bin each lane of a warp touches, the lanes hit distinct banks. It walks each lookup
+// once: the raw bins its levels' windows cover, in order, with each level's pooled-bin gradient formed once from two
+// sliding taps; per raw bin the levels' gradients are summed in order, then added to the bin's sum (the chunk walk
+// ran its 6 chunks of a 48-bin line over every lookup, and most lanes of a warp idled on the chunks their windows
+// missed; H100, build + 22 iterations at the train point, forward+backward 18.1 -> 13.7 ms: benchmarks/NOTES.md).
+// The line is read (kAccumulate) and written a plane at a time, coalesced.
+constexpr int kLineThreads = 128;
+constexpr int kMaxLineBins = 64;   // a line's bins: the bits of the touched-bins mask
+constexpr int kMaxLineLevels = 4;  // the levels' windows are registers
+
+template <typename acc_t>
+__host__ __device__ inline int64_t volume_line_shared_bytes(int64_t bins) {
+  return bins * kLineThreads * static_cast<int64_t>(sizeof(acc_t));
+}
+
+template <typename acc_t>
+__host__ __device__ inline bool volume_line_walk_fits(int64_t bins, int64_t levels) {
+  return bins <= kMaxLineBins && levels <= kMaxLineLevels && volume_line_shared_bytes<acc_t>(bins) <= 48 * 1024;
+}
+
+template <typename out_t, typename acc_t, bool kAccumulate>
+__global__ void __launch_bounds__(kLineThreads)
+    geo_volume_lookup_backward_line_cuda_kernel(LookupIterations<acc_t> iterations, VolumeShape n, acc_t scale,
+                                                int64_t levels, int64_t radius, out_t* __restrict__ grad_volume) {
+  acc_t* line = reinterpret_cast<acc_t*>(dynamic_shared_memory()) + threadIdx.x;  // bin d at line[d * kLineThreads]
+  const int64_t HW = n.H * n.W;
+  const int T = static_cast<int>(taps(radius)), D = static_cast<int>(n.D);
+  const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (p >= HW) return;
+  IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
+    const int64_t b = bc / n.C, c = bc % n.C;
+    out_t* elements = grad_volume + bc * n.D * HW + p;  // bin d at elements[d * HW]
+    for (int d = 0; d < D; ++d) line[d * kLineThreads] = kAccumulate ? static_cast<acc_t>(elements[d * HW]) : acc_t(0);
+    uint64_t hit = 0;  // bit d: a window touched bin d
+    for (int it = 0; it < iterations.count; ++it) {
+      const acc_t x = iterations.disp[it][b * HW + p] * scale;
+      // level l's window: taps from g[l], the fractional weight a[l], pooled bins first[l] .. first[l] + T; the walk's
+      // state, pooled bin j[l] = tap k[l]'s right neighbour, its gradient from the taps g_left, g_right
+      const acc_t* g[kMaxLineLevels];
+      acc_t a[kMaxLineLevels], g_left[kMaxLineLevels], g_right[kMaxLineLevels], gradient[kMaxLineLevels];
+      int first[kMaxLineLevels], j[kMaxLineLevels], k[kMaxLineLevels];
+      bool on[kMaxLineLevels];
+      int lo = D, hi = -1;  // the raw bins the windows cover
+#pragma unroll
+      for (int l = 0; l < kMaxLineLevels; ++l) {
+        on[l] = false;
+        if (l >= levels) continue;
+        const auto window = tap_window(x * (acc_t(1) / static_cast<acc_t>(1 << l)) - static_cast<acc_t>(radius));
+        const int bins = D >> l;
+        if (!window.valid || window.first >= bins || window.first + T < 0) continue;
+        // past this test first lies within [-T, bins): int
+        on[l] = true, first[l] = static_cast<int>(window.first), a[l] = window.a;
+        g[l] = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[l][t * HW]
+        const int j_low = first[l] > 0 ? first[l] : 0, j_high = first[l] + T < bins ? first[l] + T : bins - 1;
+        lo = j_low << l < lo ? j_low << l : lo;
+        hi = ((j_high + 1) << l) - 1 > hi ? ((j_high + 1) << l) - 1 : hi;
+      }
+      const auto tap = [&](int l, int t) { return t >= 0 && t < T ? g[l][t * HW] : acc_t(0); };
+      const auto bin = [&](int l) {  // pooled bin j[l]'s gradient
+        return bin_gradient(a[l], k[l], T, [&](int64_t t) { return t == k[l] ? g_right[l] : g_left[l]; }) *
+               (acc_t(1) / static_cast<acc_t>(1 << l));
+      };
+#pragma unroll
+      for (int l = 0; l < kMaxLineLevels; ++l) {
+        if (!on[l]) continue;
+        j[l] = lo >> l, k[l] = j[l] - first[l], g_right[l] = tap(l, k[l]), g_left[l] = tap(l, k[l] - 1);
+        gradient[l] = bin(l);
+      }
+      for (int d = lo; d <= hi; ++d) {
+        acc_t sum = acc_t(0);
+        bool touched = false;
+#pragma unroll
+        for (int l = 0; l < kMaxLineLevels; ++l) {
+          if (!on[l]) continue;
+          if ((d >> l) != j[l]) {  // the next pooled bin: slide the two taps by one
+            ++j[l], ++k[l], g_left[l] = g_right[l], g_right[l] = tap(l, k[l]);
+            gradient[l] = bin(l);
+          }
+          if (j[l] >= (D >> l) || k[l] < 0 || k[l] > T) continue;  // (bins: the sample pooling drops)
+          sum += gradient[l];
+          touched = true;
+        }
+        if (!touched) continue;
+        line[d * kLineThreads] += sum;
+        hit |= uint64_t(1) << d;
+      }
+    }
+    for (int d = 0; d < D; ++d)
+      if (!kAccumulate || ((hit >> d) & 1)) elements[d * HW] = static_cast<out_t>(line[d * kLineThreads]);
+  }
+}
+
 // grad_disp[b, 0, h, w] += sum_{l, c, t} g * (P_l[first + t + 1] - P_l[first + t]) * scale / 2^l.
 template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ grad,
@@ -310,6 +406,10 @@ __global__ void corr_lookup_disp_backward_cuda_kernel(const acc_t* __restrict__ 
 // disparity gradients run element_blocks over the B * H * W pixels).
 inline dim3 volume_forward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, n.C, n.B); }
 inline dim3 volume_backward_grid(const VolumeShape& n) { return pixel_grid(n.H * n.W, 1, n.B * n.C); }
+inline dim3 volume_line_backward_grid(const VolumeShape& n) {
+  return dim3(static_cast<unsigned int>((n.H * n.W + kLineThreads - 1) / kLineThreads), 1,
+              static_cast<unsigned int>(std::min(n.B * n.C, kMaxGridYZ)));
+}
 inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
   return pixel_grid(n.H * n.W, levels * (taps(radius)), n.B);
 }
