@@ -17,7 +17,7 @@ from igevpp import io as igev_io
 from igevpp import load_checkpoint
 from igevpp.data import FolderStereo, SyntheticStereo
 from igevpp.models import IGEVPlusPlus, IGEVStereo
-from igevpp.training import TrainError, build_model, check_args, run_train, train
+from igevpp.training import TrainError, build_model, check_args, run_train, train, training_convolutions
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -173,6 +173,22 @@ def test_mixed_precision_steps(tmp_path, precision):
     scaler = torch.load(result["state"], weights_only=True)["scaler"]
     assert bool(scaler) == (precision == "float16")  # a GradScaler for float16 only
     assert precision == "bfloat16" or scaler["scale"] <= 65536.0
+
+
+@pytest.mark.parametrize("autotuned", [False, True])
+def test_training_steps_autotune_cudnn_on_cuda_only(autotuned):
+    """A CUDA step runs with cuDNN's autotuner and leaves the caller's setting as it was; other devices keep it."""
+    before = torch.backends.cudnn.benchmark
+    torch.backends.cudnn.benchmark = autotuned
+    try:
+        with training_convolutions("cuda", "bfloat16"):
+            assert torch.backends.cudnn.benchmark
+        assert torch.backends.cudnn.benchmark == autotuned
+        for precision in ("float32", "bfloat16"):
+            with training_convolutions("cpu", precision):
+                assert torch.backends.cudnn.benchmark == autotuned
+    finally:
+        torch.backends.cudnn.benchmark = before
 
 
 def test_bad_settings_are_refused(tmp_path, capsys):

@@ -72,14 +72,35 @@ def build_optimizer(model: nn.Module, lr: float = 2e-4, wdecay: float = 1e-5, nu
 
 
 def training_convolutions(device_type: str, precision: str):
-    """The context a training step (forward and backward) runs in: oneDNN off for bfloat16 on the CPU.
+    """The context a training step (forward and backward) runs in: cuDNN's autotuner on CUDA, oneDNN off
+    for bfloat16 on the CPU.
 
-    torch 2.13's oneDNN transposed-convolution backward in bfloat16 corrupts the heap on AVX-512
-    CPUs (glibc aborts with "double free or corruption" in ``mkldnn_convolution_transpose_backward``,
-    with or without the igev_ext library loaded); torch's own CPU convolutions run those steps instead.
-    ``igev train`` and the benchmarked training steps (:class:`igevpp.bench.ModelCase`) run in it.
+    - CUDA: ``torch.backends.cudnn.benchmark``, which times cuDNN's algorithms for each convolution shape
+      once and keeps the fastest; a training run's crops keep one shape. The official ``train_stereo.py``
+      leaves it off. On an H100 (IGEV++, B8 256x768, bf16, 22 iterations, one call) the native step took
+      603-617 ms with it against 666 ms without, at the same peak memory
+      (``benchmarks/results/2026-12-25-gpu-2``).
+    - CPU, bfloat16: torch 2.13's oneDNN transposed-convolution backward in bfloat16 corrupts the heap on
+      AVX-512 CPUs (glibc aborts with "double free or corruption" in ``mkldnn_convolution_transpose_backward``,
+      with or without the igev_ext library loaded); torch's own CPU convolutions run those steps instead.
+
+    ``igev train`` and the benchmarked training steps (:class:`igevpp.bench.ModelCase`, both backends)
+    run in it.
     """
+    if device_type == "cuda":
+        return _cudnn_autotuned()
     if device_type == "cpu" and precision == "bfloat16":
         # only the enabled flag: the others' setters warn (TF32) or would change the step's numerics
         return torch.backends.mkldnn.flags(enabled=False, deterministic=None, allow_tf32=None, fp32_precision=None)
     return contextlib.nullcontext()
+
+
+@contextlib.contextmanager
+def _cudnn_autotuned():
+    """``torch.backends.cudnn.benchmark`` on, restored after (only that flag: the others stay the caller's)."""
+    before = torch.backends.cudnn.benchmark
+    torch.backends.cudnn.benchmark = True
+    try:
+        yield
+    finally:
+        torch.backends.cudnn.benchmark = before
