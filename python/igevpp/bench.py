@@ -22,7 +22,8 @@ from .extras import Progress, require
 @dataclasses.dataclass(frozen=True)
 class ModelCase:
     """A whole network, native ops against the reference ops: inference (``test_mode``, no grad) or a
-    training step (train-mode forward, the official sequence loss on a random ground truth, backward).
+    training step (train-mode forward with the batch norms frozen, the official sequence loss on a random
+    ground truth, backward, in :func:`igevpp.training.training_convolutions`: the official recipe's step).
 
     Both backends start from the same weights; the compared result is the final disparity (inference)
     or the loss (training step).
@@ -73,6 +74,8 @@ class ModelCase:
         spec = MODELS[self.model]
         network = spec.cls(backend=implementation, **precision)
         network = network.to(device).train(self.train_step)
+        if self.train_step:
+            network.freeze_bn()  # as the official train_stereo.py and igev train
         generator = torch.Generator().manual_seed(0)
         shape = (self.batch, 3, self.height, self.width)
         left, right = (torch.rand(shape, generator=generator).to(device) * 255 for _ in range(2))
