@@ -83,13 +83,15 @@ def _finite(disp):
 
 
 # (B, C, D, H, W, levels, radius, scale, layout): odd D (the sample pooling drops), D = 1, a 1-bin
-# top level, W = 1, a volume with bins fastest in memory (as the networks' permuted volumes).
+# top level, W = 1, a volume with bins fastest in memory (as the networks' permuted volumes), the line walk's
+# most levels.
 VOLUME_CASES = [
     (2, 3, 48, 3, 37, 2, 4, 1.0, "contiguous"),
     (1, 2, 13, 2, 300, 3, 2, 0.5, "bins fastest"),
     (2, 1, 7, 1, 5, 3, 1, 0.25, "contiguous"),
     (3, 2, 1, 2, 9, 1, 3, 2.0, "contiguous"),
     (1, 4, 20, 5, 1, 2, 4, 1.0, "bins fastest"),
+    (1, 2, 40, 2, 33, 4, 6, 1.0, "contiguous"),  # four levels, a window wider than the top level's 5 bins
 ]
 
 
