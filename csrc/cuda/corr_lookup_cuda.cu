@@ -43,7 +43,7 @@ at::Tensor corr_lookup_backward_cuda(const at::Tensor& grad, const at::Tensor& c
   check_corr(corr, disp, levels, radius);
   check_lookup_grad("corr_lookup_backward", grad, corr_lookup_shape(corr, levels, radius));
   TORCH_CHECK(corr.numel() == 0 || disp.numel() < (int64_t(1) << 31),
-              "corr_lookup_backward: at most 2^31 - 1 pixels (a block each), got ", disp.sizes());
+              "corr_lookup_backward: at most 2^31 - 1 pixels, got ", disp.sizes());
   const c10::cuda::CUDAGuard device_guard(disp.device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   return corr_lookup_backward_host(
@@ -63,7 +63,7 @@ void corr_lookup_backward_accumulate_cuda(at::Tensor& grad_corr, at::TensorList 
                                           int64_t levels, int64_t radius) {
   check_corr_accumulation(grad_corr, grads, disps, levels, radius);
   TORCH_CHECK(grad_corr.numel() == 0 || disps[0].numel() < (int64_t(1) << 31),
-              "corr_lookup_backward_accumulate: at most 2^31 - 1 pixels (a block each), got ", disps[0].sizes());
+              "corr_lookup_backward_accumulate: at most 2^31 - 1 pixels, got ", disps[0].sizes());
   const c10::cuda::CUDAGuard device_guard(disps[0].device());
   cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   corr_lookup_backward_accumulate_host(

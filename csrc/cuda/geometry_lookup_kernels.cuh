@@ -334,24 +334,44 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
   }
 }
 
-constexpr int kCorrGradThreads = 128;
+constexpr int kCorrGradThreads = 128;  // 4 warps: a pixel each
 
-// grad_corr[b, h, w, v] (contiguous) = sum over the lookups (LookupIterations, each grad [B, levels*T, H, W]): blockIdx.x
-// decodes to the pixel (b, h, w), threads run along v (coalesced writes). A lookup's levels are summed first, then
-// added to the running sum in the lookups' order, each element written once (as the volumes' gradient). kAccumulate:
-// added to the fp32 (fp64) buffer grad_corr where a window touched the bin.
+// grad_corr[b, h, w, v] (contiguous) = sum over the lookups (LookupIterations, each grad [B, levels*T, H, W]): a warp
+// per pixel (b, h, w) holds its row of the gradient and walks each lookup once, its lanes along the bins that the
+// lookup's windows cover (a bin per lane and lookup, so a lookup's sums need no atomics; the __syncwarp between
+// lookups orders one lane's addition before the next lookup's, by whichever lane, to the same bin). A lookup's levels
+// are summed first, then added to the row in the lookups' order (as the volumes' gradient). kAccumulate: added to the
+// fp32 (fp64) buffer grad_corr where a window touched the bin; otherwise the row starts at zero and takes one lookup
+// (the plain backward), so its out_t holds one sum. The block per pixel before it had every thread of the row find
+// every lookup's windows, most of them for bins no window touched.
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kCorrGradThreads)
     corr_lookup_backward_cuda_kernel(LookupIterations<acc_t> iterations, CorrShape n, int64_t levels, int64_t radius,
                                      out_t* __restrict__ grad_corr) {
   const int64_t HW = n.H * n.W, T = taps(radius);
-  const int64_t pixel = blockIdx.x, b = pixel / HW, p = pixel % HW;
-  for (int64_t v = threadIdx.x; v < n.W2; v += blockDim.x) {
-    out_t* element = grad_corr + pixel * n.W2 + v;
-    acc_t total = acc_t(0);
-    bool hit = false;
-    for (int it = 0; it < iterations.count; ++it) {
-      const acc_t position = static_cast<acc_t>(p % n.W) - iterations.disp[it][pixel];
+  const int lane = static_cast<int>(threadIdx.x % 32);
+  const int64_t pixel = int64_t(blockIdx.x) * (kCorrGradThreads / 32) + threadIdx.x / 32;  // decodes to (b, h, w)
+  if (pixel >= n.B * HW) return;  // a whole warp: the warp's barriers below see all its lanes
+  const int64_t b = pixel / HW, p = pixel % HW;
+  out_t* row = grad_corr + pixel * n.W2;  // bin v at row[v]
+  if (!kAccumulate) {
+    for (int64_t v = lane; v < n.W2; v += 32) row[v] = out_t(0);
+    __syncwarp();
+  }
+  for (int it = 0; it < iterations.count; ++it) {
+    const acc_t position = static_cast<acc_t>(p % n.W) - iterations.disp[it][pixel];
+    const acc_t* g_it = iterations.grad[it] + b * levels * T * HW + p;
+    int64_t lo = n.W2, hi = -1;  // the bins the windows cover
+    for (int64_t l = 0; l < levels; ++l) {
+      const auto window = tap_window(position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
+      const int64_t bins = n.W2 >> l;
+      if (!window.valid || window.first >= bins || window.first + T < 0) continue;
+      const int64_t j_low = window.first > 0 ? window.first : 0;
+      const int64_t j_high = window.first + T < bins ? window.first + T : bins - 1;
+      lo = j_low << l < lo ? j_low << l : lo;
+      hi = ((j_high + 1) << l) - 1 > hi ? ((j_high + 1) << l) - 1 : hi;
+    }
+    for (int64_t v = lo + lane; v <= hi; v += 32) {
       acc_t sum = acc_t(0);
       bool touched = false;
       for (int64_t l = 0; l < levels; ++l) {
@@ -361,15 +381,13 @@ __global__ void __launch_bounds__(kCorrGradThreads)
         const auto window = tap_window(position / size - static_cast<acc_t>(radius));
         const int64_t k = j - window.first;
         if (!window.valid || k < 0 || k > T) continue;
-        const acc_t* g = iterations.grad[it] + (b * levels + l) * T * HW + p;
+        const acc_t* g = g_it + l * T * HW;
         sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
         touched = true;
       }
-      if (!touched) continue;
-      total = (hit ? total : kAccumulate ? static_cast<acc_t>(*element) : acc_t(0)) + sum;
-      hit = true;
+      if (touched) row[v] = static_cast<out_t>(static_cast<acc_t>(row[v]) + sum);
     }
-    if (!kAccumulate || hit) *element = static_cast<out_t>(total);
+    __syncwarp();
   }
 }
 
@@ -413,7 +431,9 @@ inline dim3 volume_line_backward_grid(const VolumeShape& n) {
 inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
   return pixel_grid(n.H * n.W, levels * (taps(radius)), n.B);
 }
-inline dim3 corr_backward_grid(const CorrShape& n) { return dim3(static_cast<unsigned int>(n.B * n.H * n.W)); }
+inline dim3 corr_backward_grid(const CorrShape& n) {
+  return dim3(static_cast<unsigned int>((n.B * n.H * n.W + kCorrGradThreads / 32 - 1) / (kCorrGradThreads / 32)));
+}
 
 }  // namespace
 }  // namespace igev_ext

@@ -65,13 +65,14 @@ void corr_forward(const double* corr, const int64_t* shape, const int64_t* strid
                  levels, radius, out);
 }
 
-// `count` lookups (at most kMaxLookupIterations): grads[k] and disps[k], summed in that order.
+// `count` lookups (at most kMaxLookupIterations): grads[k] and disps[k], summed in that order; a warp's lanes are
+// cooperative for its barriers.
 void corr_backward(const double* const* grads, const double* const* disps, int count, const int64_t* shape,
                    int64_t levels, int64_t radius, double* grad_corr, int accumulate) {
   const auto kernel = accumulate ? corr_lookup_backward_cuda_kernel<double, double, true>
                                  : corr_lookup_backward_cuda_kernel<double, double, false>;
-  emulate_launch(corr_backward_grid(corr_shape(shape)), kCorrGradThreads, kernel, lookups(grads, disps, count),
-                 corr_shape(shape), levels, radius, grad_corr);
+  emulate_cooperative_launch(corr_backward_grid(corr_shape(shape)), dim3(kCorrGradThreads), 0, kernel,
+                             lookups(grads, disps, count), corr_shape(shape), levels, radius, grad_corr);
 }
 
 void corr_disp_backward(const double* grad, const double* corr, const int64_t* shape, const int64_t* strides,
