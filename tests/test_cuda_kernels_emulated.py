@@ -4,8 +4,9 @@ CI has no GPU, so the CUDA kernels' own indexing and arithmetic would otherwise 
 ``csrc/cuda/geometry_lookup_kernels.cuh`` and the device code of ``feature_corr_lookup_cuda.cu`` and
 ``context_upsample_cuda.cu`` have no ATen in them; ``tests/cuda_emulation`` compiles them as plain
 C++ and runs every thread of their real launch geometry, in float64: a thread after another where
-threads share nothing, as cooperative threads for the on-the-fly correlation's dR (a row's counting
-sort in shared memory, warp scans; see ``test_cuda_volume_kernels_emulated.py``). Outputs are poisoned
+threads share nothing, as cooperative threads where they share memory or barriers (the volume gradient's
+line walk, the correlation gradient's warps, the on-the-fly correlation's dR with a row's counting sort in
+shared memory and warp scans; see ``test_cuda_volume_kernels_emulated.py``). Outputs are poisoned
 with NaN first; values and gradients are compared with the docs/ops.md §4 oracle or the §5 reference and
 their autograd gradients.
 """

@@ -1,7 +1,7 @@
 // Device code of the geometry lookups (docs/ops.md §4), included by geo_volume_lookup_cuda.cu and
 // corr_lookup_cuda.cu, and with no ATen in it so that tests/test_cuda_kernels_emulated.py can also run
-// these kernels on the CPU (they use no barriers or warp shuffles, and the one that uses shared memory
-// keeps a column of it per thread: a block's threads can run one after another).
+// these kernels on the CPU (the volume gradient's line walk keeps a column of shared memory per thread and
+// the correlation gradient's warps meet at __syncwarp: the emulation runs those two as cooperative threads).
 //
 // geo_volume_lookup: each volume [B, C, D, H, W] is read in place (any layout and
 // float dtype, no permuted or fp32 copy, no stored pyramid); pixel (b, h, w) samples
