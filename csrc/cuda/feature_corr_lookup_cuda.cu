@@ -358,7 +358,7 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
                       ", W2 = ", n.W2, " at ", levels, " levels needs ", bytes,
                       " bytes of shared memory, the device has ", device_limit,
                       "; use the stored correlation (corr_lookup) for rows this wide");
-          if (bytes > 48 * 1024)
+          if (bytes > static_cast<size_t>(kDefaultDynamicSharedBytes))
             C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, bytes));
           kernel<<<feature_corr_right_grid(n), kRightThreads, bytes, stream>>>(
               g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(), feature_strides(left), n,

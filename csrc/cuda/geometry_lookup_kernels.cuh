@@ -189,7 +189,7 @@ __host__ __device__ inline int64_t volume_line_shared_bytes(int64_t bins) {
 
 template <typename acc_t>
 __host__ __device__ inline bool volume_line_walk_fits(int64_t bins, int64_t levels) {
-  return bins <= kMaxLineBins && levels <= kMaxLineLevels && volume_line_shared_bytes<acc_t>(bins) <= 48 * 1024;
+  return bins <= kMaxLineBins && levels <= kMaxLineLevels && volume_line_shared_bytes<acc_t>(bins) <= kDefaultDynamicSharedBytes;
 }
 
 template <typename out_t, typename acc_t, bool kAccumulate>
