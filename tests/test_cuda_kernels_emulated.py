@@ -125,10 +125,17 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     grad_volume = _nan_like(volume.shape)  # contiguous, as the host entry allocates it
     backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
     assert_close(grad_volume, grad_volume_ref, torch.float64)
-    if walk == "line":
+    if walk == "line":  # one lookup into a fresh gradient, three added to a buffer: the chunk walk's bits
         by_chunks = _nan_like(volume.shape)
         kernels.volume_backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(by_chunks), 0)
         assert torch.equal(grad_volume, by_chunks)
+        disps = [disp] + [_disparity(generator, batch, height, width, bins / scale) for _ in range(2)]
+        grads = [grad] + [torch.randn(grad.shape, generator=generator, dtype=torch.float64) for _ in range(2)]
+        by_line = torch.randn(volume.shape, generator=generator, dtype=torch.float64)
+        by_chunks = by_line.clone()
+        kernels.volume_line_backward(*_lookups(grads, disps), shape, scale_, levels_, radius_, _pointer(by_line), 1)
+        kernels.volume_backward(*_lookups(grads, disps), shape, scale_, levels_, radius_, _pointer(by_chunks), 1)
+        assert torch.equal(by_line, by_chunks)
 
     _check_in_place_sums(generator, volume, grad, disp, grad_volume_ref, lambda: _disparity(
         generator, batch, height, width, bins / scale), lambda source, d: oracle_geo(source, d, scale, levels, radius),
