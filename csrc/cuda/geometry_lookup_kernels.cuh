@@ -170,6 +170,19 @@ __global__ void geo_volume_lookup_backward_cuda_kernel(LookupIterations<acc_t> i
   }
 }
 
+// Whether a window of pooled bins first .. first + taps, at `level` of a line with `bins` pooled bins there, covers
+// any of them; if so [lo, hi] widens to the raw bins it covers (pooled bin j is raw bins j << level .. ((j + 1) <<
+// level) - 1). The two line walks below visit only those raw bins.
+template <typename I>
+__host__ __device__ inline bool widen_to_window(int64_t first, int64_t taps, int64_t bins, int level, I& lo, I& hi) {
+  if (first >= bins || first + taps < 0) return false;
+  const I j_low = static_cast<I>(first > 0 ? first : 0);
+  const I j_high = static_cast<I>(first + taps < bins ? first + taps : bins - 1);
+  lo = j_low << level < lo ? j_low << level : lo;
+  hi = ((j_high + 1) << level) - 1 > hi ? ((j_high + 1) << level) - 1 : hi;
+  return true;
+}
+
 // The line walk of the same gradient (geo_volume_lookup_backward_cuda_kernel's sums, bit for bit), for lines that
 // fit it (volume_line_walk_fits): a thread per pixel keeps its whole line's running sums in shared memory laid out
 // [bin][thread], so that whatever bin each lane of a warp touches, the lanes hit distinct banks. It walks each lookup
@@ -220,14 +233,10 @@ __global__ void __launch_bounds__(kLineThreads)
         on[l] = false;
         if (l >= levels) continue;
         const auto window = tap_window(x * (acc_t(1) / static_cast<acc_t>(1 << l)) - static_cast<acc_t>(radius));
-        const int bins = D >> l;
-        if (!window.valid || window.first >= bins || window.first + T < 0) continue;
+        if (!window.valid || !widen_to_window(window.first, T, D >> l, l, lo, hi)) continue;
         // past this test first lies within [-T, bins): int
         on[l] = true, first[l] = static_cast<int>(window.first), a[l] = window.a;
         g[l] = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[l][t * HW]
-        const int j_low = first[l] > 0 ? first[l] : 0, j_high = first[l] + T < bins ? first[l] + T : bins - 1;
-        lo = j_low << l < lo ? j_low << l : lo;
-        hi = ((j_high + 1) << l) - 1 > hi ? ((j_high + 1) << l) - 1 : hi;
       }
       const auto tap = [&](int l, int t) { return t >= 0 && t < T ? g[l][t * HW] : acc_t(0); };
       const auto bin = [&](int l) {  // pooled bin j[l]'s gradient
@@ -364,12 +373,7 @@ __global__ void __launch_bounds__(kCorrGradThreads)
     int64_t lo = n.W2, hi = -1;  // the bins the windows cover
     for (int64_t l = 0; l < levels; ++l) {
       const auto window = tap_window(position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
-      const int64_t bins = n.W2 >> l;
-      if (!window.valid || window.first >= bins || window.first + T < 0) continue;
-      const int64_t j_low = window.first > 0 ? window.first : 0;
-      const int64_t j_high = window.first + T < bins ? window.first + T : bins - 1;
-      lo = j_low << l < lo ? j_low << l : lo;
-      hi = ((j_high + 1) << l) - 1 > hi ? ((j_high + 1) << l) - 1 : hi;
+      if (window.valid) widen_to_window(window.first, T, n.W2 >> l, static_cast<int>(l), lo, hi);
     }
     for (int64_t v = lo + lane; v <= hi; v += 32) {
       acc_t sum = acc_t(0);
