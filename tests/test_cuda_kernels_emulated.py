@@ -121,7 +121,7 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     grad = torch.randn(out.shape, generator=generator, dtype=torch.float64) * keep
     grad_volume_ref, grad_disp_ref = torch.autograd.grad(expected, [volume_ref, disp_ref], grad)
     backward = kernels.volume_backward if walk == "chunks" else kernels.volume_line_backward
-    assert kernels.volume_line_walk_fits_double(ctypes.c_int64(bins), levels_)  # every case fits the line walk too
+    assert kernels.volume_line_walk_fits_double(ctypes.c_int64(bins), levels_, radius_)  # every case fits the line walk too
     grad_volume = _nan_like(volume.shape)  # contiguous, as the host entry allocates it
     backward(*_lookups([grad], [disp]), shape, scale_, levels_, radius_, _pointer(grad_volume), 0)
     assert_close(grad_volume, grad_volume_ref, torch.float64)

@@ -54,6 +54,18 @@ def test_geo_volume_lookup_cuda_matches_cpu(dtype, generator):
     _assert_all_close(cuda_grads, cpu_grads, rtol=tolerance, atol=tolerance)
 
 
+@pytest.mark.parametrize("dtype,bins,levels", [(torch.float32, 64, 4), (torch.float64, 48, 2)])
+def test_volume_gradient_line_walk_past_48_kib_of_shared_memory(dtype, bins, levels, generator):
+    # The line walk's columns (bins, then every level's taps) of 128 threads: (64 + 4 * 9) * 4 B and (48 + 2 * 9) * 8 B
+    # a thread are over 48 KiB a block, the launch's opt-in path.
+    volume = torch.randn(2, 3, bins, 3, 40, generator=generator, dtype=dtype).requires_grad_()
+    disp = _smooth_disparity(2, 3, 40, generator, 3.0)
+    (cuda_out, cuda_grads), (cpu_out, cpu_grads) = _cuda_and_cpu(
+        lambda v, d: igev_ext.geo_volume_lookup([v], d, (1.0,), (levels,), 4), [volume, disp])
+    _assert_all_close(cuda_out, cpu_out)
+    _assert_all_close(cuda_grads, cpu_grads)
+
+
 def test_corr_lookups_cuda_match_cpu(generator):
     left, right = (torch.randn(2, 24, 5, 70, generator=generator).requires_grad_() for _ in range(2))
     disp = _smooth_disparity(2, 5, 70, generator, 3.0)

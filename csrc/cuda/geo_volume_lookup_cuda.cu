@@ -27,10 +27,13 @@ inline VolumeShape volume_shape(const at::Tensor& v) { return {v.size(0), v.size
 template <typename out_t, typename acc_t, bool kAccumulate>
 void launch_volume_backward(const LookupIterations<acc_t>& lookups, const VolumeShape& shape, acc_t scale,
                             int64_t levels, int64_t radius, out_t* grad_volume, cudaStream_t stream) {
-  if (volume_line_walk_fits<acc_t>(shape.D, levels)) {
-    geo_volume_lookup_backward_line_cuda_kernel<out_t, acc_t, kAccumulate>
-        <<<volume_line_backward_grid(shape), kLineThreads, volume_line_shared_bytes<acc_t>(shape.D), stream>>>(
-            lookups, shape, scale, levels, radius, grad_volume);
+  if (volume_line_walk_fits<acc_t>(shape.D, levels, radius)) {
+    const auto kernel = geo_volume_lookup_backward_line_cuda_kernel<out_t, acc_t, kAccumulate>;
+    const int64_t bytes = volume_line_shared_bytes<acc_t>(shape.D, levels, radius);
+    if (bytes > kDefaultDynamicSharedBytes)
+      C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, static_cast<int>(bytes)));
+    kernel<<<volume_line_backward_grid(shape), kLineThreads, bytes, stream>>>(lookups, shape, scale, levels, radius,
+                                                                             grad_volume);
   } else {
     geo_volume_lookup_backward_cuda_kernel<out_t, acc_t, kAccumulate>
         <<<volume_backward_grid(shape), kElementThreads, 0, stream>>>(lookups, shape, scale, levels, radius,

@@ -190,28 +190,38 @@ __host__ __device__ inline bool widen_to_window(int64_t first, int64_t taps, int
 // sliding taps; per raw bin the levels' gradients are summed in order, then added to the bin's sum (the chunk walk
 // ran its 6 chunks of a 48-bin line over every lookup, and most lanes of a warp idled on the chunks their windows
 // missed; H100, build + 22 iterations at the train point, forward+backward 18.1 -> 13.7 ms: benchmarks/NOTES.md).
-// The line is read (kAccumulate) and written a plane at a time, coalesced.
+// The line is read (kAccumulate) and written a plane at a time, coalesced. A lookup's taps (levels * T of them) are
+// first staged in the thread's column of shared memory below its line, their loads issued back to back: read where
+// the walk needs them, each was a global load the walk waited on (H100, the same train point: the walk ran at a
+// fifth of the memory's bandwidth, benchmarks/NOTES.md).
 constexpr int kLineThreads = 128;
 constexpr int kMaxLineBins = 64;   // a line's bins: the bits of the touched-bins mask
 constexpr int kMaxLineLevels = 4;  // the levels' windows are registers
+// The most dynamic shared memory the line walk asks for (it opts in above kDefaultDynamicSharedBytes): the networks'
+// lines (48 bins, two levels of 9 taps) take 33 KiB in fp32.
+constexpr int64_t kMaxLineSharedBytes = 96 * 1024;
 
+// A thread's column: its line's bins d at [d], then level l's tap t at [bins + l * T + t], each entry
+// kLineThreads apart.
 template <typename acc_t>
-__host__ __device__ inline int64_t volume_line_shared_bytes(int64_t bins) {
-  return bins * kLineThreads * static_cast<int64_t>(sizeof(acc_t));
+__host__ __device__ inline int64_t volume_line_shared_bytes(int64_t bins, int64_t levels, int64_t radius) {
+  return (bins + levels * taps(radius)) * kLineThreads * static_cast<int64_t>(sizeof(acc_t));
 }
 
 template <typename acc_t>
-__host__ __device__ inline bool volume_line_walk_fits(int64_t bins, int64_t levels) {
-  return bins <= kMaxLineBins && levels <= kMaxLineLevels && volume_line_shared_bytes<acc_t>(bins) <= kDefaultDynamicSharedBytes;
+__host__ __device__ inline bool volume_line_walk_fits(int64_t bins, int64_t levels, int64_t radius) {
+  return bins <= kMaxLineBins && levels <= kMaxLineLevels &&
+         volume_line_shared_bytes<acc_t>(bins, levels, radius) <= kMaxLineSharedBytes;
 }
 
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kLineThreads)
     geo_volume_lookup_backward_line_cuda_kernel(LookupIterations<acc_t> iterations, VolumeShape n, acc_t scale,
                                                 int64_t levels, int64_t radius, out_t* __restrict__ grad_volume) {
-  acc_t* line = reinterpret_cast<acc_t*>(dynamic_shared_memory()) + threadIdx.x;  // bin d at line[d * kLineThreads]
   const int64_t HW = n.H * n.W;
   const int T = static_cast<int>(taps(radius)), D = static_cast<int>(n.D);
+  acc_t* line = reinterpret_cast<acc_t*>(dynamic_shared_memory()) + threadIdx.x;  // bin d at line[d * kLineThreads]
+  acc_t* staged = line + D * kLineThreads;  // level l's tap t at staged[(l * T + t) * kLineThreads]
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
@@ -223,7 +233,6 @@ __global__ void __launch_bounds__(kLineThreads)
       const acc_t x = iterations.disp[it][b * HW + p] * scale;
       // level l's window: taps from g[l], the fractional weight a[l], pooled bins first[l] .. first[l] + T; the walk's
       // state, pooled bin j[l] = tap k[l]'s right neighbour, its gradient from the taps g_left, g_right
-      const acc_t* g[kMaxLineLevels];
       acc_t a[kMaxLineLevels], g_left[kMaxLineLevels], g_right[kMaxLineLevels], gradient[kMaxLineLevels];
       int first[kMaxLineLevels], j[kMaxLineLevels], k[kMaxLineLevels];
       bool on[kMaxLineLevels];
@@ -236,9 +245,12 @@ __global__ void __launch_bounds__(kLineThreads)
         if (!window.valid || !widen_to_window(window.first, T, D >> l, l, lo, hi)) continue;
         // past this test first lies within [-T, bins): int
         on[l] = true, first[l] = static_cast<int>(window.first), a[l] = window.a;
-        g[l] = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[l][t * HW]
+        const acc_t* g = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
+        acc_t* level_taps = staged + l * T * kLineThreads;
+#pragma unroll 9
+        for (int t = 0; t < T; ++t) level_taps[t * kLineThreads] = g[t * HW];
       }
-      const auto tap = [&](int l, int t) { return t >= 0 && t < T ? g[l][t * HW] : acc_t(0); };
+      const auto tap = [&](int l, int t) { return t >= 0 && t < T ? staged[(l * T + t) * kLineThreads] : acc_t(0); };
       const auto bin = [&](int l) {  // pooled bin j[l]'s gradient
         return bin_gradient(a[l], k[l], T, [&](int64_t t) { return t == k[l] ? g_right[l] : g_left[l]; }) *
                (acc_t(1) / static_cast<acc_t>(1 << l));

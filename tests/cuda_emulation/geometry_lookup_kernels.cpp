@@ -45,11 +45,13 @@ void volume_line_backward(const double* const* grads, const double* const* disps
   const auto kernel = accumulate ? geo_volume_lookup_backward_line_cuda_kernel<double, double, true>
                                  : geo_volume_lookup_backward_line_cuda_kernel<double, double, false>;
   emulate_cooperative_launch(volume_line_backward_grid(volume_shape(shape)), dim3(kLineThreads),
-                             volume_line_shared_bytes<double>(shape[2]), kernel, lookups(grads, disps, count),
+                             volume_line_shared_bytes<double>(shape[2], levels, radius), kernel, lookups(grads, disps, count),
                              volume_shape(shape), scale, levels, radius, grad_volume);
 }
 
-int volume_line_walk_fits_double(int64_t bins, int64_t levels) { return volume_line_walk_fits<double>(bins, levels); }
+int volume_line_walk_fits_double(int64_t bins, int64_t levels, int64_t radius) {
+  return volume_line_walk_fits<double>(bins, levels, radius);
+}
 
 void volume_disp_backward(const double* grad, const double* volume, const int64_t* shape, const int64_t* strides,
                           const double* disp, double scale, int64_t levels, int64_t radius, double* grad_disp) {
