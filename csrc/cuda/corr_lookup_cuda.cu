@@ -30,7 +30,7 @@ at::Tensor corr_lookup_forward_cuda(const at::Tensor& corr, const at::Tensor& di
         AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, corr.scalar_type(), "corr_lookup_forward_cuda", [&] {
           using acc_t = at::opmath_type<scalar_t>;
           corr_lookup_forward_cuda_kernel<scalar_t, acc_t>
-              <<<corr_forward_grid(corr_shape(corr), levels, radius), kElementThreads, 0, stream>>>(
+              <<<corr_forward_grid(corr_shape(corr)), kElementThreads, 0, stream>>>(
               corr.const_data_ptr<scalar_t>(), corr_strides(corr), corr_shape(corr), x.const_data_ptr<acc_t>(), levels,
               radius, out.mutable_data_ptr<acc_t>());
           C10_CUDA_KERNEL_LAUNCH_CHECK();

@@ -8,15 +8,16 @@
 // its own disparity line V[b, c, :, h, w] at disp * scale / 2^l + t.
 // corr_lookup: the stored all-pairs correlation [B, H, W, W2], line corr[b, h, w, :]
 // sampled at w / 2^l - disp / 2^l + t.
-// Forward: a thread per (pixel, volume channel), which walks its own line, or per
-// correlation output element, with w fastest, so tap writes coalesce and neighbouring
-// pixels read neighbouring addresses of nearby bins. Backward: a thread per element (a
+// Forward: a thread per (pixel, volume channel) or per correlation pixel, which walks its
+// own line, with w fastest, so tap writes coalesce and neighbouring pixels read
+// neighbouring addresses of nearby bins. Backward: a thread per element (a
 // volume's whole line where it fits, else a chunk of its bins) of the source's gradient
 // gathers the taps that touched it (each pixel owns its line: deterministic, no atomics,
 // zeros written too, no memset).
 #pragma once
 
 #include <cstdint>
+#include <type_traits>
 
 #include "dynamic_shared.cuh"
 #include "grid_stride.cuh"
@@ -33,10 +34,42 @@ struct VolumeShape {
   int64_t B, C, D, H, W;
 };
 
+// Level `level` of a line sampled at `position` (that of tap -r): tap k at out[k * HW] is
+// (1 - a) P[first + k] + a P[first + k + 1], P the level's pooled bins, each read once for the two taps it weighs:
+// T + 1 reads, not 2T. read(i) gives raw bin i; the level keeps `bins` pooled bins.
+template <typename acc_t, typename Read>
+__device__ __forceinline__ void sample_line_level(const Read& read, int64_t bins, int64_t level, acc_t position,
+                                                  int64_t T, int64_t HW, acc_t* __restrict__ out) {
+  const auto window = tap_window(position);
+  if (!window.valid) {
+    const acc_t value = invalid_tap_value(position);
+    for (int64_t k = 0; k < T; ++k) out[k * HW] = value;
+    return;
+  }
+  const auto walk = [&](auto pool_size) {  // pool_size: 2^level as a compile-time constant, or 0
+    acc_t low = pooled_bin<acc_t, decltype(pool_size)::value>(read, bins, level, window.first);
+#pragma unroll 9
+    for (int64_t k = 0; k < T; ++k) {
+      const acc_t high = pooled_bin<acc_t, decltype(pool_size)::value>(read, bins, level, window.first + k + 1);
+      out[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
+      low = high;
+    }
+  };
+  // levels 0 and 1 (the networks' all but one) with their pooling unrolled: the walk's reads then issue together
+  // rather than one at a time, each waited on (benchmarks/NOTES.md)
+  if (level == 0) {
+    walk(std::integral_constant<int, 1>{});
+  } else if (level == 1) {
+    walk(std::integral_constant<int, 2>{});
+  } else {
+    walk(std::integral_constant<int, 0>{});
+  }
+}
+
 // out[b, (l*C + c)*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of V[b, c, :, h, w].
 // A thread per (pixel, channel): blockIdx.y decodes to c, blockIdx.z to b. It walks its own line level by
-// level, each bin read once for the two taps it weighs: T + 1 reads per level, not 2T (H100 runs 2 and 3,
-// build + 22 iterations at the train point: this walk 5.0 ms, a thread per output element 10.6 ms).
+// level (sample_line_level; H100 runs 2 and 3, build + 22 iterations at the train point: this walk 5.0 ms, a thread
+// per output element 10.6 ms).
 template <typename scalar_t, typename acc_t>
 __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict__ volume, VolumeStrides s,
                                                       VolumeShape n, const acc_t* __restrict__ disp, acc_t scale,
@@ -50,23 +83,9 @@ __global__ void geo_volume_lookup_forward_cuda_kernel(const scalar_t* __restrict
     IGEV_EXT_GRID_Y_LOOP(c, n.C) {
       const scalar_t* line = volume + b * s.b + c * s.c + pixel_offset;
       const auto read = [&](int64_t d) { return static_cast<acc_t>(line[d * s.d]); };
-      for (int64_t l = 0; l < levels; ++l) {
-        acc_t* tap_out = out + ((b * levels + l) * n.C + c) * T * HW + p;  // tap k at tap_out[k * HW]
-        const acc_t position = x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
-        const auto window = tap_window(position);
-        if (!window.valid) {
-          const acc_t value = invalid_tap_value(position);
-          for (int64_t k = 0; k < T; ++k) tap_out[k * HW] = value;
-          continue;
-        }
-        const int64_t bins = n.D >> l;
-        acc_t low = pooled_bin<acc_t>(read, bins, l, window.first);
-        for (int64_t k = 0; k < T; ++k) {
-          const acc_t high = pooled_bin<acc_t>(read, bins, l, window.first + k + 1);
-          tap_out[k * HW] = (acc_t(1) - window.a) * low + window.a * high;
-          low = high;
-        }
-      }
+      for (int64_t l = 0; l < levels; ++l)
+        sample_line_level(read, n.D >> l, l, x / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius), T,
+                          HW, out + ((b * levels + l) * n.C + c) * T * HW + p);
     }
   }
 }
@@ -326,13 +345,15 @@ struct CorrStrides {
 };
 
 // out[b, l*T + k, h, w] = (1 - a) P_l[first + k] + a P_l[first + k + 1], P_l level l of corr[b, h, w, :],
-// first + a the position (w - disp) / 2^l - r of tap -r. A thread per output element: blockIdx.y decodes
-// to the output channel (l, k), blockIdx.z to b.
+// first + a the position (w - disp) / 2^l - r of tap -r. A thread per pixel (blockIdx.z decodes to b) walks its
+// row level by level, as the volumes' forward (sample_line_level): a thread per output element read its two bins
+// from a row of its own, so every load of a warp touched 32 rows, and each row's sectors reached the SM once per
+// output channel (H100, build + 22 iterations at the train point: 33 us a lookup, a fifth of the bandwidth).
 template <typename scalar_t, typename acc_t>
 __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
                                                 const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
                                                 acc_t* __restrict__ out) {
-  const int64_t HW = n.H * n.W, T = taps(radius), channels = levels * T;
+  const int64_t HW = n.H * n.W, T = taps(radius);
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   const int64_t w = p % n.W, pixel_offset = (p / n.W) * s.h + w * s.w;
@@ -340,18 +361,9 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
     const acc_t position = static_cast<acc_t>(w) - disp[b * HW + p];
     const scalar_t* line = corr + b * s.b + pixel_offset;
     const auto read = [&](int64_t v) { return static_cast<acc_t>(line[v * s.v]); };
-    IGEV_EXT_GRID_Y_LOOP(channel, channels) {
-      const int l = static_cast<int>(channel) / static_cast<int>(T), k = static_cast<int>(channel) % static_cast<int>(T);
-      const acc_t first_tap = position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius);
-      const auto window = tap_window(first_tap);
-      acc_t value = invalid_tap_value(first_tap);
-      if (window.valid) {
-        const int64_t bins = n.W2 >> l, j = window.first + k;
-        value = (acc_t(1) - window.a) * pooled_bin<acc_t>(read, bins, l, j) +
-                window.a * pooled_bin<acc_t>(read, bins, l, j + 1);
-      }
-      out[(b * channels + channel) * HW + p] = value;
-    }
+    for (int64_t l = 0; l < levels; ++l)
+      sample_line_level(read, n.W2 >> l, l, position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius),
+                        T, HW, out + (b * levels + l) * T * HW + p);
   }
 }
 
@@ -444,9 +456,7 @@ inline dim3 volume_line_backward_grid(const VolumeShape& n) {
   return dim3(static_cast<unsigned int>((n.H * n.W + kLineThreads - 1) / kLineThreads), 1,
               static_cast<unsigned int>(std::min(n.B * n.C, kMaxGridYZ)));
 }
-inline dim3 corr_forward_grid(const CorrShape& n, int64_t levels, int64_t radius) {
-  return pixel_grid(n.H * n.W, levels * (taps(radius)), n.B);
-}
+inline dim3 corr_forward_grid(const CorrShape& n) { return pixel_grid(n.H * n.W, 1, n.B); }
 inline dim3 corr_backward_grid(const CorrShape& n) {
   return dim3(static_cast<unsigned int>((n.B * n.H * n.W + kCorrGradThreads / 32 - 1) / (kCorrGradThreads / 32)));
 }

@@ -36,11 +36,13 @@ __device__ __forceinline__ T invalid_tap_value(T x) {
 }
 
 // Mean of the 2^level samples of bin j of a line, read(i) giving sample i; 0 outside [0, bins).
-template <typename acc_t, typename Read>
+// kSize: 2^level known at compile time (0: not), so that a caller's unrolled loop of bins issues its reads together.
+template <typename acc_t, int kSize = 0, typename Read>
 __device__ __forceinline__ acc_t pooled_bin(const Read& read, int64_t bins, int64_t level, int64_t j) {
   if (j < 0 || j >= bins) return acc_t(0);
-  const int64_t size = int64_t(1) << level;
+  const int64_t size = kSize > 0 ? kSize : int64_t(1) << level;
   acc_t sum = acc_t(0);
+#pragma unroll
   for (int64_t m = 0; m < size; ++m) sum += read(j * size + m);
   return sum / static_cast<acc_t>(size);
 }

@@ -62,7 +62,7 @@ void volume_disp_backward(const double* grad, const double* volume, const int64_
 
 void corr_forward(const double* corr, const int64_t* shape, const int64_t* strides, const double* disp,
                   int64_t levels, int64_t radius, double* out) {
-  emulate_launch(corr_forward_grid(corr_shape(shape), levels, radius), kElementThreads,
+  emulate_launch(corr_forward_grid(corr_shape(shape)), kElementThreads,
                  corr_lookup_forward_cuda_kernel<double, double>, corr, corr_strides(strides), corr_shape(shape), disp,
                  levels, radius, out);
 }
