@@ -147,11 +147,13 @@ def test_volume_lookup_kernels(kernels, batch, channels, bins, height, width, le
     assert_close(grad_disp.where(keep, 0.0), grad_disp_ref, torch.float64)
 
 
-# (B, H, W, W2, levels, radius, layout): W2 = 1, W != W2, a correlation with w fastest in memory
+# (B, H, W, W2, levels, radius, layout): W2 = 1, W != W2, a correlation with w fastest in memory, more taps than the
+# gradient's warp stages (3 * 25 > kCorrStagedTaps: the rest read in place)
 CORR_CASES = [
     (2, 3, 40, 40, 2, 4, "contiguous"),
     (1, 2, 9, 300, 3, 2, "transposed"),
     (2, 1, 2, 1, 1, 1, "contiguous"),
+    (1, 2, 30, 70, 3, 12, "contiguous"),
 ]
 
 

@@ -368,6 +368,7 @@ __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ cor
 }
 
 constexpr int kCorrGradThreads = 128;  // 4 warps: a pixel each
+constexpr int kCorrStagedTaps = 64;    // taps of a lookup a warp stages in shared memory (the networks': 2 * 9)
 
 // grad_corr[b, h, w, v] (contiguous) = sum over the lookups (LookupIterations, each grad [B, levels*T, H, W]): a warp
 // per pixel (b, h, w) holds its row of the gradient and walks each lookup once, its lanes along the bins that the
@@ -376,13 +377,17 @@ constexpr int kCorrGradThreads = 128;  // 4 warps: a pixel each
 // are summed first, then added to the row in the lookups' order (as the volumes' gradient). kAccumulate: added to the
 // fp32 (fp64) buffer grad_corr where a window touched the bin; otherwise the row starts at zero and takes one lookup
 // (the plain backward), so its out_t holds one sum. The block per pixel before it had every thread of the row find
-// every lookup's windows, most of them for bins no window touched.
+// every lookup's windows, most of them for bins no window touched. A pixel's taps sit HW apart, so a lane reading
+// its own two taps fetched a sector per tap: the warp first stages the lookup's first kCorrStagedTaps taps in shared
+// memory, a load per lane, and reads them from there (each tap's sector fetched once, not once per lane and level).
 template <typename out_t, typename acc_t, bool kAccumulate>
 __global__ void __launch_bounds__(kCorrGradThreads)
     corr_lookup_backward_cuda_kernel(LookupIterations<acc_t> iterations, CorrShape n, int64_t levels, int64_t radius,
                                      out_t* __restrict__ grad_corr) {
+  __shared__ acc_t staged_taps[kCorrGradThreads / 32][kCorrStagedTaps];
   const int64_t HW = n.H * n.W, T = taps(radius);
   const int lane = static_cast<int>(threadIdx.x % 32);
+  acc_t* staged = staged_taps[threadIdx.x / 32];  // channel i = l * T + t of the lookup at staged[i]
   const int64_t pixel = int64_t(blockIdx.x) * (kCorrGradThreads / 32) + threadIdx.x / 32;  // decodes to (b, h, w)
   if (pixel >= n.B * HW) return;  // a whole warp: the warp's barriers below see all its lanes
   const int64_t b = pixel / HW, p = pixel % HW;
@@ -393,7 +398,10 @@ __global__ void __launch_bounds__(kCorrGradThreads)
   }
   for (int it = 0; it < iterations.count; ++it) {
     const acc_t position = static_cast<acc_t>(p % n.W) - iterations.disp[it][pixel];
-    const acc_t* g_it = iterations.grad[it] + b * levels * T * HW + p;
+    const acc_t* g_it = iterations.grad[it] + b * levels * T * HW + p;  // channel i at g_it[i * HW]
+    for (int64_t i = lane; i < levels * T && i < kCorrStagedTaps; i += 32) staged[i] = g_it[i * HW];
+    __syncwarp();
+    const auto channel = [&](int64_t i) { return i < kCorrStagedTaps ? staged[i] : g_it[i * HW]; };
     int64_t lo = n.W2, hi = -1;  // the bins the windows cover
     for (int64_t l = 0; l < levels; ++l) {
       const auto window = tap_window(position / static_cast<acc_t>(int64_t(1) << l) - static_cast<acc_t>(radius));
@@ -409,8 +417,7 @@ __global__ void __launch_bounds__(kCorrGradThreads)
         const auto window = tap_window(position / size - static_cast<acc_t>(radius));
         const int64_t k = j - window.first;
         if (!window.valid || k < 0 || k > T) continue;
-        const acc_t* g = g_it + l * T * HW;
-        sum += bin_gradient(window.a, k, T, [&](int64_t t) { return g[t * HW]; }) / size;
+        sum += bin_gradient(window.a, k, T, [&](int64_t t) { return channel(l * T + t); }) / size;
         touched = true;
       }
       if (touched) row[v] = static_cast<out_t>(static_cast<acc_t>(row[v]) + sum);
