@@ -7,16 +7,39 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <vector>
+
 #include "../context_upsample.h"
+#include "row_buffers.h"
 
 namespace igev_ext {
 namespace {
 
-// The coarse value a fine pixel's weight k reads: D[i + k/3 - 1, j + k%3 - 1], 0 outside.
+// An expanded row's length: W fine columns and an f-wide margin at each end.
+inline int64_t expanded_width(int64_t W, int64_t f) { return W + 2 * f; }
+
+// The coarse rows i - 1, i, i + 1 of batch b expanded to fine columns: expanded[r * expanded_width + f + x] =
+// D[b, i + r - 1, x / f], zero for rows outside and in the f-wide margins at both ends. Weight k of fine pixel
+// (y, x) of coarse row i then reads neighbour_row(expanded, k, W, f)[x]: D[b, i + k/3 - 1, x/f + k%3 - 1], zero
+// outside, as contiguous rows (a loop per element, with its divisions and bounds tests, made the backward slower
+// than the reference's unfold: benchmarks/NOTES.md).
 template <typename scalar_t, typename acc_t>
-inline acc_t neighbour(const scalar_t* D, int64_t h, int64_t w, int64_t i, int64_t j, int k) {
-  const int64_t y = i + k / 3 - 1, x = j + k % 3 - 1;
-  return (y < 0 || y >= h || x < 0 || x >= w) ? acc_t(0) : static_cast<acc_t>(D[y * w + x]);
+void expand_neighbour_rows(std::vector<acc_t>& expanded, const scalar_t* D, int64_t b, int64_t i, int64_t h,
+                           int64_t w, int64_t f) {
+  const int64_t padded = expanded_width(w * f, f);
+  expanded.assign(3 * padded, acc_t(0));
+  for (int r = 0; r < 3; ++r) {
+    const int64_t row = i + r - 1;
+    if (row < 0 || row >= h) continue;
+    for (int64_t j = 0; j < w; ++j)
+      std::fill_n(expanded.data() + r * padded + f + j * f, f, static_cast<acc_t>(D[(b * h + row) * w + j]));
+  }
+}
+
+template <typename acc_t>
+const acc_t* neighbour_row(const std::vector<acc_t>& expanded, int k, int64_t W, int64_t f) {
+  return expanded.data() + (k / 3) * expanded_width(W, f) + f + (k % 3 - 1) * f;
 }
 
 template <typename scalar_t>
@@ -28,21 +51,26 @@ void context_upsample_forward_cpu_kernel(const at::Tensor& disp_low, const at::T
   const scalar_t* D = disp_low.const_data_ptr<scalar_t>();
   const scalar_t* Wt = up_weights.const_data_ptr<scalar_t>();
   scalar_t* Y = out.mutable_data_ptr<scalar_t>();
-  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t by = begin; by < end; ++by) {  // by decodes to (b, y)
-      const int64_t b = by / H, y = by % H;
-      const scalar_t* coarse = D + b * h * w;
-      const scalar_t* weights = Wt + b * 9 * HW + y * W;  // weight k of (y, x) at weights[k * HW + x]
-      for (int64_t x = 0; x < W; ++x) {
-        acc_t sum = acc_t(0);
-        for (int k = 0; k < 9; ++k)
-          sum += static_cast<acc_t>(weights[k * HW + x]) * neighbour<scalar_t, acc_t>(coarse, h, w, y / f, x / f, k);
-        Y[by * W + x] = static_cast<scalar_t>(sum);
+  at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> expanded, w_row(W), sum(W);
+    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
+      const int64_t b = bi / h, i = bi % h;
+      expand_neighbour_rows(expanded, D, b, i, h, w, f);
+      for (int64_t y = i * f; y < (i + 1) * f; ++y) {
+        std::fill(sum.begin(), sum.end(), acc_t(0));
+        for (int k = 0; k < 9; ++k) {
+          cpu::load_rows(w_row.data(), Wt + (b * 9 + k) * HW + y * W, 1, 0, W);
+          const acc_t* nb = neighbour_row(expanded, k, W, f);
+          for (int64_t x = 0; x < W; ++x) sum[x] += w_row[x] * nb[x];
+        }
+        cpu::store_rows(Y + (b * H + y) * W, sum.data(), 1, 0, W);
       }
     }
   });
 }
 
+// dW[b, k, y, x] = G[b, y, x] * D[b, y/f + k/3 - 1, x/f + k%3 - 1], a row at a time (expand_neighbour_rows);
+// dD: each coarse pixel gathers from the 9 fine blocks that read it, its terms summed in one fixed order.
 template <typename scalar_t>
 void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp_low,
                                           const at::Tensor& up_weights, int64_t f, at::Tensor& grad_disp,
@@ -55,14 +83,19 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
   const scalar_t* Wt = up_weights.const_data_ptr<scalar_t>();
   scalar_t* GD = grad_disp.mutable_data_ptr<scalar_t>();
   scalar_t* GW = grad_weights.mutable_data_ptr<scalar_t>();
-  at::parallel_for(0, B * H, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t by = begin; by < end; ++by) {
-      const int64_t b = by / H, y = by % H;
-      const scalar_t* coarse = D + b * h * w;
-      for (int k = 0; k < 9; ++k)
-        for (int64_t x = 0; x < W; ++x)
-          GW[(b * 9 + k) * HW + y * W + x] = static_cast<scalar_t>(
-              static_cast<acc_t>(G[by * W + x]) * neighbour<scalar_t, acc_t>(coarse, h, w, y / f, x / f, k));
+  at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> expanded, g_row(W), dw_row(W);
+    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
+      const int64_t b = bi / h, i = bi % h;
+      expand_neighbour_rows(expanded, D, b, i, h, w, f);
+      for (int64_t y = i * f; y < (i + 1) * f; ++y) {
+        cpu::load_rows(g_row.data(), G + (b * H + y) * W, 1, 0, W);
+        for (int k = 0; k < 9; ++k) {
+          const acc_t* nb = neighbour_row(expanded, k, W, f);
+          for (int64_t x = 0; x < W; ++x) dw_row[x] = g_row[x] * nb[x];
+          cpu::store_rows(GW + (b * 9 + k) * HW + y * W, dw_row.data(), 1, 0, W);
+        }
+      }
     }
   });
   // Coarse (i, j) is neighbour k of the fine block of coarse pixel (i - k/3 + 1, j - k%3 + 1).
