@@ -22,12 +22,12 @@ inline int64_t expanded_width(int64_t W, int64_t f) { return W + 2 * f; }
 // The coarse rows i - 1, i, i + 1 of batch b expanded to fine columns: expanded[r * expanded_width + f + x] =
 // D[b, i + r - 1, x / f], zero for rows outside and in the f-wide margins at both ends. Weight k of fine pixel
 // (y, x) of coarse row i then reads neighbour_row(expanded, k, W, f)[x]: D[b, i + k/3 - 1, x/f + k%3 - 1], zero
-// outside, as contiguous rows (a loop per element, with its divisions and bounds tests, made the backward slower
-// than the reference's unfold: benchmarks/NOTES.md).
+// outside, as contiguous rows (a loop per element, with its divisions and bounds tests, made the op's fwd+bwd
+// slower than the reference's on the CPU: benchmarks/NOTES.md).
 template <typename scalar_t, typename acc_t>
 void expand_neighbour_rows(std::vector<acc_t>& expanded, const scalar_t* D, int64_t b, int64_t i, int64_t h,
-                           int64_t w, int64_t f) {
-  const int64_t padded = expanded_width(w * f, f);
+                           int64_t w, int64_t W, int64_t f) {
+  const int64_t padded = expanded_width(W, f);
   expanded.assign(3 * padded, acc_t(0));
   for (int r = 0; r < 3; ++r) {
     const int64_t row = i + r - 1;
@@ -55,7 +55,7 @@ void context_upsample_forward_cpu_kernel(const at::Tensor& disp_low, const at::T
     std::vector<acc_t> expanded, w_row(W), sum(W);
     for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
       const int64_t b = bi / h, i = bi % h;
-      expand_neighbour_rows(expanded, D, b, i, h, w, f);
+      expand_neighbour_rows(expanded, D, b, i, h, w, W, f);
       for (int64_t y = i * f; y < (i + 1) * f; ++y) {
         std::fill(sum.begin(), sum.end(), acc_t(0));
         for (int k = 0; k < 9; ++k) {
@@ -87,7 +87,7 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
     std::vector<acc_t> expanded, g_row(W), dw_row(W);
     for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
       const int64_t b = bi / h, i = bi % h;
-      expand_neighbour_rows(expanded, D, b, i, h, w, f);
+      expand_neighbour_rows(expanded, D, b, i, h, w, W, f);
       for (int64_t y = i * f; y < (i + 1) * f; ++y) {
         cpu::load_rows(g_row.data(), G + (b * H + y) * W, 1, 0, W);
         for (int k = 0; k < 9; ++k) {

@@ -297,6 +297,7 @@ inline dim3 feature_corr_right_grid(const FeatureShape& n) {
 #include <torch/library.h>
 
 #include "../feature_corr_lookup.h"
+#include "dynamic_shared_opt_in.h"
 #include "grid_stride.cuh"
 
 namespace igev_ext {
@@ -351,15 +352,12 @@ std::tuple<at::Tensor, at::Tensor> feature_corr_lookup_backward_cuda(const at::T
           C10_CUDA_KERNEL_LAUNCH_CHECK();
           const auto kernel = feature_corr_lookup_backward_right_cuda_kernel<scalar_t, acc_t>;
           const size_t bytes = row_sort_bytes<acc_t>(levels, n.W, n.W2, taps(radius));
-          int device_limit = 0;
-          C10_CUDA_CHECK(
-              cudaDeviceGetAttribute(&device_limit, cudaDevAttrMaxSharedMemoryPerBlockOptin, disp.get_device()));
-          TORCH_CHECK(bytes <= static_cast<size_t>(device_limit), "feature_corr_lookup_backward: a row of W = ", n.W,
+          const int64_t device_limit = device_dynamic_shared_limit();
+          TORCH_CHECK(static_cast<int64_t>(bytes) <= device_limit, "feature_corr_lookup_backward: a row of W = ", n.W,
                       ", W2 = ", n.W2, " at ", levels, " levels needs ", bytes,
                       " bytes of shared memory, the device has ", device_limit,
                       "; use the stored correlation (corr_lookup) for rows this wide");
-          if (bytes > static_cast<size_t>(kDefaultDynamicSharedBytes))
-            C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, bytes));
+          opt_in_dynamic_shared(kernel, static_cast<int64_t>(bytes));
           kernel<<<feature_corr_right_grid(n), kRightThreads, bytes, stream>>>(
               g.const_data_ptr<acc_t>(), left.const_data_ptr<scalar_t>(), feature_strides(left), n,
               x.const_data_ptr<acc_t>(), levels, radius, grad_right.mutable_data_ptr<scalar_t>());

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "../geo_volume_lookup.h"
+#include "dynamic_shared_opt_in.h"
 #include "geometry_lookup_kernels.cuh"
 #include "grid_stride.cuh"
 #include "lookup_iterations.cuh"
@@ -23,15 +24,15 @@ inline VolumeStrides volume_strides(const at::Tensor& v) {
 
 inline VolumeShape volume_shape(const at::Tensor& v) { return {v.size(0), v.size(1), v.size(2), v.size(3), v.size(4)}; }
 
-// The volume gradient's launch: the line walk where a line fits (volume_line_walk_fits), else the chunk walk.
+// The volume gradient's launch: the line walk where a line fits (volume_line_walk_fits) and the device has the shared
+// memory for it, else the chunk walk.
 template <typename out_t, typename acc_t, bool kAccumulate>
 void launch_volume_backward(const LookupIterations<acc_t>& lookups, const VolumeShape& shape, acc_t scale,
                             int64_t levels, int64_t radius, out_t* grad_volume, cudaStream_t stream) {
-  if (volume_line_walk_fits<acc_t>(shape.D, levels, radius)) {
+  const int64_t bytes = volume_line_shared_bytes<acc_t>(shape.D, levels, radius);
+  if (volume_line_walk_fits<acc_t>(shape.D, levels, radius) && bytes <= device_dynamic_shared_limit()) {
     const auto kernel = geo_volume_lookup_backward_line_cuda_kernel<out_t, acc_t, kAccumulate>;
-    const int64_t bytes = volume_line_shared_bytes<acc_t>(shape.D, levels, radius);
-    if (bytes > kDefaultDynamicSharedBytes)
-      C10_CUDA_CHECK(cudaFuncSetAttribute(kernel, cudaFuncAttributeMaxDynamicSharedMemorySize, static_cast<int>(bytes)));
+    opt_in_dynamic_shared(kernel, bytes);
     kernel<<<volume_line_backward_grid(shape), kLineThreads, bytes, stream>>>(lookups, shape, scale, levels, radius,
                                                                              grad_volume);
   } else {

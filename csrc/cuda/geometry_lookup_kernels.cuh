@@ -10,10 +10,9 @@
 // sampled at w / 2^l - disp / 2^l + t.
 // Forward: a thread per (pixel, volume channel) or per correlation pixel, which walks its
 // own line, with w fastest, so tap writes coalesce and neighbouring pixels read
-// neighbouring addresses of nearby bins. Backward: a thread per element (a
-// volume's whole line where it fits, else a chunk of its bins) of the source's gradient
-// gathers the taps that touched it (each pixel owns its line: deterministic, no atomics,
-// zeros written too, no memset).
+// neighbouring addresses of nearby bins. Backward: a thread per volume line (the whole line
+// where it fits, else a chunk of its bins) or a warp per correlation row gathers the taps that
+// touched it (each pixel owns its line: deterministic, no atomics, zeros written too, no memset).
 #pragma once
 
 #include <cstdint>
@@ -55,8 +54,8 @@ __device__ __forceinline__ void sample_line_level(const Read& read, int64_t bins
       low = high;
     }
   };
-  // levels 0 and 1 (the networks' all but one) with their pooling unrolled: the walk's reads then issue together
-  // rather than one at a time, each waited on (benchmarks/NOTES.md)
+  // levels 0 and 1 (all the networks use) with their pooling unrolled: the walk's reads then issue together rather
+  // than one at a time, each waited on (benchmarks/NOTES.md, v7)
   if (level == 0) {
     walk(std::integral_constant<int, 1>{});
   } else if (level == 1) {
@@ -216,8 +215,9 @@ __host__ __device__ inline bool widen_to_window(int64_t first, int64_t taps, int
 constexpr int kLineThreads = 128;
 constexpr int kMaxLineBins = 64;   // a line's bins: the bits of the touched-bins mask
 constexpr int kMaxLineLevels = 4;  // the levels' windows are registers
-// The most dynamic shared memory the line walk asks for (it opts in above kDefaultDynamicSharedBytes): the networks'
-// lines (48 bins, two levels of 9 taps) take 33 KiB in fp32.
+// The most dynamic shared memory the line walk asks for (it opts in above kDefaultDynamicSharedBytes, where the device
+// allows it): the networks' lines (48 bins, two levels of 9 taps) take 33 KiB in fp32. Past 96 KiB an H100 SM
+// (228 KiB) holds fewer than three blocks; the chunk walk takes such lines.
 constexpr int64_t kMaxLineSharedBytes = 96 * 1024;
 
 // A thread's column: its line's bins d at [d], then level l's tap t at [bins + l * T + t], each entry
@@ -240,7 +240,8 @@ __global__ void __launch_bounds__(kLineThreads)
   const int64_t HW = n.H * n.W;
   const int T = static_cast<int>(taps(radius)), D = static_cast<int>(n.D);
   acc_t* line = reinterpret_cast<acc_t*>(dynamic_shared_memory()) + threadIdx.x;  // bin d at line[d * kLineThreads]
-  acc_t* staged = line + D * kLineThreads;  // level l's tap t at staged[(l * T + t) * kLineThreads]
+  acc_t* const staged = line + D * kLineThreads;
+  const auto staged_tap = [&](int l, int t) -> acc_t& { return staged[(l * T + t) * kLineThreads]; };  // level l, tap t
   const int64_t p = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (p >= HW) return;
   IGEV_EXT_GRID_Z_LOOP(bc, n.B * n.C) {
@@ -265,11 +266,10 @@ __global__ void __launch_bounds__(kLineThreads)
         // past this test first lies within [-T, bins): int
         on[l] = true, first[l] = static_cast<int>(window.first), a[l] = window.a;
         const acc_t* g = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-        acc_t* level_taps = staged + l * T * kLineThreads;
 #pragma unroll 9
-        for (int t = 0; t < T; ++t) level_taps[t * kLineThreads] = g[t * HW];
+        for (int t = 0; t < T; ++t) staged_tap(l, t) = g[t * HW];
       }
-      const auto tap = [&](int l, int t) { return t >= 0 && t < T ? staged[(l * T + t) * kLineThreads] : acc_t(0); };
+      const auto tap = [&](int l, int t) { return t >= 0 && t < T ? staged_tap(l, t) : acc_t(0); };
       const auto bin = [&](int l) {  // pooled bin j[l]'s gradient
         return bin_gradient(a[l], k[l], T, [&](int64_t t) { return t == k[l] ? g_right[l] : g_left[l]; }) *
                (acc_t(1) / static_cast<acc_t>(1 << l));
@@ -348,7 +348,8 @@ struct CorrStrides {
 // first + a the position (w - disp) / 2^l - r of tap -r. A thread per pixel (blockIdx.z decodes to b) walks its
 // row level by level, as the volumes' forward (sample_line_level): a thread per output element read its two bins
 // from a row of its own, so every load of a warp touched 32 rows, and each row's sectors reached the SM once per
-// output channel (H100, build + 22 iterations at the train point: 33 us a lookup, a fifth of the bandwidth).
+// output channel (H100, build + 22 iterations at the train point: 33 us a lookup, a fifth of the bandwidth;
+// benchmarks/NOTES.md, v7).
 template <typename scalar_t, typename acc_t>
 __global__ void corr_lookup_forward_cuda_kernel(const scalar_t* __restrict__ corr, CorrStrides s, CorrShape n,
                                                 const acc_t* __restrict__ disp, int64_t levels, int64_t radius,
