@@ -16,30 +16,29 @@
 namespace igev_ext {
 namespace {
 
-// An expanded row's length: W fine columns and an f-wide margin at each end.
-inline int64_t expanded_width(int64_t W, int64_t f) { return W + 2 * f; }
-
-// The coarse rows i - 1, i, i + 1 of batch b expanded to fine columns: expanded[r * expanded_width + f + x] =
-// D[b, i + r - 1, x / f], zero for rows outside and in the f-wide margins at both ends. Weight k of fine pixel
-// (y, x) of coarse row i then reads neighbour_row(expanded, k, W, f)[x]: D[b, i + k/3 - 1, x/f + k%3 - 1], zero
-// outside, as contiguous rows (a loop per element, with its divisions and bounds tests, made the op's fwd+bwd
-// slower than the reference's on the CPU: benchmarks/NOTES.md).
-template <typename scalar_t, typename acc_t>
-void expand_neighbour_rows(std::vector<acc_t>& expanded, const scalar_t* D, int64_t b, int64_t i, int64_t h,
-                           int64_t w, int64_t W, int64_t f) {
-  const int64_t padded = expanded_width(W, f);
-  expanded.assign(3 * padded, acc_t(0));
-  for (int r = 0; r < 3; ++r) {
-    const int64_t row = i + r - 1;
-    if (row < 0 || row >= h) continue;
-    for (int64_t j = 0; j < w; ++j)
-      std::fill_n(expanded.data() + r * padded + f + j * f, f, static_cast<acc_t>(D[(b * h + row) * w + j]));
-  }
-}
-
-template <typename acc_t>
-const acc_t* neighbour_row(const std::vector<acc_t>& expanded, int k, int64_t W, int64_t f) {
-  return expanded.data() + (k / 3) * expanded_width(W, f) + f + (k % 3 - 1) * f;
+// Calls row(b, y, neighbours, first, second) for every fine row y of batch b, in parallel over coarse rows.
+// neighbours(k)[x] is D[b, y/f + k/3 - 1, x/f + k%3 - 1] (zero outside), what weight k of fine pixel (y, x) reads,
+// as a contiguous row: the coarse row's three neighbour rows are expanded to fine columns once, with an f-wide zero
+// margin at each end (a loop per element, with its divisions and bounds tests, made the op's fwd+bwd slower than
+// the reference's on the CPU: benchmarks/NOTES.md). first and second are the thread's W-long scratch rows.
+template <typename acc_t, typename scalar_t, typename Row>
+void for_each_fine_row(const scalar_t* D, int64_t B, int64_t h, int64_t w, int64_t f, const Row& row) {
+  const int64_t W = w * f, padded = W + 2 * f;
+  at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
+    std::vector<acc_t> expanded(3 * padded), first(W), second(W);  // expanded[r * padded + f + x]: row i + r - 1
+    const auto neighbours = [&](int k) { return expanded.data() + (k / 3) * padded + f + (k % 3 - 1) * f; };
+    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
+      const int64_t b = bi / h, i = bi % h;
+      std::fill(expanded.begin(), expanded.end(), acc_t(0));
+      for (int r = 0; r < 3; ++r) {
+        const int64_t source = i + r - 1;
+        if (source < 0 || source >= h) continue;
+        for (int64_t j = 0; j < w; ++j)
+          std::fill_n(expanded.data() + r * padded + f + j * f, f, static_cast<acc_t>(D[(b * h + source) * w + j]));
+      }
+      for (int64_t y = i * f; y < (i + 1) * f; ++y) row(b, y, neighbours, first.data(), second.data());
+    }
+  });
 }
 
 template <typename scalar_t>
@@ -48,28 +47,21 @@ void context_upsample_forward_cpu_kernel(const at::Tensor& disp_low, const at::T
   using acc_t = at::opmath_type<scalar_t>;
   const int64_t B = disp_low.size(0), h = disp_low.size(2), w = disp_low.size(3);
   const int64_t H = up_weights.size(2), W = up_weights.size(3), HW = H * W;
-  const scalar_t* D = disp_low.const_data_ptr<scalar_t>();
   const scalar_t* Wt = up_weights.const_data_ptr<scalar_t>();
   scalar_t* Y = out.mutable_data_ptr<scalar_t>();
-  at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> expanded, w_row(W), sum(W);
-    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
-      const int64_t b = bi / h, i = bi % h;
-      expand_neighbour_rows(expanded, D, b, i, h, w, W, f);
-      for (int64_t y = i * f; y < (i + 1) * f; ++y) {
-        std::fill(sum.begin(), sum.end(), acc_t(0));
-        for (int k = 0; k < 9; ++k) {
-          cpu::load_rows(w_row.data(), Wt + (b * 9 + k) * HW + y * W, 1, 0, W);
-          const acc_t* nb = neighbour_row(expanded, k, W, f);
-          for (int64_t x = 0; x < W; ++x) sum[x] += w_row[x] * nb[x];
-        }
-        cpu::store_rows(Y + (b * H + y) * W, sum.data(), 1, 0, W);
-      }
-    }
-  });
+  for_each_fine_row<acc_t>(disp_low.const_data_ptr<scalar_t>(), B, h, w, f,
+                           [&](int64_t b, int64_t y, const auto& neighbours, acc_t* w_row, acc_t* sum) {
+                             std::fill_n(sum, W, acc_t(0));
+                             for (int k = 0; k < 9; ++k) {
+                               cpu::load_rows(w_row, Wt + (b * 9 + k) * HW + y * W, 1, 0, W);
+                               const acc_t* nb = neighbours(k);
+                               for (int64_t x = 0; x < W; ++x) sum[x] += w_row[x] * nb[x];
+                             }
+                             cpu::store_rows(Y + (b * H + y) * W, sum, 1, 0, W);
+                           });
 }
 
-// dW[b, k, y, x] = G[b, y, x] * D[b, y/f + k/3 - 1, x/f + k%3 - 1], a row at a time (expand_neighbour_rows);
+// dW[b, k, y, x] = G[b, y, x] * D[b, y/f + k/3 - 1, x/f + k%3 - 1], a row at a time (for_each_fine_row);
 // dD: each coarse pixel gathers from the 9 fine blocks that read it, its terms summed in one fixed order.
 template <typename scalar_t>
 void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tensor& disp_low,
@@ -79,25 +71,18 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
   const int64_t B = disp_low.size(0), h = disp_low.size(2), w = disp_low.size(3);
   const int64_t H = up_weights.size(2), W = up_weights.size(3), HW = H * W;
   const scalar_t* G = grad.const_data_ptr<scalar_t>();
-  const scalar_t* D = disp_low.const_data_ptr<scalar_t>();
   const scalar_t* Wt = up_weights.const_data_ptr<scalar_t>();
   scalar_t* GD = grad_disp.mutable_data_ptr<scalar_t>();
   scalar_t* GW = grad_weights.mutable_data_ptr<scalar_t>();
-  at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
-    std::vector<acc_t> expanded, g_row(W), dw_row(W);
-    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
-      const int64_t b = bi / h, i = bi % h;
-      expand_neighbour_rows(expanded, D, b, i, h, w, W, f);
-      for (int64_t y = i * f; y < (i + 1) * f; ++y) {
-        cpu::load_rows(g_row.data(), G + (b * H + y) * W, 1, 0, W);
-        for (int k = 0; k < 9; ++k) {
-          const acc_t* nb = neighbour_row(expanded, k, W, f);
-          for (int64_t x = 0; x < W; ++x) dw_row[x] = g_row[x] * nb[x];
-          cpu::store_rows(GW + (b * 9 + k) * HW + y * W, dw_row.data(), 1, 0, W);
-        }
-      }
-    }
-  });
+  for_each_fine_row<acc_t>(disp_low.const_data_ptr<scalar_t>(), B, h, w, f,
+                           [&](int64_t b, int64_t y, const auto& neighbours, acc_t* g_row, acc_t* dw_row) {
+                             cpu::load_rows(g_row, G + (b * H + y) * W, 1, 0, W);
+                             for (int k = 0; k < 9; ++k) {
+                               const acc_t* nb = neighbours(k);
+                               for (int64_t x = 0; x < W; ++x) dw_row[x] = g_row[x] * nb[x];
+                               cpu::store_rows(GW + (b * 9 + k) * HW + y * W, dw_row, 1, 0, W);
+                             }
+                           });
   // Coarse (i, j) is neighbour k of the fine block of coarse pixel (i - k/3 + 1, j - k%3 + 1).
   at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
     for (int64_t bi = begin; bi < end; ++bi) {
