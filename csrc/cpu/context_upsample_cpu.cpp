@@ -83,22 +83,28 @@ void context_upsample_backward_cpu_kernel(const at::Tensor& grad, const at::Tens
                                cpu::store_rows(GW + (b * 9 + k) * HW + y * W, dw_row, 1, 0, W);
                              }
                            });
-  // Coarse (i, j) is neighbour k of the fine block of coarse pixel (i - k/3 + 1, j - k%3 + 1).
+  // Coarse (i, j) is neighbour k of the fine block of coarse pixel (i - k/3 + 1, j - k%3 + 1). A coarse row's
+  // sums run over its w columns at once: for each k, fine row y of that block row and column xo in the block, every
+  // column adds its product term, so each sum takes its terms in the order (k, y, xo) of a loop per coarse pixel,
+  // from products of whole fine rows (vectorised) instead of f-wide strided reads (benchmarks/NOTES.md).
   at::parallel_for(0, B * h, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t bi = begin; bi < end; ++bi) {
+    std::vector<acc_t> g_row(W), w_row(W), products(W), sums(w);
+    for (int64_t bi = begin; bi < end; ++bi) {  // bi decodes to (b, coarse row i)
       const int64_t b = bi / h, i = bi % h;
-      for (int64_t j = 0; j < w; ++j) {
-        acc_t sum = acc_t(0);
-        for (int k = 0; k < 9; ++k) {
-          const int64_t bi0 = i - k / 3 + 1, bj0 = j - k % 3 + 1;
-          if (bi0 < 0 || bi0 >= h || bj0 < 0 || bj0 >= w) continue;
-          for (int64_t y = bi0 * f; y < (bi0 + 1) * f; ++y)
-            for (int64_t x = bj0 * f; x < (bj0 + 1) * f; ++x)
-              sum += static_cast<acc_t>(G[(b * H + y) * W + x]) *
-                     static_cast<acc_t>(Wt[(b * 9 + k) * HW + y * W + x]);
+      std::fill(sums.begin(), sums.end(), acc_t(0));
+      for (int k = 0; k < 9; ++k) {
+        const int64_t block_row = i - k / 3 + 1, shift = 1 - k % 3;  // column j reads block column j + shift
+        if (block_row < 0 || block_row >= h) continue;
+        const int64_t first = std::max<int64_t>(0, -shift), last = std::min<int64_t>(w, w - shift);
+        for (int64_t y = block_row * f; y < (block_row + 1) * f; ++y) {
+          cpu::load_rows(g_row.data(), G + (b * H + y) * W, 1, 0, W);
+          cpu::load_rows(w_row.data(), Wt + (b * 9 + k) * HW + y * W, 1, 0, W);
+          for (int64_t x = 0; x < W; ++x) products[x] = g_row[x] * w_row[x];
+          for (int64_t xo = 0; xo < f; ++xo)
+            for (int64_t j = first; j < last; ++j) sums[j] += products[(j + shift) * f + xo];
         }
-        GD[bi * w + j] = static_cast<scalar_t>(sum);
       }
+      cpu::store_rows(GD + bi * w, sums.data(), 1, 0, w);
     }
   });
 }
