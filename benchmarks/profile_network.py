@@ -19,6 +19,7 @@ from torch.autograd.profiler import record_function
 from torch.profiler import ProfilerActivity, profile
 
 from igev_ext._registry import OPS
+from igev_ext.bench import dtype_name
 from igevpp.bench import ModelCase
 
 # family -> top-level submodules of the networks (absent names are skipped)
@@ -141,8 +142,7 @@ def profile_families(case: ModelCase, device: str, calls: int, backend: str = "n
 
 def profile_case(case: ModelCase, device: str, calls: int, backend: str = "native") -> str:
     totals, wall_ms = profile_families(case, device, calls, backend)
-    dtype = str(case.dtype).replace("torch.", "")
-    return f"== {case.title()} ({dtype}, {backend})\n" + format_families(totals, wall_ms)
+    return f"== {case.title()} ({dtype_name(case.dtype)}, {backend})\n" + format_families(totals, wall_ms)
 
 
 def main():

@@ -293,13 +293,18 @@ def passes(case) -> list:
     return [(backward, labels[0] if backward else labels[1]) for backward in getattr(case, "backward", (False, True))]
 
 
+def dtype_name(dtype: torch.dtype) -> str:
+    """A dtype as the table's dtype column names it (``torch.bfloat16``: ``"bfloat16"``)."""
+    return str(dtype).replace("torch.", "")
+
+
 def _row_head(case, label: str) -> dict:
-    return {"op": case.op, "case": case.name, "shape": case.describe(),
-            "dtype": str(case.dtype).replace("torch.", ""), "pass": label}
+    return {"op": case.op, "case": case.name, "shape": case.describe(), "dtype": dtype_name(case.dtype),
+            "pass": label}
 
 
 def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIMINGS["full"],
-             compiled: bool = False):
+             compiled: bool = False, labels: Optional[Sequence[str]] = None):
     """Times ``case`` in each of its :func:`passes`; yields one row per pass as it finishes.
 
     Args:
@@ -309,6 +314,7 @@ def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIM
         timing: CPU: how the sides are timed (:data:`TIMINGS`).
         compiled: Also time ``torch.compile`` of the reference, for an op's case (``compiled_ms``,
             ``compiled_peak_mib``, ``speedup_over_compiled``, ``compiled_max_abs_err`` against the reference).
+        labels: Only the passes of these labels (default: every pass).
 
     Yields:
         dict: ``op``, ``case``, ``shape``, ``dtype``, ``pass``, ``reference_ms``, ``native_ms``, ``speedup``,
@@ -317,6 +323,8 @@ def run_case(case, device: str, bandwidth: Optional[float], timing: Timing = TIM
     """
     sides = _sides(compiled and isinstance(case, OpCase))  # the networks' cases (igevpp.bench) have two
     for backward, label in passes(case):
+        if labels is not None and label not in labels:
+            continue
         row = _row_head(case, label)
         results = _measure_interleaved(case, backward, row, timing, sides) if device == "cpu" else _measure_each(
             case, backward, device, row, sides)

@@ -188,3 +188,16 @@ def test_igev_verify_command_prints_each_op_as_it_finishes():
     first = next(line for line in lines if line.startswith("gwc_volume"))
     assert " PASS" in first and first in early  # out before the second op was checked
     assert any(line.startswith("context_upsample") and " PASS" in line for line in lines)
+
+
+def test_bench_dtype_and_pass_keep_the_rows_named(tmp_path, capsys):
+    """``--pass`` times only the passes named, ``--dtype`` only the cases of those dtypes; a filter that leaves
+    nothing is refused with what the selection has."""
+    from igevpp import cli
+
+    assert cli.main(["bench", "--quick", "--device", "cpu", "--match", "build + 2 iters", "--pass", "fwd+bwd",
+                     "--dtype", "float32", "--json", str(tmp_path / "bench.json")]) == 0
+    rows = json.loads((tmp_path / "bench.json").read_text())["rows"]
+    assert [(r["op"], r["dtype"], r["pass"]) for r in rows] == [("geometry_lookup", "float32", "fwd+bwd")]
+    assert cli.main(["bench", "--quick", "--device", "cpu", "--dtype", "bfloat16"]) == 2
+    assert "--dtype bfloat16: none of the" in capsys.readouterr().err

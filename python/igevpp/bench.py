@@ -14,7 +14,7 @@ from torch.autograd.profiler import record_function
 
 import igev_ext
 from igev_ext import bench as op_bench
-from igev_ext.bench import TIMINGS, Table, copy_bandwidth_gbs, environment, passes, run_case
+from igev_ext.bench import TIMINGS, Table, copy_bandwidth_gbs, dtype_name, environment, passes, run_case
 
 from .extras import Progress, require
 
@@ -70,7 +70,7 @@ class ModelCase:
 
         torch.manual_seed(0)
         precision = {"mixed_precision": self.dtype != torch.float32,
-                     "precision_dtype": str(self.dtype).replace("torch.", "")}
+                     "precision_dtype": dtype_name(self.dtype)}
         spec = MODELS[self.model]
         network = spec.cls(backend=implementation, **precision)
         network = network.to(device).train(self.train_step)
@@ -192,7 +192,8 @@ def _write_json(path: str, report: dict) -> None:
 
 def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "default",
          threads: Optional[int] = None, ops: Optional[Sequence[str]] = None, plot: Optional[str] = None,
-         compiled: bool = False, match: Optional[Sequence[str]] = None) -> int:
+         compiled: bool = False, match: Optional[Sequence[str]] = None, dtypes: Optional[Sequence[str]] = None,
+         pass_labels: Optional[Sequence[str]] = None) -> int:
     """``igev bench``: see ``igev bench --help``. Returns the exit status.
 
     Args:
@@ -204,6 +205,9 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
         plot: Also draw the speed-up and memory chart here (:func:`igevpp.figures.save_bench_chart`).
         compiled: Also time ``torch.compile`` of each op's reference (:func:`igev_ext.bench.run_case`).
         match: Only the cases whose name or shape (``case.name``, ``case.describe()``) contains one of these.
+        dtypes: Only the cases of these dtypes (``"float32"``, ``"bfloat16"``, ...).
+        pass_labels: Only these passes of each case (``"fwd"``, ``"fwd+bwd"``; the networks' ``"infer"``,
+            ``"step"``): a compiled reference's backward alone can take most of a GPU session's call.
 
     Raises:
         UsageError: A bad argument (checked before anything runs), or CUDA asked for without a GPU.
@@ -232,6 +236,17 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
             offered = "; ".join(f"{case.op} {case.name}: {case.describe()}" for case in named)
             raise UsageError(f"--match {' '.join(match)}: no case of the {sweep} sweep on {device} matches "
                              f"(its cases: {offered})")
+    for flag, wanted, of_case in (
+            ("--dtype", dtypes, lambda case: [dtype_name(case.dtype)]),
+            ("--pass", pass_labels, lambda case: [label for _, label in passes(case)])):
+        if not wanted:
+            continue
+        named = selected
+        selected = [case for case in named if set(of_case(case)) & set(wanted)]
+        if not selected:
+            offered = sorted({value for case in named for value in of_case(case)})
+            raise UsageError(f"{flag} {' '.join(wanted)}: none of the {len(named)} selected cases has it (they have "
+                             f"{', '.join(offered)})")
     if json_path and json_path != "-":
         check_output_path(json_path, "--json")
     if plot:
@@ -246,11 +261,13 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
     if device == "cpu":
         print("(CPU: no peak-memory or byte-floor columns; both are measured on CUDA only)")
     rows = []
-    with Progress(sum(len(passes(case)) for case in selected), "igev bench") as progress:
+    timed = {id(case): [label for _, label in passes(case) if not pass_labels or label in pass_labels]
+             for case in selected}
+    with Progress(sum(len(labels) for labels in timed.values()), "igev bench") as progress:
         progress.write(table.header())
         for case in selected:
             progress.status(f"{case.op} {case.name}")
-            for row in run_case(case, device, bandwidth, TIMINGS[sweep], compiled):
+            for row in run_case(case, device, bandwidth, TIMINGS[sweep], compiled, timed[id(case)]):
                 rows.append(row)
                 progress.write(table.row(row))
                 progress.step()

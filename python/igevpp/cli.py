@@ -32,7 +32,8 @@ def _bench(args) -> int:
     from . import bench
 
     args.sweep = "quick" if args.quick else "full" if args.full else "default"
-    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot", "compiled", "match"))
+    return _run_tool("bench", bench.main, args, ("device", "json_path", "sweep", "threads", "ops", "plot", "compiled",
+                                                 "match", "dtypes", "pass_labels"))
 
 
 def _add_bench(commands) -> None:
@@ -55,6 +56,10 @@ def _add_bench(commands) -> None:
     bench.add_argument("--match", nargs="+", metavar="TEXT",
                        help="only the cases whose name or shape contains one of these texts (e.g. kitti, "
                             "'torch.compile')")
+    bench.add_argument("--dtype", dest="dtypes", nargs="+", metavar="DTYPE",
+                       help="only the cases of these dtypes (e.g. float32 bfloat16)")
+    bench.add_argument("--pass", dest="pass_labels", nargs="+", choices=["fwd", "fwd+bwd", "infer", "step"],
+                       help="only these passes of each case (the networks': infer, step)")
     bench.add_argument("--compiled", action="store_true",
                        help="also time torch.compile of the reference (the official formulation) in each op's row, "
                             "after its compiling call, and give native's speed-up over it")
