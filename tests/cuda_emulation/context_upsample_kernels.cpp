@@ -15,17 +15,23 @@ extern "C" {
 
 void upsample_forward(const double* disp_low, const double* weights, const int64_t* shape, double* out) {
   const auto n = upsample_shape(shape);
-  emulate_launch(upsample_forward_grid(n), kElementThreads, context_upsample_forward_cuda_kernel<double, double>,
-                 disp_low, weights, n, out);
+  dispatch_upsample_factor(n.f, [&](auto factor) {
+    emulate_launch(upsample_forward_grid(n), kElementThreads,
+                   context_upsample_forward_cuda_kernel<double, double, decltype(factor)::value>, disp_low, weights, n, out);
+  });
 }
 
 void upsample_backward(const double* grad, const double* disp_low, const double* weights, const int64_t* shape,
                        double* grad_disp, double* grad_weights) {
   const auto n = upsample_shape(shape);
-  emulate_launch(upsample_weights_grid(n), kElementThreads,
-                 context_upsample_backward_weights_cuda_kernel<double, double>, grad, disp_low, n, grad_weights);
-  emulate_launch(upsample_disp_grid(n), kElementThreads, context_upsample_backward_disp_cuda_kernel<double, double>,
-                 grad, weights, n, grad_disp);
+  dispatch_upsample_factor(n.f, [&](auto factor) {
+    emulate_launch(upsample_weights_grid(n), kElementThreads,
+                   context_upsample_backward_weights_cuda_kernel<double, double, decltype(factor)::value>, grad, disp_low, n,
+                   grad_weights);
+    emulate_launch(upsample_disp_grid(n), kElementThreads,
+                   context_upsample_backward_disp_cuda_kernel<double, double, decltype(factor)::value>, grad, weights, n,
+                   grad_disp);
+  });
 }
 
 }  // extern "C"
