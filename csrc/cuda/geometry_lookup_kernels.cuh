@@ -251,7 +251,15 @@ __global__ void __launch_bounds__(kLineThreads)
     uint64_t hit = 0;  // bit d: a window touched bin d
     for (int it = 0; it < iterations.count; ++it) {
       const acc_t x = iterations.disp[it][b * HW + p] * scale;
-      // level l's window: taps from g[l], the fractional weight a[l], pooled bins first[l] .. first[l] + T; the walk's
+      // Every level's taps are staged before the disparity decides which windows are used (a level whose window
+      // misses the line leaves its column unread): their loads then wait on memory together with the disparity's,
+      // not after it (staged behind the window test, each lookup waited on memory twice in turn).
+      for (int l = 0; l < levels; ++l) {
+        const acc_t* g = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
+#pragma unroll 9
+        for (int t = 0; t < T; ++t) staged_tap(l, t) = g[t * HW];
+      }
+      // level l's window: taps staged_tap(l, .), the fractional weight a[l], pooled bins first[l] .. first[l] + T; the walk's
       // state, pooled bin j[l] = tap k[l]'s right neighbour, its gradient from the taps g_left, g_right
       acc_t a[kMaxLineLevels], g_left[kMaxLineLevels], g_right[kMaxLineLevels], gradient[kMaxLineLevels];
       int first[kMaxLineLevels], j[kMaxLineLevels], k[kMaxLineLevels];
@@ -265,9 +273,6 @@ __global__ void __launch_bounds__(kLineThreads)
         if (!window.valid || !widen_to_window(window.first, T, D >> l, l, lo, hi)) continue;
         // past this test first lies within [-T, bins): int
         on[l] = true, first[l] = static_cast<int>(window.first), a[l] = window.a;
-        const acc_t* g = iterations.grad[it] + ((b * levels + l) * n.C + c) * T * HW + p;  // tap t at g[t * HW]
-#pragma unroll 9
-        for (int t = 0; t < T; ++t) staged_tap(l, t) = g[t * HW];
       }
       const auto tap = [&](int l, int t) { return t >= 0 && t < T ? staged_tap(l, t) : acc_t(0); };
       const auto bin = [&](int l) {  // pooled bin j[l]'s gradient
