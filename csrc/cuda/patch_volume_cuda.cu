@@ -83,8 +83,8 @@ at::Tensor patch_volume_weight_grad(const at::Tensor& g, const at::Tensor& l, co
                       aligned4(l.const_data_ptr(), l.element_size()) && aligned4(r.const_data_ptr(), r.element_size());
   // The partials [blocks, O, G, k] of the path's grid, and the kernel's arguments with them.
   at::Tensor partials;
-  const auto params_for = [&](const TileGrid& grid) {
-    partials = at::empty({grid.x * grid.y, O, num_groups, k}, wt.options());
+  const auto params_for = [&](const WeightGradGrid& grid) {
+    partials = at::empty({grid.partial_blocks, O, num_groups, k}, wt.options());
     return PatchWeightGradParams<scalar_t, acc_t>{
         g.const_data_ptr<scalar_t>(), l.const_data_ptr<scalar_t>(), r.const_data_ptr<scalar_t>(),
         partials.mutable_data_ptr<acc_t>(), C, H, W, num_groups, O, J, k,
@@ -92,17 +92,17 @@ at::Tensor patch_volume_weight_grad(const at::Tensor& g, const at::Tensor& l, co
   };
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
-    const TileGrid grid = patch_weight_grad_tiled_grid(B, H, W);
-    check_cuda_grid(grid, "patch_volume_backward");
+    const WeightGradGrid grid = patch_weight_grad_tiled_grid(B, H, W, num_groups);
+    check_cuda_grid(grid.grid, "patch_volume_backward");
     patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>
-        <<<grid.dims(), kTileThreads, 0, stream>>>(params_for(grid));
+        <<<grid.grid.dims(), kTileThreads, 0, stream>>>(params_for(grid));
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   });
   if (!tiled) {
-    const TileGrid grid = patch_weight_grad_direct_grid(B, H);
-    check_cuda_grid(grid, "patch_volume_backward");
+    const WeightGradGrid grid = patch_weight_grad_direct_grid(B, H);
+    check_cuda_grid(grid.grid, "patch_volume_backward");
     patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>
-        <<<grid.dims(), kWeightGradThreads, 0, stream>>>(params_for(grid));
+        <<<grid.grid.dims(), kWeightGradThreads, 0, stream>>>(params_for(grid));
     C10_CUDA_KERNEL_LAUNCH_CHECK();
   }
   return partials.sum(0).to(weight.scalar_type()).reshape(weight.sizes());

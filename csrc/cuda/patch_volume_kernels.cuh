@@ -132,79 +132,86 @@ __global__ void __launch_bounds__(kTileThreads)
   }
 }
 
-// dW partials of one block (b, h, 64-pixel strip):
-//   partials[block][o][c][t] = sum_{j, w in strip} gOut[b,o,j,h,w] * V[b,c,kj+t,h,w].
-// Per group, each thread folds its tiles with the output gradient, then the block sums the
-// threads' values in a fixed order (warp shuffle tree, then the warps in index order).
+// Blocks an SM the tiled weight gradient asks ptxas for: 4 for the networks' patches (k = 2, 4) in fp32
+// accumulation, which with the groups in the grid otherwise took 151 registers at k = 4 (3 blocks an SM; 128
+// before); none for k = 8 and fp64, which would spill.
+template <typename acc_t, int K>
+constexpr int weight_grad_tiled_min_blocks() { return sizeof(acc_t) == 4 && K <= 4 ? 4 : 1; }
+
+// dW partials of one block (b, h, group c, 64-pixel strip):
+//   partials[block][o][c][t] = sum_{j, w in strip} gOut[b,o,j,h,w] * V[b,c,kj+t,h,w],
+// block = (b*H + h, strip). Each thread folds its tiles with the output gradient, then the block sums the
+// threads' values in a fixed order (warp shuffle tree, then the warps in index order). A block per group: the
+// G blocks of a strip run side by side and read its output gradient from L2 together (a block looping over
+// the groups read it G times from memory, H100: the two weight gradients were 1.8 of the op's 4.9 ms,
+// benchmarks/NOTES.md).
 template <typename scalar_t, typename acc_t, int K>
-__global__ void __launch_bounds__(kTileThreads)
+__global__ void __launch_bounds__(kTileThreads, weight_grad_tiled_min_blocks<acc_t, K>())
     patch_volume_weight_grad_tiled_cuda_kernel(const PatchWeightGradParams<scalar_t, acc_t> params) {
   const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J;
   constexpr int kBins = 8 / K, kChunk = 8, kWarps = kTileThreads / 32;
   __shared__ CorrelationTileStorage<acc_t> s;
   __shared__ acc_t s_warp[kWarps][kChunk * K];
-  const int64_t h = blockIdx.x % H;  // blockIdx.x decodes to b*H + h
-  const int64_t b = blockIdx.x / H;
+  const int64_t g = blockIdx.x % G, bh = blockIdx.x / G;  // blockIdx.x decodes to (b*H + h)*G + g
+  const int64_t h = bh % H, b = bh / H;
   const int64_t w0 = int64_t(blockIdx.y) * kTileW;
-  const int64_t block = int64_t(blockIdx.x) * gridDim.y + blockIdx.y;
+  const int64_t block = bh * gridDim.y + blockIdx.y;  // the partials' (b*H + h, strip)
   const TileThread t(threadIdx.x);
   const int lane = threadIdx.x % 32, warp = threadIdx.x / 32;
   const int64_t Cg = C / G, HW = H * W, D = J * K;
   const int64_t w_first = w0 + 4 * t.wq;
 
   for (int64_t o0 = 0; o0 < O; o0 += kChunk) {
-    for (int64_t g = 0; g < G; ++g) {
-      const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
-      bool left_staged = false;
-      acc_t p[kChunk][K];
+    const int64_t row = ((b * C + g * Cg) * H + h) * W;  // (b, g*Cg, h, 0)
+    bool left_staged = false;
+    acc_t p[kChunk][K];
 #pragma unroll
-      for (int o = 0; o < kChunk; ++o)
+    for (int o = 0; o < kChunk; ++o)
 #pragma unroll
-        for (int tap = 0; tap < K; ++tap) p[o][tap] = acc_t(0);
-      for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
-        acc_t v[8][4];
-        left_staged = correlation_tile(v, s, params.left + row, params.right + row, Cg, HW, W, w0, d0, params.vector,
-                                       left_staged);
-        const int64_t d_first = d0 + 8 * t.dq;
-        if (w_first >= W) continue;
-        bool valid[8][4];
-        tile_mask(valid, w_first, d_first, W);
+      for (int tap = 0; tap < K; ++tap) p[o][tap] = acc_t(0);
+    for (int64_t d0 = 0; d0 < D; d0 += kTileD) {  // block-uniform
+      acc_t v[8][4];
+      left_staged = correlation_tile(v, s, params.left + row, params.right + row, Cg, HW, W, w0, d0, params.vector,
+                                     left_staged);
+      const int64_t d_first = d0 + 8 * t.dq;
+      if (w_first >= W) continue;
+      bool valid[8][4];
+      tile_mask(valid, w_first, d_first, W);
 #pragma unroll
-        for (int jb = 0; jb < kBins; ++jb) {
-          const int64_t j = d_first / K + jb;
-          if (j >= J) break;
+      for (int jb = 0; jb < kBins; ++jb) {
+        const int64_t j = d_first / K + jb;
+        if (j >= J) break;
 #pragma unroll
-          for (int o = 0; o < kChunk; ++o) {
-            if (o0 + o >= O) break;
-            acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-            load4_converted(gq, params.grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first,
-                            params.vector);
+        for (int o = 0; o < kChunk; ++o) {
+          if (o0 + o >= O) break;
+          acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+          load4_converted(gq, params.grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first,
+                          params.vector);
 #pragma unroll
-            for (int tap = 0; tap < K; ++tap)
+          for (int tap = 0; tap < K; ++tap)
 #pragma unroll
-              for (int k = 0; k < 4; ++k)
-                p[o][tap] += valid[jb * K + tap][k] ? gq[k] * v[jb * K + tap][k] : acc_t(0);
-          }
+            for (int k = 0; k < 4; ++k)
+              p[o][tap] += valid[jb * K + tap][k] ? gq[k] * v[jb * K + tap][k] : acc_t(0);
         }
       }
-#pragma unroll
-      for (int o = 0; o < kChunk; ++o)
-#pragma unroll
-        for (int tap = 0; tap < K; ++tap) {
-          acc_t value = p[o][tap];
-#pragma unroll
-          for (int offset = 16; offset > 0; offset /= 2) value += __shfl_down_sync(0xffffffffu, value, offset);
-          if (lane == 0) s_warp[warp][o * K + tap] = value;
-        }
-      __syncthreads();
-      if (threadIdx.x < kChunk * K) {
-        const int o = threadIdx.x / K, tap = threadIdx.x % K;
-        acc_t total = acc_t(0);
-        for (int i = 0; i < kWarps; ++i) total += s_warp[i][threadIdx.x];
-        if (o0 + o < O) params.partials[((block * O + o0 + o) * G + g) * K + tap] = total * params.inv_cg;
-      }
-      __syncthreads();
     }
+#pragma unroll
+    for (int o = 0; o < kChunk; ++o)
+#pragma unroll
+      for (int tap = 0; tap < K; ++tap) {
+        acc_t value = p[o][tap];
+#pragma unroll
+        for (int offset = 16; offset > 0; offset /= 2) value += __shfl_down_sync(0xffffffffu, value, offset);
+        if (lane == 0) s_warp[warp][o * K + tap] = value;
+      }
+    __syncthreads();
+    if (threadIdx.x < kChunk * K) {
+      const int o = threadIdx.x / K, tap = threadIdx.x % K;
+      acc_t total = acc_t(0);
+      for (int i = 0; i < kWarps; ++i) total += s_warp[i][threadIdx.x];
+      if (o0 + o < O) params.partials[((block * O + o0 + o) * G + g) * K + tap] = total * params.inv_cg;
+    }
+    __syncthreads();
   }
 }
 
@@ -426,9 +433,17 @@ inline TileGrid patch_forward_direct_grid(int64_t B, int64_t H, int64_t O, int64
   return {B * H * ceil_div(O, kOutputChunk), ceil_div(W, kForwardThreads), J};
 }
 
-// Weight-gradient partials: a block per (b*H + h) and strip (tiled), per image row (direct).
-inline TileGrid patch_weight_grad_tiled_grid(int64_t B, int64_t H, int64_t W) { return {B * H, ceil_div(W, kTileW)}; }
-inline TileGrid patch_weight_grad_direct_grid(int64_t B, int64_t H) { return {B * H}; }
+// Weight-gradient grids and their partials' blocks: the tiled kernel a block per (b*H + h, group) and strip, its
+// partials one per (b*H + h, strip); the direct kernel a block per image row.
+struct WeightGradGrid {
+  TileGrid grid;
+  int64_t partial_blocks;
+};
+inline WeightGradGrid patch_weight_grad_tiled_grid(int64_t B, int64_t H, int64_t W, int64_t G) {
+  const int64_t strips = ceil_div(W, kTileW);
+  return {{B * H * G, strips}, B * H * strips};
+}
+inline WeightGradGrid patch_weight_grad_direct_grid(int64_t B, int64_t H) { return {{B * H}, B * H}; }
 
 // Image rows per chunk of V's gradient: the fp32 chunk holds at most 1/kChunkFraction of V's bytes in the
 // features' dtype (element_size), at least one row.

@@ -46,7 +46,7 @@ inline dim3 blockIdx, threadIdx, blockDim, gridDim;
 #define __host__
 #define __forceinline__ inline
 #define __restrict__
-#define __launch_bounds__(threads)
+#define __launch_bounds__(...)
 #define __shared__ static __attribute__((section("emu_shared")))
 #define __align__(bytes) __attribute__((aligned(bytes)))
 

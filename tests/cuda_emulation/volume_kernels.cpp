@@ -144,22 +144,22 @@ void patch_backward(const scalar_t* grad, const scalar_t* left, const scalar_t* 
   const acc_t inv_cg = acc_t(1) / static_cast<acc_t>(f.C / G);
   const bool vector = vector_access<scalar_t>(f.W, {grad, left, right});
   std::vector<acc_t> partials;
-  const auto params_for = [&](const TileGrid& grid) {  // the partials of the path's grid
-    partials.assign(grid.x * grid.y * O * G * k, std::nan(""));
+  const auto params_for = [&](const WeightGradGrid& grid) {  // the partials of the path's grid
+    partials.assign(grid.partial_blocks * O * G * k, std::nan(""));
     return PatchWeightGradParams<scalar_t, acc_t>{grad, left, right, partials.data(), f.C, f.H, f.W, G, O, J, k,
                                                   inv_cg, vector};
   };
   const bool tiled = dispatch_tiled_patch_size(k, [&](auto patch) {
     constexpr int K = decltype(patch)::value;
-    const TileGrid grid = patch_weight_grad_tiled_grid(f.B, f.H, f.W);
-    check_grid(grid);
-    emulate_cooperative_launch(grid.dims(), dim3(kTileThreads), 0,
+    const WeightGradGrid grid = patch_weight_grad_tiled_grid(f.B, f.H, f.W, G);
+    check_grid(grid.grid);
+    emulate_cooperative_launch(grid.grid.dims(), dim3(kTileThreads), 0,
                                patch_volume_weight_grad_tiled_cuda_kernel<scalar_t, acc_t, K>, params_for(grid));
   });
   if (!tiled) {
-    const TileGrid grid = patch_weight_grad_direct_grid(f.B, f.H);
-    check_grid(grid);
-    emulate_cooperative_launch(grid.dims(), dim3(kWeightGradThreads), 0,
+    const WeightGradGrid grid = patch_weight_grad_direct_grid(f.B, f.H);
+    check_grid(grid.grid);
+    emulate_cooperative_launch(grid.grid.dims(), dim3(kWeightGradThreads), 0,
                                patch_volume_weight_grad_cuda_kernel<scalar_t, acc_t>, params_for(grid));
   }
   const int64_t weights = O * G * k, blocks = static_cast<int64_t>(partials.size()) / weights;
