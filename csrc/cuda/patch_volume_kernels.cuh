@@ -59,6 +59,22 @@ struct PatchWeightGradParams {
 template <int K>
 constexpr int tiled_output_chunk() { return 16 / (8 / K) < 8 ? 16 / (8 / K) : 8; }
 
+// fn(jb, j, o) for each of a thread's patches j = d_first / K + jb < J (kBins = 8 / K of its tile's 8
+// disparities) and each of the block's output channels o0 + o < O, o < kChunk.
+template <int K, int kChunk, typename F>
+__device__ __forceinline__ void for_each_patch_output(int64_t d_first, int64_t J, int64_t o0, int64_t O, F&& fn) {
+#pragma unroll
+  for (int jb = 0; jb < 8 / K; ++jb) {
+    const int64_t j = d_first / K + jb;
+    if (j >= J) break;
+#pragma unroll
+    for (int o = 0; o < kChunk; ++o) {
+      if (o0 + o >= O) break;
+      fn(jb, j, o);
+    }
+  }
+}
+
 // The tile's elements that are volume entries: w >= d (the volume is zero below, by definition) and
 // w < W. The folds skip the others outright, as the CPU kernels do, so NaN/inf in the features, the
 // weights or the output gradient reaches no sum it is not part of.
@@ -115,20 +131,13 @@ __global__ void __launch_bounds__(kTileThreads)
       }
     }
     if (w_first >= W) continue;
+    for_each_patch_output<K, kChunk>(d_first, J, o0, O, [&](int jb, int64_t j, int o) {
+      scalar_t* line = params.out + (((b * O + o0 + o) * J + j) * H + h) * W;  // line (b, o, j, h, :)
+      Pack4<scalar_t> p;
 #pragma unroll
-    for (int jb = 0; jb < kBins; ++jb) {
-      const int64_t j = d_first / K + jb;
-      if (j >= J) break;
-#pragma unroll
-      for (int o = 0; o < kChunk; ++o) {
-        if (o0 + o >= O) break;
-        scalar_t* line = params.out + (((b * O + o0 + o) * J + j) * H + h) * W;  // line (b, o, j, h, :)
-        Pack4<scalar_t> p;
-#pragma unroll
-        for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * params.inv_cg);
-        store4(line, w_first, p, W, params.vector);
-      }
-    }
+      for (int k = 0; k < 4; ++k) p.v[k] = static_cast<scalar_t>(sum[o][jb][k] * params.inv_cg);
+      store4(line, w_first, p, W, params.vector);
+    });
   }
 }
 
@@ -149,7 +158,7 @@ template <typename scalar_t, typename acc_t, int K>
 __global__ void __launch_bounds__(kTileThreads, weight_grad_tiled_min_blocks<acc_t, K>())
     patch_volume_weight_grad_tiled_cuda_kernel(const PatchWeightGradParams<scalar_t, acc_t> params) {
   const int64_t C = params.C, H = params.H, W = params.W, G = params.G, O = params.O, J = params.J;
-  constexpr int kBins = 8 / K, kChunk = 8, kWarps = kTileThreads / 32;
+  constexpr int kChunk = 8, kWarps = kTileThreads / 32;
   __shared__ CorrelationTileStorage<acc_t> s;
   __shared__ acc_t s_warp[kWarps][kChunk * K];
   const int64_t g = blockIdx.x % G, bh = blockIdx.x / G;  // blockIdx.x decodes to (b*H + h)*G + g
@@ -177,23 +186,16 @@ __global__ void __launch_bounds__(kTileThreads, weight_grad_tiled_min_blocks<acc
       if (w_first >= W) continue;
       bool valid[8][4];
       tile_mask(valid, w_first, d_first, W);
+      for_each_patch_output<K, kChunk>(d_first, J, o0, O, [&](int jb, int64_t j, int o) {
+        acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
+        load4_converted(gq, params.grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first,
+                        params.vector);
 #pragma unroll
-      for (int jb = 0; jb < kBins; ++jb) {
-        const int64_t j = d_first / K + jb;
-        if (j >= J) break;
+        for (int tap = 0; tap < K; ++tap)
 #pragma unroll
-        for (int o = 0; o < kChunk; ++o) {
-          if (o0 + o >= O) break;
-          acc_t gq[4] = {acc_t(0), acc_t(0), acc_t(0), acc_t(0)};
-          load4_converted(gq, params.grad + (((b * O + o0 + o) * J + j) * H + h) * W + w_first, W - w_first,
-                          params.vector);
-#pragma unroll
-          for (int tap = 0; tap < K; ++tap)
-#pragma unroll
-            for (int k = 0; k < 4; ++k)
-              p[o][tap] += valid[jb * K + tap][k] ? gq[k] * v[jb * K + tap][k] : acc_t(0);
-        }
-      }
+          for (int k = 0; k < 4; ++k)
+            p[o][tap] += valid[jb * K + tap][k] ? gq[k] * v[jb * K + tap][k] : acc_t(0);
+      });
     }
 #pragma unroll
     for (int o = 0; o < kChunk; ++o)
