@@ -259,8 +259,8 @@ __global__ void __launch_bounds__(kLineThreads)
 #pragma unroll 9
         for (int t = 0; t < T; ++t) staged_tap(l, t) = g[t * HW];
       }
-      // level l's window: taps staged_tap(l, .), the fractional weight a[l], pooled bins first[l] .. first[l] + T; the walk's
-      // state, pooled bin j[l] = tap k[l]'s right neighbour, its gradient from the taps g_left, g_right
+      // level l's window: taps staged_tap(l, .), the fractional weight a[l], pooled bins first[l] .. first[l] + T;
+      // the walk's state, pooled bin j[l] = tap k[l]'s right neighbour, its gradient from the taps g_left, g_right
       acc_t a[kMaxLineLevels], g_left[kMaxLineLevels], g_right[kMaxLineLevels], gradient[kMaxLineLevels];
       int first[kMaxLineLevels], j[kMaxLineLevels], k[kMaxLineLevels];
       bool on[kMaxLineLevels];

@@ -16,8 +16,9 @@ extern "C" {
 void upsample_forward(const double* disp_low, const double* weights, const int64_t* shape, double* out) {
   const auto n = upsample_shape(shape);
   dispatch_upsample_factor(n.f, [&](auto factor) {
+    constexpr int kFactor = decltype(factor)::value;
     emulate_launch(upsample_forward_grid(n), kElementThreads,
-                   context_upsample_forward_cuda_kernel<double, double, decltype(factor)::value>, disp_low, weights, n, out);
+                   context_upsample_forward_cuda_kernel<double, double, kFactor>, disp_low, weights, n, out);
   });
 }
 
@@ -25,12 +26,12 @@ void upsample_backward(const double* grad, const double* disp_low, const double*
                        double* grad_disp, double* grad_weights) {
   const auto n = upsample_shape(shape);
   dispatch_upsample_factor(n.f, [&](auto factor) {
+    constexpr int kFactor = decltype(factor)::value;
     emulate_launch(upsample_weights_grid(n), kElementThreads,
-                   context_upsample_backward_weights_cuda_kernel<double, double, decltype(factor)::value>, grad, disp_low, n,
+                   context_upsample_backward_weights_cuda_kernel<double, double, kFactor>, grad, disp_low, n,
                    grad_weights);
     emulate_launch(upsample_disp_grid(n), kElementThreads,
-                   context_upsample_backward_disp_cuda_kernel<double, double, decltype(factor)::value>, grad, weights, n,
-                   grad_disp);
+                   context_upsample_backward_disp_cuda_kernel<double, double, kFactor>, grad, weights, n, grad_disp);
   });
 }
 
