@@ -225,11 +225,11 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
                               : RangeGradient<scalar_t, acc_t>{grad, wts[i - 1].const_data_ptr<acc_t>(),
                                                                wts[i - 1].size(0), wts[i - 1].size(2)};
     }
-    // V's gradient in chunks of image rows (in fp32, at most 1/kChunkFraction of V's bytes in the features'
-    // dtype), each chunk's rows of the feature gradients gathered from it.
+    // V's gradient in chunks of image rows (in the accumulation dtype, at most 1/kChunkFraction of V's rows),
+    // each chunk's rows of the feature gradients gathered from it.
     const auto acc_options = l.options().dtype(c10::CppTypeToScalarType<acc_t>::value);
     const int64_t bins = std::min(ranges.back(), W);
-    const int64_t chunk_rows = multi_range_chunk_rows(H, l.element_size(), sizeof(acc_t));
+    const int64_t chunk_rows = multi_range_chunk_rows(H);
     auto chunk = at::empty({B, num_groups, bins, chunk_rows, W}, acc_options);
     for (int64_t h0 = 0; h0 < H; h0 += chunk_rows) {
       const int64_t rows = std::min(chunk_rows, H - h0);

@@ -347,7 +347,7 @@ struct MultiRangeGradients {
   int64_t G, J;
 };
 
-constexpr int kChunkFraction = 8;   // a chunk of V's gradient holds at most 1/8 of V's bytes
+constexpr int kChunkFraction = 8;   // a chunk of V's gradient holds at most 1/8 of V's image rows
 constexpr int kChunkGroups = 8;     // groups per thread of the chunk kernel
 constexpr int kChunkThreads = 64;   // threads along w, 4 pixels each (IGEV++ rows are 180-200 px at 1/4)
 
@@ -447,11 +447,10 @@ inline WeightGradGrid patch_weight_grad_tiled_grid(int64_t B, int64_t H, int64_t
 }
 inline WeightGradGrid patch_weight_grad_direct_grid(int64_t B, int64_t H) { return {{B * H}, B * H}; }
 
-// Image rows per chunk of V's gradient: the fp32 chunk holds at most 1/kChunkFraction of V's bytes in the
-// features' dtype (element_size), at least one row.
-inline int64_t multi_range_chunk_rows(int64_t H, int64_t element_size, int64_t acc_size) {
-  return std::clamp<int64_t>(H * element_size / (kChunkFraction * acc_size), 1, H);
-}
+// Image rows per chunk of V's gradient: 1/kChunkFraction of them, at least one. The chunk is in the accumulation
+// dtype, so it takes the same bytes for fp32 and bf16 features. The rows are not halved for bf16: the gathers'
+// grid scales with them, and at the train point 4 rows filled about a third of the H100 (benchmarks/NOTES.md).
+inline int64_t multi_range_chunk_rows(int64_t H) { return std::clamp<int64_t>(H / kChunkFraction, 1, H); }
 
 // The chunk kernel over `rows` image rows: blockIdx.x decodes to (b*rows + row)*group_chunks + group chunk,
 // blockIdx.y to 4*kChunkThreads pixels, blockIdx.z to the bin.

@@ -187,7 +187,7 @@ void multi_range_backward(const scalar_t* const* grads, const scalar_t* left, co
                             : RangeGradient<scalar_t, acc_t>{grads[i], weights[i - 1], O[i - 1], ranges[i] / ranges[0]};
   }
   const int64_t bins = std::min(ranges[count - 1], f.W);
-  const int64_t chunk_rows = multi_range_chunk_rows(f.H, sizeof(scalar_t), sizeof(acc_t));
+  const int64_t chunk_rows = multi_range_chunk_rows(f.H);
   AlignedBuffer<acc_t> chunk(f.B * G * bins * chunk_rows * f.W);
   for (int64_t h0 = 0; h0 < f.H; h0 += chunk_rows) {
     const int64_t rows = std::min(chunk_rows, f.H - h0);
