@@ -61,6 +61,26 @@ def test_reference_is_the_official_grid_sample_path(generator):
     torch.testing.assert_close(out.double(), oracle_geo(volume, disp, 1.0, 2, 4), rtol=0, atol=2e-5)
 
 
+
+def test_one_bin_lines_match_float64_math_on_both_backends(generator):
+    """A pyramid's deepest level at ``levels == D.bit_length()`` and a one-column right image have one bin a
+    line, where the official sampler divides by ``len - 1 = 0`` (docs/ops.md §4 keeps the one-bin ramp)."""
+    disp = torch.rand(1, 1, 3, 5, generator=generator, dtype=torch.float64) * 4 - 1
+    volume = torch.randn(1, 2, 12, 3, 5, generator=generator, dtype=torch.float64)  # bins 12, 6, 3, 1
+    corr = torch.randn(1, 3, 5, 1, generator=generator, dtype=torch.float64)
+    left, right = (torch.randn(1, 4, 3, w, generator=generator, dtype=torch.float64) for w in (5, 7))  # 7, 3, 1
+    feature_corr = reference.all_pairs_correlation(left, right)
+    for module in (igev_ext, reference):
+        torch.testing.assert_close(module.geo_volume_lookup([volume], disp, [1.0], [4], 2)[0],
+                                   oracle_geo(volume, disp, 1.0, 4, 2), rtol=0, atol=1e-12)
+        torch.testing.assert_close(module.corr_lookup(corr, disp, 1, 2), oracle_corr(corr, disp, 1, 2), rtol=0,
+                                   atol=1e-12)
+        torch.testing.assert_close(module.feature_corr_lookup(left, right, disp, 3, 2),
+                                   oracle_corr(feature_corr, disp, 3, 2), rtol=0, atol=1e-12)
+    # Hand-computed: a one-bin line S is (1 - |x|) * S[0] for |x| < 1, zero beyond.
+    out = reference.corr_lookup(corr, torch.zeros(1, 1, 3, 5, dtype=torch.float64), 1, 0)
+    assert out[0, 0, :, 0].tolist() == corr[0, :, 0, 0].tolist() and out[0, 0, :, 1:].abs().max() == 0
+
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32])
 def test_half_volumes_are_read_in_place(dtype, device, generator):
     volume = torch.randn(2, 8, 48, 3, 9, generator=generator).to(device, dtype)

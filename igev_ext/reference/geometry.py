@@ -5,7 +5,9 @@ gets ``grid_sample``'s gradient.
 
 ``bilinear_sampler`` below is the official one (``core/utils/utils.py``) without its
 host-syncing assert: ``F.grid_sample(align_corners=True, padding_mode='zeros')`` on an
-``[N, C, 1, len]`` image at pixel positions.
+``[N, C, 1, len]`` image at pixel positions. On a one-bin line (a pyramid's deepest level at
+``levels == D.bit_length()``, or a one-column right image) the official divides by ``len - 1 = 0``
+and returns NaN; there the line gets a zero second bin, the term docs/ops.md §4 drops past its end.
 """
 
 from typing import Sequence
@@ -27,6 +29,8 @@ __all__ = ["CombinedGeoEncodingVolume", "all_pairs_correlation", "corr_lookup", 
 def bilinear_sampler(img: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
     """Samples ``img [N, C, 1, len]`` at x pixel positions ``coords[..., 0]`` (``coords [N, 1, T, 2]``)."""
     width = img.shape[-1]
+    if width == 1:
+        img, width = F.pad(img, (0, 1)), 2
     xgrid, ygrid = coords.split([1, 1], dim=-1)
     xgrid = 2 * xgrid / (width - 1) - 1
     return F.grid_sample(img, torch.cat([xgrid, ygrid], dim=-1), align_corners=True)
