@@ -258,6 +258,22 @@ def test_feature_mode_bad_inputs():
 
 
 @pytest.mark.parametrize("corr_mode", ["stored", "features"])
+def test_encodings_check_their_features_and_intervals_when_built(corr_mode):
+    """Before this check the stored mode met a mismatch in the matmul (a raw RuntimeError) and took integer
+    features; a zero interval divided by zero."""
+    volume, left = torch.ones(1, 2, 8, 3, 5), torch.ones(1, 16, 3, 5)
+    with pytest.raises(ValueError, match=re.escape("StereoGeoEncoding: left (1, 16, 3, 5) and right (1, 8, 3, 5) "
+                                                   "must agree in B, C, H")):
+        igev_ext.StereoGeoEncoding(volume, left, torch.ones(1, 8, 3, 5), corr_mode=corr_mode)
+    with pytest.raises(TypeError, match="CombinedGeoEncoding: left must be a floating-point tensor"):
+        igev_ext.CombinedGeoEncoding([volume] * 3, left.long(), left.long(), corr_mode=corr_mode)
+    with pytest.raises(ValueError, match=re.escape("CombinedGeoEncoding: intervals[0] must be a positive int, got 0")):
+        igev_ext.CombinedGeoEncoding([volume] * 3, left, left, corr_mode=corr_mode, intervals=(0, 2, 4))
+    with pytest.raises(ValueError, match=re.escape("CombinedGeoEncoding: expected an interval per volume (3), got 2")):
+        igev_ext.CombinedGeoEncoding([volume] * 3, left, left, corr_mode=corr_mode, intervals=(1, 2))
+
+
+@pytest.mark.parametrize("corr_mode", ["stored", "features"])
 def test_igev_stereo_encoding_order(corr_mode, device, generator):
     from igev_ext.compat.igev_stereo import Combined_Geo_Encoding_Volume as StereoCompat
 

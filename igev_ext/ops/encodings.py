@@ -13,7 +13,7 @@ from .._registry import drop_in, public
 from . import geometry_lookup as geometry
 from . import multi_range_volumes as multi_range
 from .accumulated_lookup import AccumulatedLookup, source_tensors
-from .corr_lookup import all_pairs_correlation
+from .corr_lookup import all_pairs_correlation, check_features
 
 
 class _SourceLookup:
@@ -85,6 +85,10 @@ class CombinedGeoEncoding:
             raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
         self.volumes = volumes
         self.radius, self.num_levels = _check_encoding_ints("CombinedGeoEncoding", radius, num_levels)
+        intervals = check_sequence("CombinedGeoEncoding", "intervals", intervals)
+        if len(intervals) != 3:
+            raise ValueError(f"CombinedGeoEncoding: expected an interval per volume (3), got {len(intervals)}")
+        intervals = [check_int("CombinedGeoEncoding", f"intervals[{i}]", v, 1) for i, v in enumerate(intervals)]
         self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
         self._lookup = _SourceLookup(self.volumes, lookup_scales(intervals), (num_levels, 1, 1), radius, self.corr,
                                      self.features, num_levels)
@@ -102,6 +106,7 @@ def _check_encoding_ints(owner: str, radius, num_levels) -> tuple:
 
 def _correlation_source(left, right, corr_mode: str, owner: str):
     """The stored correlation, or the features for the on-the-fly mode."""
+    check_features(left, right, owner)
     if corr_mode == "stored":
         return all_pairs_correlation(left, right), None
     if corr_mode == "features":

@@ -5,8 +5,7 @@ import torch
 
 from .. import _backend
 from .._autograd import contiguous_like, register_autograd, register_fake
-from .._checks import (check_disp, check_float_dtype, check_levels, check_lookup_output, check_matches_disp,
-                       check_radius, shape_of)
+from .._checks import check_disp, check_levels, check_lookup_output, check_matches_disp, check_radius
 from .._lookup import lookup_dtype, taps
 from .._registry import Case, OpSpec, register
 from . import corr_lookup as corr
@@ -17,16 +16,8 @@ def check_args(left, right, disp, levels, radius, op: str = "feature_corr_lookup
     """Checks features ``[B, C, H, W]`` / ``[B, C, H, W2]`` for an on-the-fly correlation lookup; returns
     ``(levels, radius)`` as ints."""
     check_disp(op, disp)
-    for side, tensor in (("left", left), ("right", right)):
-        if not isinstance(tensor, torch.Tensor) or tensor.dim() != 4:
-            raise ValueError(f"{op}: {side} must be [B, C, H, W], got shape {shape_of(tensor)}")
-        check_float_dtype(op, side, tensor)
-    if left.dtype != right.dtype:
-        raise TypeError(f"{op}: left and right must have the same dtype, got {left.dtype} and {right.dtype}")
-    if tuple(left.shape[:3]) != tuple(right.shape[:3]):
-        raise ValueError(f"{op}: left {tuple(left.shape)} and right {tuple(right.shape)} must agree in B, C, H")
+    corr.check_features(left, right, op)
     check_matches_disp(op, "left", left, (left.shape[0], left.shape[2], left.shape[3]), disp)
-    check_matches_disp(op, "right", right, (right.shape[0], right.shape[2], left.shape[3]), disp)
     batch, _, height, width = disp.shape
     levels = check_levels(op, name, levels, right.shape[3], "right", batch * height * width)
     radius = check_radius(op, radius)

@@ -76,6 +76,7 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (fp64 stays fp64)."""
+    corr_op.check_features(left, right)
     dtype = lookup_dtype(left.dtype)
     return torch.einsum("bchw,bchv->bhwv", left.to(dtype), right.to(dtype)).contiguous()
 
