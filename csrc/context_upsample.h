@@ -46,11 +46,12 @@ inline int64_t check_context_upsample(const at::Tensor& disp_low, const at::Tens
                     ": disp_low and up_weights must be on one device, got ", disp_low.device(), " and ",
                     up_weights.device());
   const int64_t h = disp_low.size(2), w = disp_low.size(3), H = up_weights.size(2), W = up_weights.size(3);
-  if (h == 0 || w == 0) {
-    TORCH_CHECK_VALUE(H == 0 && W == 0, op, ": up_weights of shape ", py(up_weights), " for an empty disp_low");
+  if (h == 0 && w == 0) {  // any factor: nothing to upsample
+    TORCH_CHECK_VALUE(H == 0 && W == 0, op, ": up_weights of shape ", py(up_weights),
+                      " must be empty in H and W for disp_low of shape ", py(disp_low));
     return 1;
   }
-  const int64_t f = H / h;
+  const int64_t f = h != 0 ? H / h : W / w;  // an empty side takes the other side's factor
   TORCH_CHECK_VALUE(f >= 1 && H == f * h && W == f * w, op, ": up_weights of shape ", py(up_weights),
                     " must be a whole multiple f >= 1 of disp_low of shape ", py(disp_low), " in both H and W");
   return f;

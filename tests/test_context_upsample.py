@@ -1,6 +1,8 @@
 """context_upsample (docs/ops.md §5): native kernels against the official formula, a hand-computed case,
 gradients, dispatcher integration, memory saved for backward and bad inputs."""
 
+import re
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -85,6 +87,23 @@ def test_non_contiguous_and_mixed_dtype_inputs(device, generator):
 def test_empty_batch(device):
     out = igev_ext.context_upsample(torch.empty(0, 1, 3, 4, device=device), torch.empty(0, 9, 12, 16, device=device))
     assert out.shape == (0, 1, 12, 16)
+
+
+@pytest.mark.parametrize("low,high", [((0, 5), (0, 20)), ((3, 0), (12, 0)), ((0, 0), (0, 0))])
+def test_empty_rows_or_columns_keep_the_other_sides_factor(low, high, device):
+    disp_low = torch.zeros(2, 1, *low, device=device, requires_grad=True)
+    up_weights = torch.zeros(2, 9, *high, device=device, requires_grad=True)
+    for op in (igev_ext.context_upsample, reference.context_upsample, torch.ops.igev_ext.context_upsample):
+        out = op(disp_low, up_weights)
+        assert out.shape == (2, 1, *high)
+        grads = torch.autograd.grad(out.sum(), (disp_low, up_weights), allow_unused=True)
+        assert [tuple(g.shape) for g in grads] == [tuple(disp_low.shape), tuple(up_weights.shape)]
+    message = "up_weights of shape (2, 9, 0, 4) must be empty in H and W for disp_low of shape (2, 1, 0, 0)"
+    for op in (igev_ext.context_upsample, reference.context_upsample, torch.ops.igev_ext.context_upsample):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            op(torch.zeros(2, 1, 0, 0, device=device), torch.zeros(2, 9, 0, 4, device=device))
+        with pytest.raises(ValueError, match="must be a whole multiple f >= 1"):
+            op(torch.zeros(2, 1, 0, 5, device=device), torch.zeros(2, 9, 0, 18, device=device))
 
 
 def test_gradcheck_opcheck_compile_repeatable(device, generator):

@@ -30,11 +30,12 @@ def check_args(disp_low: torch.Tensor, up_weights: torch.Tensor) -> int:
         raise ValueError(f"{op}: disp_low and up_weights must be on one device, got {disp_low.device} and "
                          f"{up_weights.device}")
     (h, w), (height, width) = disp_low.shape[2:], up_weights.shape[2:]
-    if h == 0 or w == 0:
+    if h == 0 and w == 0:  # any factor: nothing to upsample
         if height or width:
-            raise ValueError(f"{op}: up_weights of shape {tuple(up_weights.shape)} for an empty disp_low")
+            raise ValueError(f"{op}: up_weights of shape {tuple(up_weights.shape)} must be empty in H and W for "
+                             f"disp_low of shape {tuple(disp_low.shape)}")
         return 1
-    factor = height // h
+    factor = height // h if h else width // w  # an empty side takes the other side's factor
     if factor < 1 or height != factor * h or width != factor * w:
         raise ValueError(f"{op}: up_weights of shape {tuple(up_weights.shape)} must be a whole multiple f >= 1 of "
                          f"disp_low of shape {tuple(disp_low.shape)} in both H and W")

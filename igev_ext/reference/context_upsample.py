@@ -25,6 +25,8 @@ def context_upsample(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.
     """
     factor = check_args(disp_low, up_weights)
     batch, _, height, width = disp_low.shape
+    if height == 0 or width == 0:  # F.unfold takes no empty side; the product keeps both inputs in the graph
+        return (up_weights * disp_low.sum()).sum(dim=1, keepdim=True)
     unfolded = F.unfold(disp_low, 3, 1, 1).reshape(batch, 9, height, width)
     if factor & (factor - 1) == 0:
         upsampled = F.interpolate(unfolded, (factor * height, factor * width), mode="nearest")
