@@ -23,7 +23,8 @@ MAX_RADIUS = 2**24
 
 
 def shape_of(value):
-    return tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+    """A tensor's (or numpy array's) shape as a tuple, else the value's type name."""
+    return tuple(value.shape) if isinstance(getattr(value, "shape", None), tuple) else type(value).__name__
 
 
 def check_tensor(op: str, name: str, value) -> None:
@@ -44,6 +45,10 @@ def check_int(op: str, name: str, value, low: int, high: int = INT64_MAX, why: s
     """
     if isinstance(value, bool) or not hasattr(type(value), "__index__"):
         raise TypeError(f"{op}: {name} must be an int, got {type(value).__name__}")
+    # torch takes a one-element tensor of any rank, and a bool one, for an index: here only 0-dim integers.
+    if isinstance(value, torch.Tensor) and (value.dim() != 0 or value.dtype == torch.bool):
+        raise TypeError(f"{op}: {name} must be an int, got Tensor of shape {tuple(value.shape)} and dtype "
+                        f"{value.dtype}")
     try:
         value = operator.index(value)
     except TypeError:  # a tensor that is not an integer scalar
@@ -139,12 +144,13 @@ def check_matches_disp(op: str, name: str, tensor: torch.Tensor, bhw, disp: torc
 def check_scale(op: str, name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(type(value), "__float__"):
         raise TypeError(f"{op}: {name} must be a float, got {type(value).__name__}")
+    if isinstance(value, torch.Tensor) and (value.dim() != 0 or value.dtype == torch.bool):
+        raise TypeError(f"{op}: {name} must be a float, got Tensor of shape {tuple(value.shape)} and dtype "
+                        f"{value.dtype}")
     value = float(value)
     if value != value or value in (float("inf"), float("-inf")):
         raise ValueError(f"{op}: {name} must be finite, got {value}")
     return value
-
-
 
 
 def check_lookup_output(op: str, batch: int, channels: int, height: int, width: int, radius: int) -> None:

@@ -24,7 +24,7 @@ DL, UW = torch.randn(1, 1, 3, 5), torch.randn(1, 9, 12, 20)
 _BAD_TENSORS = [None, 3, [1.0, 2.0], "x", L.long(), L.bool(), L.to(torch.complex64), L.to(torch.float8_e4m3fn),
                 L[0], L[None], torch.randn(0), L.to("meta")]
 _BAD_INTS = [-1, 0, 2**63, -2**63 - 1, 2**64, 1.5, float("nan"), "3", None, True, torch.tensor([1, 2]),
-             torch.tensor(2.0)]
+             torch.tensor(2.0), torch.tensor(True), torch.tensor([4]), torch.tensor([[4]]), np.array([4])]
 _BAD_LEVELS = _BAD_INTS + [64, 65, 100, 2**62]
 _BAD_RADII = [-1, -2**40, 2**24 + 1, 2**62, 2**63, 1.5, "4", None, False]
 _BAD_SEQUENCES = [None, 3, "ab", V, torch.randn(3)]
@@ -61,7 +61,8 @@ def _cases():
                                                                         [V.to(torch.float8_e5m2)]]),
                                "disp": ("disp", "Tensor", _BAD_TENSORS + [D.long(), D[:, :, :2], torch.rand(1, 2, 3, 5)]),
                                "scales": ("scales", "float[]", _BAD_SEQUENCES + [[], [float("nan")], [math.inf], ["1"],
-                                                                      [None], [1.0, 1.0]]),
+                                                                      [None], [1.0, 1.0], [torch.tensor([1.0])],
+                                                                      [torch.tensor(True)]]),
                                "levels": ("levels", "int[]", [[v] for v in _BAD_LEVELS] + _BAD_SEQUENCES + [[], [2, 2]]),
                                "radius": ("radius", "int", _BAD_RADII)}),
         "corr_lookup": (lambda m, a: m.corr_lookup(a["corr"], a["disp"], a["levels"], a["radius"]),
