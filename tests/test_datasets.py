@@ -4,6 +4,7 @@ the stage mixtures, and the augmentation against the geometry (crops keep dispar
 multiplies them by s and keeps the views consistent, the sparse resize moves valid pixels only),
 with repeatable draws."""
 
+import dataclasses
 import math
 import os
 
@@ -12,10 +13,10 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from dataset_files import (OFFICIAL_MIX_STAGES, make_carla, make_crestereo, make_eth3d, make_fallingthings,
-                           make_instereo2k, make_kitti, make_middeval3, make_middlebury2014, make_middlebury2021,
-                           make_middlebury_views, make_mix_parts, make_sceneflow, make_sintel, make_tartanair,
-                           make_vkitti2, sintel_rgb, write_pfm)
+from dataset_files import (HEIGHT, OFFICIAL_MIX_STAGES, WIDTH, make_carla, make_crestereo, make_eth3d,
+                           make_fallingthings, make_instereo2k, make_kitti, make_middeval3, make_middlebury2014,
+                           make_middlebury2021, make_middlebury_views, make_mix_parts, make_sceneflow, make_sintel,
+                           make_tartanair, make_vkitti2, sintel_rgb, write_pfm)
 from igevpp.datasets import (MIX_STAGES, SOURCES, AugmentConfig, DatasetNotFoundError, DenseAugmentor,
                              SparseAugmentor, build_training_set, resize_sparse)
 from igevpp.datasets import augment
@@ -125,6 +126,27 @@ def test_sceneflow_cleanpass_and_its_three_subsets(tmp_path):
     _check_sample(dataset[3], written[3], _sceneflow_valid)
     with pytest.raises(DatasetNotFoundError, match="frames_finalpass"):
         build_training_set("sceneflow", str(tmp_path), None)
+
+
+def test_middlebury_inf_takes_its_downscaled_target_as_the_officials(tmp_path):
+    """The official keeps Middlebury 2014's ``inf`` valid through the sparse resize (the last pixel landing on a
+    target wins) and its loss's ``|gt| < max_disp`` drops it: a target an ``inf`` won stays unsupervised."""
+    make_middlebury2014(str(tmp_path), scenes=("Adirondack",))
+    disp = np.full((HEIGHT, WIDTH), 9.0, dtype=np.float32)
+    disp[:, 1::4], disp[:, 2::4], disp[3, :] = np.inf, 0.0, np.inf  # pairs (9, inf), (0, 9) and an unknown row
+    write_pfm(os.path.join(str(tmp_path), "2014", "Adirondack", "disp0.pfm"), disp)
+
+    def halve_width(left, right, gt, valid):
+        return (left[..., ::2], right[..., ::2], *resize_sparse(gt, valid, (HEIGHT, WIDTH // 2)))
+
+    part = build_training_set("middlebury2014", str(tmp_path), None).parts[0]
+    _, _, got, got_valid = dataclasses.replace(part, augmentor=halve_width).load(0)
+    # Target x takes source 2x + 1 where it is valid (disp > 0, inf included), else 2x: halved if finite.
+    last = np.where(disp[:, 1::2] > 0, disp[:, 1::2], np.where(disp[:, ::2] > 0, disp[:, ::2], 0)) / 2
+    expected = np.isfinite(last) & (last > 0)
+    assert 0 < expected.sum() < expected.size and not expected[3].any() and not expected[:, ::2].any()
+    np.testing.assert_array_equal(got_valid.numpy(), expected.astype(np.float32))
+    np.testing.assert_array_equal(got[0].numpy(), np.where(expected, last, 0).astype(np.float32))
 
 
 def test_eth3d_counts_below_the_models_bound(tmp_path):

@@ -6,8 +6,10 @@ Flow, TartanAir, CREStereo, FallingThings, CARLA, Virtual KITTI 2: the official 
 where ``|disp| < 1024`` after augmentation (IGEV-Stereo: 512), whatever their reader's own mask, as the
 official ``StereoDataset``; the sparse sets keep their reader's mask through the sparse augmentation:
 KITTI, InStereo2K and Middlebury 2005/2006 where ``disp > 0``; Middlebury 2014 and 2021 where ``disp >
-0`` and finite (the official keeps their ``inf`` as valid and its loss's ``|gt| < max_disp`` drops it:
-the same pixels); MiddEval3 where ``mask0nocc.png == 255`` (non-occluded only, as the official
+0``, their ``inf`` (unknown) included, as the official keeps it valid through the augmentation: there
+an ``inf`` pixel that a downscale lands on a target last takes that target, whose loss's ``|gt| <
+max_disp`` then drops it. Here every sparse set's non-finite pixels are dropped after the augmentation,
+the same targets. MiddEval3 where ``mask0nocc.png == 255`` (non-occluded only, as the official
 ``readDispMiddlebury``); Sintel Stereo where its ``occlusions/`` mask is 0 and ``disp > 0``; ETH3D
 where ``disp < 1024`` (512) and finite. Invalid disparities are set to 0, so no ``inf`` or NaN reaches
 a loss.
@@ -36,7 +38,7 @@ def _kitti_truth(pair: layouts.StereoPair, bound: float) -> Truth:
 
 def _pfm_positive_truth(pair: layouts.StereoPair, bound: float) -> Truth:
     disp = readers.read_pfm_disparity(pair.disparity)
-    return disp, torch.isfinite(disp) & (disp > 0)
+    return disp, disp > 0  # inf too: see the module's docstring
 
 
 def _middeval3_truth(pair: layouts.StereoPair, bound: float) -> Truth:
@@ -215,6 +217,8 @@ class Part:
                 left, right, disp, valid = self.augmentor(left, right, disp, valid)
         if valid is None:
             valid = disp.abs() < self.bound  # NaN compares False
+        else:
+            valid = valid & torch.isfinite(disp)
         disp = torch.where(valid, disp, torch.zeros_like(disp))
         return left.float(), right.float(), disp[None].contiguous(), valid.float()
 
