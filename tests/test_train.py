@@ -1,6 +1,7 @@
 """``igev train`` (igevpp.training, igevpp.data): the datasets, CPU training steps, checkpoints and
 resume, and a two-process gloo DDP run through ``python -m igevpp.train``."""
 
+import argparse
 import io
 import json
 import math
@@ -196,6 +197,19 @@ def test_bad_settings_are_refused(tmp_path, capsys):
     assert "multiples of 32" in capsys.readouterr().err
     assert run_train(parse(*TINY, "--dataset", "folder", "--logdir", str(tmp_path))) == 2
     assert "--data-root" in capsys.readouterr().err
+
+
+def test_help_gives_every_models_defaults_from_the_registry():
+    """--image-size, --spatial-scale and --gt-limits name each model's official values (igevpp.registry)."""
+    from igevpp.training import add_train_arguments
+
+    helps = {action.dest: action.help for action in add_train_arguments(argparse.ArgumentParser())._actions}
+    assert helps["image_size"].endswith("(default: the official script's, 256 768 for igev++, 320 768 for rt-igev, "
+                                        "320 736 for igev-stereo)")
+    assert helps["spatial_scale"].endswith("(default: --model's script's, -0.4 0.8 for igev++, -0.4 0.8 for rt-igev, "
+                                           "-0.2 0.4 for igev-stereo)")
+    assert helps["gt_limits"].endswith("in px: igev++: sceneflow 192/384/700 for the initial disparities and 700 for "
+                                       "the iterations, kitti 192; rt-igev, igev-stereo: 192 in both")
 
 
 def test_ddp_two_processes_gloo(tmp_path):

@@ -3,6 +3,7 @@
 tests/test_pretrained_backbone.py makes it) is what the run trains from; without it or --restore-ckpt the
 run warns; unusable values end the run with one error line naming the option."""
 
+import importlib.util
 import sys
 
 import pytest
@@ -71,9 +72,18 @@ def test_unusable_values_give_one_error_line(tmp_path, capsys, monkeypatch, save
     missing = str(tmp_path / "absent.pth")
     assert error("--pretrained-backbone", missing).startswith(f"igev train: error: --pretrained-backbone {missing}: "
                                                               f"pretrained backbone: spec must be 'timm' or the path")
+    garbage = str(tmp_path / "garbage.pth")
     (tmp_path / "garbage.pth").write_bytes(b"not a torch.save file")
-    assert "--pretrained-backbone " + str(tmp_path / "garbage.pth") + ": cannot read it as a saved state dict: " in \
-        error("--pretrained-backbone", str(tmp_path / "garbage.pth"))
+    assert error("--pretrained-backbone", garbage) == (
+        f"igev train: error: --pretrained-backbone {garbage}: {garbage} is not a PyTorch checkpoint (a torch.save "
+        f".pth file): it is a text file (first line 'not a torch.save file')\n")
+    (tmp_path / "empty.pth").write_bytes(b"")
+    assert error("--pretrained-backbone", str(tmp_path / "empty.pth")).endswith("it is an empty file\n")
+    if importlib.util.find_spec("safetensors") is not None:
+        bad = str(tmp_path / "garbage.safetensors")
+        (tmp_path / "garbage.safetensors").write_bytes(b"not a safetensors file")
+        assert error("--pretrained-backbone", bad).startswith(  # then safetensors' own reason
+            f"igev train: error: --pretrained-backbone {bad}: {bad} is not a safetensors file: SafetensorError: ")
     whole = str(tmp_path / "network.pth")
     torch.save(torch.nn.Linear(2, 2).state_dict(), whole)  # a state dict, not timm's mobilenetv2_100
     mismatch = error("--pretrained-backbone", whole, one_line=False)  # the mismatch's list of names follows

@@ -3,6 +3,7 @@ for a missing optional package), never a traceback or a vacuous pass; and igev_e
 tools' optional packages."""
 
 import argparse
+import importlib.util
 import os
 import subprocess
 import sys
@@ -11,7 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from igevpp import cli, io
+from helpers import TINY_TRAIN, parse_train
+from igevpp import cli, io, load_checkpoint
+from igevpp.training import check_args
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -51,6 +54,70 @@ def test_a_file_that_is_no_checkpoint(tmp_path, capsys):
         f"instead")
 
 
+def test_a_checkpoint_holding_no_state_dict(tmp_path, capsys):
+    """A file of a tensor or a list: one line from every tool that loads weights (as a file that is no
+    checkpoint)."""
+    torch.save(torch.zeros(2), tmp_path / "tens.pth")
+    torch.save([1, 2], tmp_path / "list.pth")
+    tens, listed = str(tmp_path / "tens.pth"), str(tmp_path / "list.pth")
+    assert refusal(capsys, ["demo", "--checkpoint", tens] + tiny_pair(tmp_path)) == (
+        f"igev demo: --checkpoint: load_checkpoint: {tens} holds a Tensor, not a state dict")
+    train = ["train", *TINY_TRAIN, "--num-steps", "1", "--logdir", str(tmp_path / "run")]
+    assert refusal(capsys, train + ["--restore-ckpt", listed]) == (
+        f"igev train: error: --restore-ckpt: load_checkpoint: {listed} holds a list, not a state dict")
+    assert refusal(capsys, train + ["--pretrained-backbone", tens]) == (
+        f"igev train: error: --pretrained-backbone {tens}: load_pretrained_backbone: {tens} holds a Tensor, not a "
+        f"state dict")
+    if all(importlib.util.find_spec(name) for name in ("onnx", "onnxscript")):  # export needs them first
+        assert refusal(capsys, ["export", "--model", "rt-igev", "--height", "64", "--width", "64", "--checkpoint",
+                                tens, "--out", str(tmp_path / "m.onnx")]) == (
+            f"igev export: --checkpoint: load_checkpoint: {tens} holds a Tensor, not a state dict")
+    with pytest.raises(TypeError, match="load_checkpoint: the given object holds a Tensor, not a state dict"):
+        load_checkpoint(torch.nn.Linear(2, 2), torch.zeros(2))  # an object of the wrong type stays a TypeError
+
+
+def test_train_refuses_unusable_numbers_before_building(tmp_path, capsys):
+    """--lr, --wdecay, --grad-clip and --max-disp are checked with the other options: one line, before the
+    network is built (no warning about its random backbone)."""
+    train = ["train", *TINY_TRAIN, "--num-steps", "1", "--logdir", str(tmp_path / "run")]
+    for option, value, message in (
+            ("--grad-clip", "-1", "--grad-clip must be > 0, got -1"),
+            ("--grad-clip", "0", "--grad-clip must be > 0, got 0"),
+            ("--grad-clip", "nan", "--grad-clip must be > 0, got nan"),
+            ("--lr", "-1", "--lr must be > 0 and finite, got -1"),
+            ("--lr", "nan", "--lr must be > 0 and finite, got nan"),
+            ("--lr", "inf", "--lr must be > 0 and finite, got inf"),
+            ("--wdecay", "-1", "--wdecay must be >= 0 and finite, got -1")):
+        assert refusal(capsys, train + [option, value]) == f"igev train: error: {message}", (option, value)
+    hourglass = ("--max-disp must have max_disp // 4 (the cost volume's bins) a positive multiple of 8 for {} (its "
+                 "hourglass halves the volume three times), e.g. 32, 64 or 192; got {}")
+    for model, value in (("rt-igev", 0), ("rt-igev", 7), ("rt-igev", 48), ("igev-stereo", 100)):
+        assert refusal(capsys, train + ["--model", model, "--max-disp", str(value)]) == (
+            "igev train: error: " + hourglass.format(model, value))
+    assert refusal(capsys, train + ["--model", "igev++", "--max-disp", "100"]) == (
+        "igev train: error: --max-disp must be 768 for igev++ (its large-range volume has max_disp // 16 bins, which "
+        "must be the 48 of its l_disp_range; 768 to 783 give the same network), got 100")
+    for model, value in (("rt-igev", 32), ("rt-igev", 35), ("igev-stereo", 96), ("igev++", 768), ("igev++", 783)):
+        check_args(parse_train(*TINY_TRAIN, "--model", model, "--max-disp", str(value)))  # accepted: they train
+
+
+def test_train_checks_its_logdir_and_resume_state_first(tmp_path, capsys):
+    train = ["train", *TINY_TRAIN, "--num-steps", "1"]
+    assert refusal(capsys, train + ["--logdir", "/proc/x"]) == (
+        "igev train: error: --logdir /proc/x: cannot write to /proc/x (No such file or directory)")
+    (tmp_path / "notes.txt").write_text("my notes on the run\n")
+    notes = str(tmp_path / "notes.txt")
+    assert refusal(capsys, train + ["--logdir", notes]) == (
+        f"igev train: error: --logdir {notes} is a file, expected a directory to write into")
+    assert refusal(capsys, train + ["--logdir", str(tmp_path / "run"), "--resume", notes]) == (
+        f"igev train: error: --resume: {notes} is not a PyTorch checkpoint (a torch.save .pth file): it is a text "
+        f"file (first line 'my notes on the run')")
+    (tmp_path / "empty.pth").write_bytes(b"")
+    assert refusal(capsys, train + ["--logdir", str(tmp_path / "run"), "--resume", str(tmp_path / "empty.pth")]) == (
+        f"igev train: error: --resume: {tmp_path / 'empty.pth'} is not a PyTorch checkpoint (a torch.save .pth "
+        f"file): it is an empty file")
+
+
 def test_export_checks_its_output_path_first(capsys):
     line = refusal(capsys, ["export", "--height", "64", "--width", "64", "--out", "/proc/x.onnx"])
     assert line.startswith("igev export: --out /proc/x.onnx: cannot write to /proc (")
@@ -69,6 +136,12 @@ def test_bench_threads_ops_and_outputs(tmp_path, capsys):
     assert line == ("igev bench: --match kitti train: no case of the quick sweep on cpu matches (its cases: network "
                     "small: rt-igev B1 64x128, 2 iters)")
     assert refusal(capsys, ["bench", "--json", str(tmp_path)]).endswith("is a directory, expected a file to write")
+    for plot, suffix in (("x.foo", ".foo"), ("chart", "no extension")):  # matplotlib's refusal came after the sweep
+        assert refusal(capsys, ["bench", "--quick", "--ops", "gwc_volume", "--plot", str(tmp_path / plot)]) == (
+            f"igev bench: --plot {tmp_path / plot}: the chart is written as .png, .svg, .pdf (by the extension), got "
+            f"{suffix}")
+    assert refusal(capsys, ["bench", "--quick", "--ops", "gwc_volume", "--plot", "/proc/x/chart.png"]).startswith(
+        "igev bench: --plot /proc/x/chart.png: cannot write to /proc/x (")
     assert refusal(capsys, ["bench", "--quick", "--full"]) == (
         "igev bench: argument --full: not allowed with argument --quick (see igev bench --help)")
 
@@ -82,8 +155,22 @@ def test_verify_refuses_zero_cases_and_takes_every_op(capsys):
     with pytest.raises(SystemExit):
         verify.main(["--cases", "-3"])
     assert "--cases: must be a whole number >= 1" in capsys.readouterr().err
+    assert refusal(capsys, ["verify", "--quick", "--ops", "context_upsample", "--json", "/proc/x/y.json"]) == (
+        "igev verify: --json /proc/x/y.json: cannot write to /proc/x (No such file or directory)")  # before the checks
     args = cli.build_parser().parse_args(["verify", "--ops", "geometry_lookup", "gwc_volume"])
     assert args.ops == ["geometry_lookup", "gwc_volume"] and "geometry_lookup" in verify.OPS
+
+
+def test_eval_max_disp_and_resolution(tmp_path, capsys):
+    """Checked first (no dataset needed): a bound that would make every metric NaN, and a resolution that only
+    MiddEval3 has."""
+    argv = ["eval", "--dataset", "kitti", "--root", str(tmp_path), "--device", "cpu"]
+    for value in ("0", "-1", "nan"):
+        assert refusal(capsys, argv + ["--max-disp", value]) == f"igev eval: --max-disp must be > 0, got {value}"
+    for resolution in ("Q", "F"):
+        assert refusal(capsys, argv + ["--resolution", resolution]) == (
+            "igev eval: --resolution chooses MiddEval3's F, H or Q: it applies to --dataset middlebury only, not "
+            "--dataset kitti")
 
 
 def test_float16_on_the_cpu_is_said_once(tmp_path, capsys):

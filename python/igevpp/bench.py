@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from typing import Callable, Optional, Sequence
 
 import torch
@@ -250,6 +251,12 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
     if json_path and json_path != "-":
         check_output_path(json_path, "--json")
     if plot:
+        from .figures import CHART_FORMATS
+
+        # matplotlib would refuse another extension (or pick a format of its own without one) only after the sweep
+        if os.path.splitext(plot)[1].lower() not in CHART_FORMATS:
+            raise UsageError(f"--plot {plot}: the chart is written as {', '.join(CHART_FORMATS)} (by the extension), "
+                             f"got {os.path.splitext(plot)[1] or 'no extension'}")
         check_output_path(plot, "--plot")
         require("matplotlib.figure", "--plot")  # fails now, not after minutes of benchmarks
     if threads is not None:

@@ -60,11 +60,21 @@ class LoadReport:
         return head + ":\n" + "\n".join(lines)
 
 
-def _state_dict_of(obj, source: str, caller: str = "load_checkpoint") -> Mapping[str, torch.Tensor]:
+def _state_dict_of(obj, source: str, caller: str = "load_checkpoint",
+                   from_file: bool = False) -> Mapping[str, torch.Tensor]:
+    """``obj`` as a state dict (a module's, or a wrapped one unwrapped).
+
+    Raises:
+        ValueError: ``from_file`` (``obj`` is what ``source``, a file, holds) and ``obj`` is no state dict: a
+            file's content is a bad value, as a file that is no checkpoint at all is, so the tools report it
+            as one.
+        TypeError: Not ``from_file`` and ``obj`` is no state dict (the caller passed the wrong kind of object).
+    """
     if isinstance(obj, nn.Module):
         return obj.state_dict()
     if not isinstance(obj, Mapping):
-        raise TypeError(f"{caller}: {source} holds a {type(obj).__name__}, not a state dict")
+        raise (ValueError if from_file else TypeError)(
+            f"{caller}: {source} holds a {type(obj).__name__}, not a state dict")
     if obj and not any(isinstance(v, torch.Tensor) for v in obj.values()):
         for key in _NESTED_KEYS:
             if isinstance(obj.get(key), Mapping):
@@ -96,6 +106,12 @@ def _describe(head: bytes) -> str:
     return f"a text file (first line {text.splitlines()[0][:60] if text else ''!r})"
 
 
+def _reason(error: BaseException) -> str:
+    """``Type: first line of the message``, or the type alone where the message is empty (``EOFError()``)."""
+    lines = str(error).splitlines()
+    return f"{type(error).__name__}: {lines[0][:100]}" if lines else type(error).__name__
+
+
 def _load_file(path: str, map_location):
     """``torch.load(path, weights_only=True)``, failing with one line that says what the file is.
 
@@ -120,8 +136,7 @@ def _load_file(path: str, map_location):
                              f"refuses (unpickling them could run code): save the model's state_dict() instead") \
                 from None
         kind = "a zip archive without torch.save's layout" if head.startswith(b"PK") else "a pickle torch.load cannot read"
-        raise ValueError(f"{not_a_checkpoint} {kind} ({type(error).__name__}: {str(error).splitlines()[0][:100]})") \
-            from None
+        raise ValueError(f"{not_a_checkpoint} {kind} ({_reason(error)})") from None
 
 
 def load_checkpoint(model: nn.Module, path_or_state_dict: Union[str, os.PathLike, Mapping], strict: bool = True,
@@ -144,15 +159,22 @@ def load_checkpoint(model: nn.Module, path_or_state_dict: Union[str, os.PathLike
 
     Returns:
         LoadReport: What was loaded and what did not match.
+
+    Raises:
+        OSError: The file cannot be opened.
+        ValueError: The file is no ``torch.save`` checkpoint or holds no state dict (a tensor, a list), or
+            (:class:`CheckpointMismatchError`) the names or shapes do not match.
+        TypeError: The object given (not a file) is no state dict.
     """
     target = model.module if isinstance(model, (nn.DataParallel, nn.parallel.DistributedDataParallel)) else model
-    if isinstance(path_or_state_dict, (str, os.PathLike)):
+    from_file = isinstance(path_or_state_dict, (str, os.PathLike))
+    if from_file:
         source = os.fspath(path_or_state_dict)
         obj = _load_file(source, map_location)
     else:
         source, obj = "the given object", path_or_state_dict
     own = target.state_dict()
-    state, prefix = _strip_prefix(_state_dict_of(obj, source), own.keys())
+    state, prefix = _strip_prefix(_state_dict_of(obj, source, from_file=from_file), own.keys())
 
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]

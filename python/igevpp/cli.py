@@ -38,6 +38,7 @@ def _bench(args) -> int:
 
 def _add_bench(commands) -> None:
     from .bench import OPS
+    from .figures import CHART_FORMATS
 
     bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference",
                                 description="Times every op at the networks' working points, native kernels "
@@ -64,8 +65,8 @@ def _add_bench(commands) -> None:
                        help="also time torch.compile of the reference (the official formulation) in each op's row, "
                             "after its compiling call, and give native's speed-up over it")
     bench.add_argument("--plot", metavar="PATH",
-                       help="also draw native's speed-up and memory ratio per op and pass (.png, .svg, .pdf; "
-                            "needs matplotlib)")
+                       help="also draw native's speed-up and memory ratio per op and pass "
+                            f"({', '.join(CHART_FORMATS)}; needs matplotlib)")
     bench.set_defaults(run=_bench)
 
 
@@ -142,13 +143,14 @@ def _add_eval(commands) -> None:
                                "and disparity/; kitti, kitti2012: the KITTI 2015 / 2012 folder with training/ (and "
                                "testing/); eth3d: the folder with two_view_training/ and two_view_training_gt/")
     evaluate.add_argument("--limit", type=int, metavar="N", help="only the first N pairs")
-    evaluate.add_argument("--resolution", choices=["F", "H", "Q"], default="F", help="MiddEval3 resolution (default F)")
+    evaluate.add_argument("--resolution", choices=["F", "H", "Q"], default=None,
+                          help="MiddEval3 resolution, --dataset middlebury only (default F)")
     bounds = "; ".join(f"{name}: " + ", ".join(f"{dataset} {'none' if bound is None else f'{bound:g}'}"
                                                 for dataset, bound in spec.eval_max_disp.items())
                        for name, spec in MODELS.items())
     evaluate.add_argument("--max-disp", type=float, default=None,
-                          help=f"count only |gt| < this (default: the official script's bound for the dataset and "
-                               f"model: {bounds})")
+                          help=f"count only |gt| < this, > 0 (default: the official script's bound for the dataset "
+                               f"and model: {bounds})")
     evaluate.add_argument("--submit", metavar="DIR",
                           help="kitti, kitti2012: predict the testing split and write the benchmark's 16-bit PNGs "
                                "(disparity x 256) to DIR/disp_0/<id>_10.png (KITTI 2015) or DIR/<id>_10.png "
@@ -163,7 +165,14 @@ def _add_eval(commands) -> None:
 def _verify(args) -> int:
     from igev_ext import verify
 
-    return verify.run(args)
+    from .demo import check_output_path
+
+    def run():
+        if args.json and args.json != "-":
+            check_output_path(args.json, "--json")  # before minutes of checks, not after them
+        return verify.run(args)
+
+    return _run_tool("verify", run, args, ())
 
 
 def _add_verify(commands) -> None:

@@ -241,7 +241,7 @@ def write_submission(dataset: str, samples: Sequence[Sample],
 
 def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str = "igev++",
          iters: Optional[int] = None, backend: str = "native", device: str = "auto", limit: Optional[int] = None,
-         resolution: str = "F", max_disp: Optional[float] = None, precision: str = "float32",
+         resolution: Optional[str] = None, max_disp: Optional[float] = None, precision: str = "float32",
          verbose: bool = False, submit: Optional[str] = None, save: Optional[str] = None) -> int:
     """``igev eval``: see ``igev eval --help``. Returns the exit status.
 
@@ -256,6 +256,12 @@ def main(dataset: str, root: str, checkpoint: Optional[str] = None, model: str =
                          f"{dataset!r}")
     if submit is not None and save is not None:
         raise UsageError("--save draws the training pairs' error maps: it cannot be used with --submit")
+    if max_disp is not None and not max_disp > 0:  # NaN too: every metric would be NaN
+        raise UsageError(f"--max-disp must be > 0, got {max_disp:g}")
+    if resolution is not None and dataset != "middlebury":  # no other layout has resolutions to choose from
+        raise UsageError(f"--resolution chooses MiddEval3's F, H or Q: it applies to --dataset middlebury only, "
+                         f"not --dataset {dataset}")
+    resolution = resolution or "F"
     samples = find_samples(dataset, root, resolution, "training" if submit is None else "testing")[:limit]
     if save is not None:
         check_output_path(save, "--save", folder=True)

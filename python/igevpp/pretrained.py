@@ -20,7 +20,7 @@ from typing import List, Mapping, Set, Tuple, Union
 import torch
 from torch import nn
 
-from .checkpoint import CheckpointMismatchError, LoadReport, _state_dict_of, _strip_prefix
+from .checkpoint import CheckpointMismatchError, LoadReport, _load_file, _reason, _state_dict_of, _strip_prefix
 from .models.backbone import MOBILENETV2_STAGES, DepthwiseSeparableConv, InvertedResidual
 
 TIMM_MODEL = "mobilenetv2_100"
@@ -113,12 +113,16 @@ def _read(source: Source) -> Tuple[Mapping[str, torch.Tensor], str]:
         path = os.fspath(source)
         if path.endswith(".safetensors"):
             try:
+                from safetensors import SafetensorError
                 from safetensors.torch import load_file
             except ImportError:
                 raise ImportError(f"{caller}: reading {path} needs the safetensors package: pip install "
                                   f"igev_ext[safetensors] (or save the state dict with torch.save as .pth)") from None
-            return load_file(path), path
-        return _state_dict_of(torch.load(path, map_location="cpu", weights_only=True), path, caller), path
+            try:
+                return load_file(path), path
+            except SafetensorError as error:  # a bad file's content, reported as _load_file reports a .pth's
+                raise ValueError(f"{path} is not a safetensors file: {_reason(error)}") from None
+        return _state_dict_of(_load_file(path, "cpu"), path, caller, from_file=True), path
     if isinstance(source, Mapping):
         return _state_dict_of(source, "the given state dict", caller), "the given state dict"
     raise TypeError(f"{caller}: source must be a timm {TIMM_MODEL} state dict, the path of a file holding one "
@@ -150,6 +154,8 @@ def load_pretrained_backbone(model: nn.Module, source: Source) -> BackboneLoadRe
     Raises:
         CheckpointMismatchError: (a ``ValueError``) Backbone tensors missing from the source, source
             entries that are not timm ``mobilenetv2_100``'s, or shapes that differ; the message lists them.
+        ValueError: The file is no ``torch.save`` file or holds no state dict (as :func:`igevpp.load_checkpoint`).
+        OSError: The file cannot be opened.
         TypeError: ``model`` has no such ``feature``, or ``source`` is of another type.
         ImportError: A ``.safetensors`` file without the ``safetensors`` package.
     """

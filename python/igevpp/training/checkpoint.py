@@ -2,13 +2,13 @@
 ``--resume`` continues from, and ``--keep-last``'s pruning of the numbered weights."""
 
 import os
-import pickle
 import re
 from typing import Dict, List, NamedTuple, Optional
 
 import torch
 from torch import nn
 
+from ..checkpoint import _load_file
 from .recipe import TrainError
 
 STATE_FORMAT = "igevpp-train-state"
@@ -61,18 +61,19 @@ class Resumed(NamedTuple):
     skipped: int  # non-finite steps skipped before ``step``
 
 
-def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size: int) -> Resumed:
-    """Restores a :func:`save_state` file into the pieces.
+def read_state(path: str, args) -> dict:
+    """Reads a :func:`save_state` file and checks it fits this run's settings; :func:`load_state` restores it.
+    Separate, so that ``igev train`` refuses an unusable ``--resume`` before it builds anything.
 
     Raises:
-        TrainError: No such file, not a training state, or one of other settings or another architecture.
+        TrainError: No such file, not a training state, or one of other settings.
     """
     if not os.path.isfile(path):
         raise TrainError(f"--resume: no training state at {path}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as error:
-        raise TrainError(f"--resume: cannot read {path}: {error}") from None
+        state = _load_file(path, "cpu")  # says what a file that is no checkpoint is, an empty one included
+    except (OSError, ValueError) as error:
+        raise TrainError(f"--resume: {error}") from None
     if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
         raise TrainError(f"--resume: {path} is not a training state saved by igev train (for weights only, use "
                          f"--restore-ckpt)")
@@ -81,6 +82,19 @@ def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size:
         if saved[key] != ours[key]:
             raise TrainError(f"--resume: {path} was trained with {key}={saved[key]!r}, this run has "
                              f"{ours[key]!r}; use the same settings to continue")
+    return state
+
+
+def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size: int,
+               state: Optional[dict] = None) -> Resumed:
+    """Restores a :func:`save_state` file (or ``state``, what :func:`read_state` read from it) into the pieces.
+
+    Raises:
+        TrainError: No such file, not a training state, or one of other settings or another architecture.
+    """
+    if state is None:
+        state = read_state(path, args)
+    saved, ours = state["config"], _config(args)
     same_batches = state["world_size"] == world_size and saved["batch_size"] == ours["batch_size"]
     try:
         model.load_state_dict(state["model"])

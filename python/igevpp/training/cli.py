@@ -1,12 +1,70 @@
 """``igev train``'s options (also ``python -m igevpp.train``), their checks, and the command itself."""
 
 import argparse
+import inspect
+import math
 import sys
 
 from ..datasets import MIX_STAGES, mix_folders
 from ..evaluate import DATASETS as EVAL_DATASETS
-from ..registry import DEFAULT_MODEL, MODEL_NAMES
-from .recipe import PRECISIONS, TrainError, checkpoint_name, multi_level
+from ..registry import DEFAULT_MODEL, MODEL_NAMES, MODELS
+from .recipe import OFFICIAL, PRECISIONS, TrainError, checkpoint_name, multi_level
+
+# The networks build their cost volumes at 1/4 resolution (max_disp // 4 disparity bins) and aggregate them
+# in hourglasses that halve the depth three times and concatenate the halves back: the depths must be
+# multiples of 8 for the halves to line up. IGEV++'s large-range volume is its patch1 (stride 4) of them all.
+VOLUME_SCALE, HOURGLASS_MULTIPLE, LARGE_RANGE_PATCH = 4, 8, 4
+
+
+def _per_recipe(describe) -> str:
+    """``A for igev++, B for rt-igev, ...`` from the official recipes (:data:`OFFICIAL`), for the help texts."""
+    return ", ".join(f"{describe(official)} for {name}" for name, official in OFFICIAL.items())
+
+
+def _gt_limits_help() -> str:
+    """Each model's loss bounds per ``--gt-limits`` branch, from the registry, models of one text together."""
+    def bounds(init, last):
+        if set(init) == {last}:
+            return f"{last:g}"
+        return f"{'/'.join(f'{x:g}' for x in init)} for the initial disparities and {last:g} for the iterations"
+
+    texts = {}
+    for name, official in OFFICIAL.items():
+        branches = {branch: bounds(*limits) for branch, limits in official.gt_limits.items()}
+        text = (f"{next(iter(branches.values()))} in both" if len(set(branches.values())) == 1 else
+                ", ".join(f"{branch} {bound}" for branch, bound in branches.items()))
+        texts.setdefault(text, []).append(name)
+    return "; ".join(f"{', '.join(names)}: {text}" for text, names in texts.items())
+
+
+def _large_range_bins(model: str):
+    """The bins IGEV++'s large-range regression takes, ``l_disp_range // l_disp_interval`` (the constructor's
+    defaults: ``igev train`` has no option for them); ``None`` for the networks of one volume."""
+    parameters = inspect.signature(MODELS[model].cls).parameters
+    if "l_disp_range" not in parameters:
+        return None
+    return parameters["l_disp_range"].default // parameters["l_disp_interval"].default
+
+
+def check_max_disp(model: str, max_disp: int) -> None:
+    """``--max-disp``: what ``model``'s volumes can be built with.
+
+    Raises:
+        TrainError: RT-IGEV, IGEV-Stereo: ``max_disp // 4`` is no positive multiple of 8 (the hourglass's
+            halves would not line up). IGEV++: its large-range volume would not have the bins of its
+            regression (``max_disp // 16 != 48``, i.e. other than 768 to 783).
+    """
+    large = _large_range_bins(model)
+    if large is not None:
+        fold = VOLUME_SCALE * LARGE_RANGE_PATCH
+        if max_disp // fold != large:
+            raise TrainError(f"--max-disp must be {fold * large} for {model} (its large-range volume has max_disp "
+                             f"// {fold} bins, which must be the {large} of its l_disp_range; {fold * large} to "
+                             f"{fold * large + fold - 1} give the same network), got {max_disp}")
+    elif max_disp // VOLUME_SCALE < HOURGLASS_MULTIPLE or max_disp // VOLUME_SCALE % HOURGLASS_MULTIPLE:
+        raise TrainError(f"--max-disp must have max_disp // {VOLUME_SCALE} (the cost volume's bins) a positive "
+                         f"multiple of {HOURGLASS_MULTIPLE} for {model} (its hourglass halves the volume three "
+                         f"times), e.g. {VOLUME_SCALE * HOURGLASS_MULTIPLE}, 64 or 192; got {max_disp}")
 
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -21,7 +79,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                        help="igev_ext ops or their pure-torch references (default native)")
     model.add_argument("--max-disp", "--max_disp", type=int, default=None, metavar="D",
                        help="the network's disparity range (default: the model's, 768 for igev++, 192 for the "
-                            "others)")
+                            f"others); igev++ takes 768 (its large range is fixed), the others multiples of "
+                            f"{VOLUME_SCALE * HOURGLASS_MULTIPLE} (max_disp // {VOLUME_SCALE} a multiple of "
+                            f"{HOURGLASS_MULTIPLE}, for the hourglass)")
     model.add_argument("--hidden-dims", "--hidden_dims", "--hidden_dim", type=int, nargs="+", default=None,
                        metavar="N", help="GRU hidden dims (igev++, igev-stereo: three; rt-igev: one; default: the "
                                          "model's)")
@@ -47,10 +107,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                       help="the official mixture of --dataset mix (its parts below --data-root/: "
                            + ", ".join(mix_folders()) + ")")
     data.add_argument("--image-size", "--image_size", type=int, nargs=2, metavar=("H", "W"), default=None,
-                      help="random crop, multiples of 32 (default: the official 256 768 / 320 768)")
+                      help="random crop, multiples of 32 (default: the official script's, "
+                           + _per_recipe(lambda official: " ".join(map(str, official.image_size))) + ")")
     data.add_argument("--spatial-scale", "--spatial_scale", type=float, nargs=2, metavar=("LO", "HI"), default=None,
-                      help="the official sets' random scale 2**U(LO, HI) (default: --model's script's, -0.4 0.8 or "
-                           "-0.2 0.4)")
+                      help="the official sets' random scale 2**U(LO, HI) (default: --model's script's, "
+                           + _per_recipe(lambda official: " ".join(f"{v:g}" for v in official.spatial_scale)) + ")")
     data.add_argument("--saturation-range", "--saturation_range", type=float, nargs=2, metavar=("LO", "HI"),
                       default=None, help="the official sets' colour jitter saturation (default 0 1.4, the official)")
     data.add_argument("--img-gamma", "--img_gamma", type=float, nargs=4, default=None,
@@ -80,11 +141,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     optim.add_argument("--train-iters", "--train_iters", type=int, default=22, metavar="N",
                        help="GRU iterations per forward (default %(default)s)")
     optim.add_argument("--grad-clip", type=float, default=1.0, metavar="NORM",
-                       help="gradient norm clip (default %(default)s)")
+                       help="gradient norm clip, > 0 (default %(default)s)")
     optim.add_argument("--gt-limits", choices=["sceneflow", "kitti"], default=None,
                        help="override the loss's ground-truth bounds, which follow --dataset as in the official "
-                            "script: sceneflow (IGEV++ 192/384/700 px) or kitti (192 px, the official's for "
-                            "KITTI and ETH3D); RT-IGEV 192 in both")
+                            "script: sceneflow or kitti (the official's for KITTI and ETH3D), in px: "
+                            + _gt_limits_help())
     optim.add_argument("--precision", "--precision_dtype", choices=("auto",) + PRECISIONS, default="auto",
                        help="autocast dtype (default auto: float16 on CUDA as the official, float32 on CPU)")
     optim.add_argument("--seed", type=int, default=666, help="seed of the weights and the data order (default 666)")
@@ -145,6 +206,16 @@ def check_args(args) -> None:
     for name in ("keep_last", "val_limit"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    # torch.optim refuses a bad --lr or --wdecay only once the model is built, and a --grad-clip <= 0 or NaN
+    # runs: it zeroes, flips (training ascends) or poisons every gradient
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise TrainError(f"--lr must be > 0 and finite, got {args.lr:g}")
+    if not (math.isfinite(args.wdecay) and args.wdecay >= 0):
+        raise TrainError(f"--wdecay must be >= 0 and finite, got {args.wdecay:g}")
+    if not args.grad_clip > 0:  # NaN fails this too; inf passes: a bound no norm reaches, it clips nothing
+        raise TrainError(f"--grad-clip must be > 0, got {args.grad_clip:g}")
+    if args.max_disp is not None:
+        check_max_disp(args.model, args.max_disp)
     height, width = args.image_size
     if height < 32 or width < 32 or height % 32 or width % 32:
         raise TrainError(f"--image-size must be multiples of 32 (the networks need it), got {height} {width}")

@@ -1,7 +1,6 @@
 """The training loop of ``igev train``: :func:`train`."""
 
 import os
-import pickle
 import sys
 import time
 from typing import Optional
@@ -10,6 +9,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from ..demo import UsageError, check_output_path
 from ..evaluate import metric_label
 from ..pretrained import RANDOM_BACKBONE_WARNING
 from ..registry import TrainDefaults
@@ -44,11 +44,8 @@ def _load_backbone(model: nn.Module, spec: str, ddp: Distributed) -> str:
         dist.barrier()  # rank 0 has the weights
     try:
         report = load_pretrained_backbone(model, pretrained_backbone_source(spec))
-    except (OSError, ValueError, ImportError) as error:
+    except (OSError, ValueError, ImportError) as error:  # a file that is no state dict is a ValueError
         raise TrainError(f"--pretrained-backbone {spec}: {error}") from None
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as error:  # torch.load's: not a torch.save file
-        raise TrainError(f"--pretrained-backbone {spec}: cannot read it as a saved state dict: "
-                         f"{str(error).splitlines()[0]}") from None
     finally:
         if ordered and ddp.is_main:
             dist.barrier()  # reached on failure too, so the others do not wait for ever
@@ -114,6 +111,10 @@ def train(args, stream=None) -> dict:
     if args.precision == "auto":
         args.precision = "float16" if device.type == "cuda" else "float32"
     check_args(args)
+    try:  # every process: they all stop at once, before the process group and the model
+        check_output_path(args.logdir, "--logdir", folder=True)
+    except UsageError as error:
+        raise TrainError(str(error)) from None
     if args.workers is None:
         args.workers = data.default_workers(ddp)
     limits = loss_limits(args.model, args.dataset, args.gt_limits, args.stage)
@@ -127,6 +128,8 @@ def train(args, stream=None) -> dict:
     curves = progress = None
     try:
         full_dataset = data.build_dataset(args)  # first: a wrong --data-root is said before any work
+        resume_path = args.resume or checkpoint.state_path(args.logdir, args.name)
+        saved_state = checkpoint.read_state(resume_path, args) if args.resume is not None else None
         torch.manual_seed(args.seed)
         model = build_model(args).to(device)
         backbone_note = None
@@ -144,10 +147,10 @@ def train(args, stream=None) -> dict:
         scaler = torch.amp.GradScaler(device.type, enabled=args.precision == "float16")
         state_path = checkpoint.state_path(args.logdir, args.name)
         resumed = checkpoint.Resumed(0, True, 0)
-        resume_path = args.resume or state_path
-        if args.resume is not None:
+        if saved_state is not None:
             resumed = checkpoint.load_state(resume_path, model, optimizer, scheduler, scaler, args,
-                                            ddp.world_size)
+                                            ddp.world_size, saved_state)
+            saved_state = None  # frees the file's tensors: the pieces hold copies
             if resumed.step >= stop:
                 raise TrainError(f"--resume: the state is at step {resumed.step}, nothing left to do up to step {stop}")
             if not resumed.same_batches:
