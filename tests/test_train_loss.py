@@ -136,3 +136,9 @@ def test_loss_limits_follow_the_dataset(model):
     with pytest.raises(TrainError, match="--gt-limits"):
         loss_limits(model, "vkitti2-like-new-set")
     assert loss_limits(model, "vkitti2-like-new-set", "kitti").max_disp == 192
+    # IGEV-Stereo's loss takes --max_disp (its sequence_loss(max_disp=args.max_disp)); the others' keep theirs
+    widened = loss_limits(model, "kitti", max_disp=256)
+    if model == "igev-stereo":
+        assert (widened.init_max_disps, widened.max_disp) == ((256,), 256)
+    else:
+        assert (widened.init_max_disps, widened.max_disp) == official_branch(model, "kitti")

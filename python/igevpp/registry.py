@@ -31,6 +31,8 @@ class TrainDefaults:
         spatial_scale: Its default ``--spatial_scale`` (log2 range of the augmentation's random scale).
         sceneflow_scaling: Whether its Scene Flow stage scales (IGEV++'s scripts turn it off).
         dense_valid_bound: Its loaders' dense (and ETH3D) ground truth counts below this disparity.
+        loss_bound_is_max_disp: Whether its loss counts ``|gt| < --max_disp`` in every term and branch
+            (IGEV-Stereo's ``sequence_loss(max_disp=args.max_disp)``); ``gt_limits`` then hold the default's.
     """
 
     name: str
@@ -40,6 +42,7 @@ class TrainDefaults:
     spatial_scale: Tuple[float, float]
     sceneflow_scaling: bool
     dense_valid_bound: float
+    loss_bound_is_max_disp: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +91,8 @@ _SPECS = (
                                             "eth3d": None},
               train=TrainDefaults("igev-stereo", (320, 736), (1.0,),
                                   {"sceneflow": ((192,), 192), "kitti": ((192,), 192)},
-                                  spatial_scale=(-0.2, 0.4), sceneflow_scaling=True, dense_valid_bound=512.0)),
+                                  spatial_scale=(-0.2, 0.4), sceneflow_scaling=True, dense_valid_bound=512.0,
+                                  loss_bound_is_max_disp=True)),
 )
 MODELS: Mapping[str, ModelSpec] = {spec.name: spec for spec in _SPECS}
 MODEL_NAMES: Tuple[str, ...] = tuple(MODELS)

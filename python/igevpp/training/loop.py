@@ -117,7 +117,7 @@ def train(args, stream=None) -> dict:
         raise TrainError(str(error)) from None
     if args.workers is None:
         args.workers = data.default_workers(ddp)
-    limits = loss_limits(args.model, args.dataset, args.gt_limits, args.stage)
+    limits = loss_limits(args.model, args.dataset, args.gt_limits, args.stage, args.max_disp)
     if limits.note:
         _warn(ddp, limits.note)
     stop = args.stop_at or args.num_steps

@@ -43,7 +43,8 @@ class LossLimits(NamedTuple):
     note: Optional[str]  # what --gt-limits contradicts, to say at start; None when nothing
 
 
-def loss_limits(model: str, dataset: str, override: Optional[str] = None, stage: Optional[str] = None) -> LossLimits:
+def loss_limits(model: str, dataset: str, override: Optional[str] = None, stage: Optional[str] = None,
+                max_disp: Optional[int] = None) -> LossLimits:
     """The loss's ground-truth limits for training ``model`` on ``dataset``, as the official script picks
     them, or ``override`` (``--gt-limits``).
 
@@ -52,6 +53,8 @@ def loss_limits(model: str, dataset: str, override: Optional[str] = None, stage:
         dataset: A ``--dataset`` name: a key of :data:`DATASET_GT_LIMITS`, or ``"mix"`` with ``stage``.
         override: ``"sceneflow"`` or ``"kitti"`` to use that branch whatever the dataset, or ``None``.
         stage: ``mix``'s ``--stage`` (a key of :data:`DATASET_GT_LIMITS`, as the official names the set).
+        max_disp: The run's ``--max-disp`` (``None``: the model's default): every bound of a model whose
+            official loss takes it (``loss_bound_is_max_disp``, IGEV-Stereo).
 
     Returns:
         LossLimits: With ``note`` set when ``override`` gives other limits than ``dataset`` would.
@@ -69,12 +72,14 @@ def loss_limits(model: str, dataset: str, override: Optional[str] = None, stage:
         raise TrainError(f"{named}: no loss limits are known for it (igevpp.training.loss.DATASET_GT_LIMITS); "
                          f"pass --gt-limits sceneflow or kitti")
     branch = override or official
-    limits, max_disp = branches[branch]
+    limits, bound = branches[branch]
+    if OFFICIAL[model].loss_bound_is_max_disp and max_disp is not None:
+        limits, bound = (max_disp,) * len(limits), max_disp
     note = None
     if official is not None and branches[official] != branches[branch]:
         note = (f"--gt-limits {branch} ({describe_limits(*branches[branch])}) overrides the official limits of "
                 f"{named} ({describe_limits(*branches[official])})")
-    return LossLimits(branch, tuple(limits), max_disp, note)
+    return LossLimits(branch, tuple(limits), bound, note)
 
 
 def describe_limits(init: Sequence[float], last: float) -> str:
