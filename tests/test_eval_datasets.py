@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from dataset_files import make_eth3d, make_kitti
+from dataset_files import make_eth3d, make_kitti, make_sceneflow
 from igevpp import cli, evaluate
 
 ERRORS = np.array([0.0, 0.25, 0.75, 1.5, 2.5, 3.5, 4.5, 6.0])  # clear of every threshold, 0.5 to 5 px
@@ -150,3 +150,24 @@ def test_eval_kitti2012_needs_the_non_occluded_ground_truth(tmp_path, capsys):
     os.remove(tmp_path / "training" / "disp_noc" / "000001_10.png")
     assert cli.main(["eval", "--dataset", "kitti2012", "--root", str(tmp_path), "--device", "cpu"]) == 2
     assert "kitti2012: missing" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("dataset", ["sceneflow", "kitti"])
+def test_eval_skips_a_nan_prediction_on_scene_flow_only(tmp_path, dataset):
+    """The official Scene Flow loop skips an image whose EPE is NaN; the KITTI loop keeps it (NaN metrics)."""
+    if dataset == "sceneflow":
+        make_sceneflow(str(tmp_path), split="TEST")
+    else:
+        make_kitti(str(tmp_path), 2015, n=3, height=20, width=30)
+    samples = evaluate.find_samples(dataset, str(tmp_path))
+    calls = []
+
+    def predict(left, right):
+        calls.append(left)
+        return np.full(left.shape[:2], np.nan if len(calls) == 1 else 1.0, dtype=np.float32)
+
+    summary = evaluate.evaluate(dataset, samples, predict, max_disp=None, log=lambda line: None)
+    if dataset == "sceneflow":
+        assert (summary["images"], summary["skipped"]) == (len(samples) - 1, 1) and np.isfinite(summary["epe"])
+    else:
+        assert (summary["images"], summary["skipped"]) == (len(samples), 0) and np.isnan(summary["epe"])

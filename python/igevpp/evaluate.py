@@ -41,6 +41,7 @@ from .registry import MODELS
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
 DENSE_VALID_BOUND = 1024  # IGEV++'s loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D); IGEV-Stereo's: 512
 POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True, "kitti2012": False, "eth3d": False}
+SKIP_NON_FINITE = ("sceneflow",)  # the official Scene Flow loop skips an image whose EPE is NaN; the others do not
 THRESHOLDS = {"kitti2012": (1.0, 2.0, 3.0, 4.0, 5.0)}  # the devkit's; the others metrics.BAD_THRESHOLDS
 REGIONS = {"kitti2012": ("noc", "all")}  # scored separately, their keys suffixed "-noc", "-all"; others one, ""
 HEADLINE = {  # the metrics the paper reports, first
@@ -155,7 +156,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         UsageError: A prediction or a ground truth has the wrong shape.
     """
     thresholds = THRESHOLDS.get(dataset, metrics.BAD_THRESHOLDS)
-    accumulators = {region: metrics.MetricAccumulator(pool_pixels=POOL_PIXELS[dataset], thresholds=thresholds)
+    accumulators = {region: metrics.MetricAccumulator(POOL_PIXELS[dataset], thresholds, dataset in SKIP_NON_FINITE)
                     for region in REGIONS.get(dataset, ("",))}
 
     def summary() -> Dict[str, float]:

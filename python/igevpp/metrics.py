@@ -149,23 +149,28 @@ class MetricAccumulator:
     EPE is always the mean of the per-image EPEs. The rates are either the mean of the per-image rates
     (``pool_pixels=False``: the official Middlebury and ETH3D validation) or pooled over every counted
     pixel of the dataset (``pool_pixels=True``: KITTI and Scene Flow). Images with no counted pixel are
-    skipped (the official Scene Flow loop skips NaN EPEs) and counted in :attr:`skipped`.
+    skipped and counted in :attr:`skipped`; with ``skip_non_finite`` so are those whose EPE is not finite
+    (a NaN or inf prediction: the official Scene Flow loop skips every NaN EPE; the other official loops
+    skip none, so there such an image makes the metrics NaN).
 
     Args:
         pool_pixels: How rates are averaged (see above).
         thresholds: The bad-pixel thresholds.
+        skip_non_finite: Also skip images whose EPE is not finite.
     """
 
-    def __init__(self, pool_pixels: bool, thresholds: Iterable[float] = BAD_THRESHOLDS):
+    def __init__(self, pool_pixels: bool, thresholds: Iterable[float] = BAD_THRESHOLDS,
+                 skip_non_finite: bool = False):
         self.pool_pixels = pool_pixels
         self.thresholds = tuple(thresholds)
+        self.skip_non_finite = skip_non_finite
         self.images = []
         self.skipped = 0
 
     def update(self, pred, gt, mask) -> Dict[str, float]:
         """Adds one image; returns its :func:`stereo_metrics`."""
         metrics = stereo_metrics(pred, gt, mask, self.thresholds)
-        if metrics["pixels"] == 0:
+        if metrics["pixels"] == 0 or self.skip_non_finite and not math.isfinite(metrics["epe"]):
             self.skipped += 1
         else:
             self.images.append(metrics)
