@@ -199,11 +199,12 @@ def format_summary(dataset: str, summary: Dict[str, float]) -> str:
     """The result lines: the paper's metrics first, then all of them."""
     head = ", ".join(f"{metric_label(k)} {summary[k]:.4f}" for k in HEADLINE[dataset])
     counts = []
+    why = "no pixel counted" + (", or a non-finite EPE" if dataset in SKIP_NON_FINITE else "")
     for region in REGIONS.get(dataset, ("",)):
         skipped = summary[region_key("skipped", region)]
         counts.append(f"{region + ': ' if region else ''}{summary[region_key('images', region)]} images, "
                       f"{summary[region_key('pixels', region)]} pixels"
-                      + (f", {skipped} skipped (no pixel counted)" if skipped else ""))
+                      + (f", {skipped} skipped ({why})" if skipped else ""))
     rest = "  ".join(f"{metric_label(k)} {summary[k]:.4f}" for k in _metric_keys(dataset))
     return f"{dataset}: {head}  ({'; '.join(counts)}; EPE in px, rates in %)\n  all: {rest}"
 
