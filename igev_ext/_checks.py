@@ -81,14 +81,17 @@ def check_output_size(op: str, shape, dtype: torch.dtype, cause: str) -> None:
         raise ValueError(f"{op}: {cause} gives an output of shape {tuple(shape)}, more than 2**63 - 1 bytes")
 
 
-def check_feature_pair(op: str, left: torch.Tensor, right: torch.Tensor) -> None:
-    """Checks ``left``/``right`` are floating-point ``[B, C, H, W]`` tensors that match."""
+def check_feature_pair(op: str, left: torch.Tensor, right: torch.Tensor, right_width_free: bool = False) -> None:
+    """Checks ``left``/``right`` are floating-point ``[B, C, H, W]`` tensors of one dtype and device and one shape,
+    or with ``right_width_free`` (an all-pairs correlation's ``[B, C, H, W2]`` right) one B, C and H."""
     for name, tensor in (("left", left), ("right", right)):
         check_tensor(op, name, tensor)
         if tensor.dim() != 4:
             raise ValueError(f"{op}: {name} must be [B, C, H, W], got shape {tuple(tensor.shape)}")
         check_float_dtype(op, name, tensor)
-    if left.shape != right.shape:
+    if right_width_free and left.shape[:3] != right.shape[:3]:
+        raise ValueError(f"{op}: left {tuple(left.shape)} and right {tuple(right.shape)} must agree in B, C, H")
+    if not right_width_free and left.shape != right.shape:
         raise ValueError(f"{op}: left and right must have the same shape, got {tuple(left.shape)} "
                          f"and {tuple(right.shape)}")
     if left.dtype != right.dtype:

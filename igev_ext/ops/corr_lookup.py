@@ -6,8 +6,8 @@ import torch.nn.functional as F
 
 from .. import _backend
 from .._autograd import contiguous_like, register_autograd, register_fake
-from .._checks import (check_disp, check_float_dtype, check_levels, check_lookup_output, check_matches_disp,
-                       check_radius, shape_of)
+from .._checks import (check_disp, check_feature_pair, check_float_dtype, check_levels, check_lookup_output,
+                       check_matches_disp, check_radius, shape_of)
 from .._lookup import lookup_dtype, taps
 from .._registry import Case, OpSpec, public, register
 from ..export import linear_sample, tap_offsets
@@ -29,21 +29,6 @@ def check_args(corr, disp, levels, radius, op: str = "corr_lookup", name: str = 
     return levels, radius
 
 
-def check_features(left, right, op: str = "all_pairs_correlation") -> None:
-    """Checks the features of a correlation: ``[B, C, H, W]`` and ``[B, C, H, W2]`` of one float dtype and
-    device."""
-    for side, tensor in (("left", left), ("right", right)):
-        if not isinstance(tensor, torch.Tensor) or tensor.dim() != 4:
-            raise ValueError(f"{op}: {side} must be [B, C, H, W], got shape {shape_of(tensor)}")
-        check_float_dtype(op, side, tensor)
-    if left.dtype != right.dtype:
-        raise TypeError(f"{op}: left and right must have the same dtype, got {left.dtype} and {right.dtype}")
-    if tuple(left.shape[:3]) != tuple(right.shape[:3]):
-        raise ValueError(f"{op}: left {tuple(left.shape)} and right {tuple(right.shape)} must agree in B, C, H")
-    if left.device != right.device:
-        raise ValueError(f"{op}: left and right must be on the same device, got {left.device} and {right.device}")
-
-
 @public
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]``, fp32 batched matmul: the stored
@@ -56,7 +41,7 @@ def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tens
     Returns:
         Tensor[B, H, W, W2]: fp32 (fp64 for fp64 features), contiguous.
     """
-    check_features(left, right)
+    check_feature_pair("all_pairs_correlation", left, right, right_width_free=True)
     with torch.autocast(left.device.type, enabled=False):  # fp32 even under AMP (docs/ops.md §4)
         return matmul_correlation(left, right)
 

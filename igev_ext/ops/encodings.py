@@ -7,13 +7,13 @@ from typing import List, Sequence
 
 import torch
 
-from .._checks import check_int, check_radius, check_sequence
+from .._checks import check_feature_pair, check_int, check_radius, check_sequence
 from .._lookup import lookup_scales
 from .._registry import drop_in, public
 from . import geometry_lookup as geometry
 from . import multi_range_volumes as multi_range
 from .accumulated_lookup import AccumulatedLookup, source_tensors
-from .corr_lookup import all_pairs_correlation, check_features
+from .corr_lookup import all_pairs_correlation
 
 
 class _SourceLookup:
@@ -106,7 +106,7 @@ def _check_encoding_ints(owner: str, radius, num_levels) -> tuple:
 
 def _correlation_source(left, right, corr_mode: str, owner: str):
     """The stored correlation, or the features for the on-the-fly mode."""
-    check_features(left, right, owner)
+    check_feature_pair(owner, left, right, right_width_free=True)
     if corr_mode == "stored":
         return all_pairs_correlation(left, right), None
     if corr_mode == "features":

@@ -5,7 +5,8 @@ import torch
 
 from .. import _backend
 from .._autograd import contiguous_like, register_autograd, register_fake
-from .._checks import check_disp, check_levels, check_lookup_output, check_matches_disp, check_radius
+from .._checks import (check_disp, check_feature_pair, check_levels, check_lookup_output, check_matches_disp,
+                       check_radius)
 from .._lookup import lookup_dtype, taps
 from .._registry import Case, OpSpec, register
 from . import corr_lookup as corr
@@ -16,7 +17,7 @@ def check_args(left, right, disp, levels, radius, op: str = "feature_corr_lookup
     """Checks features ``[B, C, H, W]`` / ``[B, C, H, W2]`` for an on-the-fly correlation lookup; returns
     ``(levels, radius)`` as ints."""
     check_disp(op, disp)
-    corr.check_features(left, right, op)
+    check_feature_pair(op, left, right, right_width_free=True)
     check_matches_disp(op, "left", left, (left.shape[0], left.shape[2], left.shape[3]), disp)
     batch, _, height, width = disp.shape
     levels = check_levels(op, name, levels, right.shape[3], "right", batch * height * width)

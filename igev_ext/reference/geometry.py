@@ -15,6 +15,7 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
+from .._checks import check_feature_pair
 from .._lookup import lookup_dtype, lookup_scales, taps
 from ..ops import corr_lookup as corr_op
 from ..ops import feature_corr_lookup as feature_corr_op
@@ -76,7 +77,7 @@ def geo_volume_lookup(volumes: Sequence[torch.Tensor], disp: torch.Tensor, scale
 
 def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """``corr[b, h, w1, w2] = sum_c left[b, c, h, w1] * right[b, c, h, w2]`` in fp32 (fp64 stays fp64)."""
-    corr_op.check_features(left, right)
+    check_feature_pair("all_pairs_correlation", left, right, right_width_free=True)
     dtype = lookup_dtype(left.dtype)
     return torch.einsum("bchw,bchv->bhwv", left.to(dtype), right.to(dtype)).contiguous()
 
