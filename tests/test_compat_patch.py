@@ -80,11 +80,16 @@ def _volume_lookup(volume, disp, scale, levels, radius):
                       enumerate(_levels(lines, levels))], dim=1)
 
 
-def _corr_lookup(left, right, disp, coords, levels, radius):
-    corr = torch.einsum("bchv,bchu->bhvu", left, right)[:, None]
+def _corr(left, right):
+    """The official encodings' static corr: [B, H, W1, 1, W2]."""
+    return torch.einsum("bchv,bchu->bhvu", left, right)[:, :, :, None]
+
+
+def _corr_lookup(corr, disp, coords, levels, radius):
+    lines = corr.permute(0, 3, 1, 2, 4)
     x = coords[..., 0]
     return torch.cat([_read(line, x / 2 ** l - disp[:, 0] / 2 ** l, radius) for l, line in
-                      enumerate(_levels(corr, levels))], dim=1)
+                      enumerate(_levels(lines, levels))], dim=1)
 '''
 
 IGEVPP_SUBMODULE = FORMULAS + '''
@@ -102,15 +107,17 @@ IGEVPP_GEOMETRY = FORMULAS + '''
 
 class Combined_Geo_Encoding_Volume:
     def __init__(self, geo_volume0, geo_volume1, geo_volume2, init_fmap1, init_fmap2, radius=4, num_levels=2):
-        self.volumes, self.fmaps, self.radius, self.num_levels = (geo_volume0, geo_volume1, geo_volume2), \\
-            (init_fmap1, init_fmap2), radius, num_levels
+        self.volumes, self.radius, self.num_levels = (geo_volume0, geo_volume1, geo_volume2), radius, num_levels
+        self.init_corr = Combined_Geo_Encoding_Volume.corr(init_fmap1, init_fmap2)  # by its global name
+
+    corr = staticmethod(_corr)
 
     def __call__(self, disp, coords):
         v0, v1, v2 = self.volumes
         return (_volume_lookup(v0, disp, 1.0, self.num_levels, self.radius).float(),
                 _volume_lookup(v1, disp, 0.5, 1, self.radius).float(),
                 _volume_lookup(v2, disp, 0.25, 1, self.radius).float(),
-                _corr_lookup(*self.fmaps, disp, coords, self.num_levels, self.radius).float())
+                _corr_lookup(self.init_corr, disp, coords, self.num_levels, self.radius).float())
 '''
 
 RTIGEV_GEOMETRY = FORMULAS + '''
@@ -137,12 +144,15 @@ STEREO_GEOMETRY = FORMULAS + '''
 
 class Combined_Geo_Encoding_Volume:
     def __init__(self, init_fmap1, init_fmap2, geo_volume, num_levels=2, radius=4):
-        self.fmaps, self.volume, self.num_levels, self.radius = (init_fmap1, init_fmap2), geo_volume, num_levels, radius
+        self.volume, self.num_levels, self.radius = geo_volume, num_levels, radius
+        self.init_corr = Combined_Geo_Encoding_Volume.corr(init_fmap1, init_fmap2)  # by its global name
+
+    corr = staticmethod(_corr)
 
     def __call__(self, disp, coords):
         t = 2 * self.radius + 1
         geo = _volume_lookup(self.volume, disp, 1.0, self.num_levels, self.radius)
-        corr = _corr_lookup(*self.fmaps, disp, coords, self.num_levels, self.radius)
+        corr = _corr_lookup(self.init_corr, disp, coords, self.num_levels, self.radius)
         c = geo.shape[1] // self.num_levels
         return torch.cat([part for l in range(self.num_levels) for part in (geo[:, l * c:(l + 1) * c],
                                                                             corr[:, l * t:(l + 1) * t])], dim=1).float()
@@ -252,6 +262,45 @@ def test_patch_gives_the_same_outputs_and_gradients_and_undo_restores(network):
     undo()  # a second call changes nothing
     restored_outputs, restored_grads = run(modules[0])
     assert all(torch.equal(a, b) for a, b in zip(restored_outputs + restored_grads, before_outputs + before_grads))
+
+
+@pytest.mark.parametrize("network", ["igev++", "igev-stereo"])
+def test_an_official_encoding_left_in_place_still_finds_its_corr(network):
+    """Patching the geometry module alone rebinds its global name, through which the official class left in the
+    network module (``from core.geometry import ...``) calls its static ``corr``: the drop-in has it too."""
+    network_module, _, geometry = official_checkouts()[network]
+    network_module.Combined_Geo_Encoding_Volume = geometry.Combined_Geo_Encoding_Volume
+    before_outputs, before_grads = run(network_module)
+    with igev_ext.compat.patch(geometry):
+        after_outputs, after_grads = run(network_module)
+    assert_close_all(after_outputs, before_outputs)
+    assert_close_all(after_grads, before_grads)
+
+
+def test_undos_in_any_order_restore_the_originals():
+    """A script that star-imports another patches its module twice (IGEV-Stereo's train_stereo.py imports
+    evaluate_stereo.py): the second patch saves the official objects, not the first one's drop-ins."""
+    module = official_checkouts()["igev++"][1]
+    original = dict(vars(module))
+    first, second = igev_ext.compat.patch(module), igev_ext.compat.patch(module)
+    assert module.context_upsample is igev_ext.compat.context_upsample
+    first()
+    second()
+    assert vars(module) == original
+
+
+def test_igev_stereo_upsampling_promotes_mixed_dtypes_as_the_official():
+    """IGEV-Stereo's forward upsamples ``init_disp * 4`` with ``spx_pred.float()``: under autocast a bf16 disparity
+    meets fp32 weights, which the official's product promotes."""
+    generator = torch.Generator().manual_seed(0)
+    disp_low = torch.rand(2, 1, 3, 5, generator=generator) * 20
+    up_weights = torch.softmax(torch.randn(2, 9, 12, 20, generator=generator), 1)
+    stand_in = make_module("core.submodule", STEREO_SUBMODULE).context_upsample
+    for low, weights in ((disp_low.bfloat16(), up_weights), (disp_low, up_weights.double())):
+        out = igev_stereo.context_upsample(low, weights)
+        expected = stand_in(low.to(torch.promote_types(low.dtype, weights.dtype)), weights)
+        assert out.dtype == expected.dtype == torch.promote_types(low.dtype, weights.dtype)
+        torch.testing.assert_close(out, expected)
 
 
 def test_patch_as_a_context_manager_and_explicit_network():

@@ -17,6 +17,7 @@ parameters must be those of its drop-in, else nothing is patched.
 
 import inspect
 import types
+import weakref
 from typing import Dict, List, Optional, Tuple
 
 from .._registry import DROP_INS, FAMILIES, patched_names
@@ -27,6 +28,10 @@ NAMES = patched_names()
 # the names whose drop-ins differ between the families: a module with one of them needs its network told
 AMBIGUOUS = tuple(name for name in NAMES if all(name in DROP_INS[family] for family in FAMILIES)
                   and len({id(DROP_INS[family][name]) for family in FAMILIES}) > 1)
+# module -> {name: the official object a first patch replaced}: a patch of a name already patched (a script
+# star-importing another that patches) restores that, not the drop-in, whatever order the undos come in
+_ORIGINALS: "weakref.WeakKeyDictionary[types.ModuleType, Dict[str, object]]" = weakref.WeakKeyDictionary()
+_ALL_DROP_INS = {id(obj) for family in FAMILIES for obj in DROP_INS[family].values()}
 
 
 def _drop_ins(network: str) -> Dict[str, object]:
@@ -142,7 +147,10 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
             plan.append((module, name, drop_in))
     saved = []
     for module, name, drop_in in plan:
-        saved.append((module, name, getattr(module, name)))
+        current, originals = getattr(module, name), _ORIGINALS.setdefault(module, {})
+        if id(current) not in _ALL_DROP_INS or name not in originals:
+            originals[name] = current
+        saved.append((module, name, originals[name]))
         setattr(module, name, drop_in)
     return Patch(saved)
 

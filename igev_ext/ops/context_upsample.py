@@ -97,9 +97,9 @@ def igev_stereo_context_upsample(disp_low: torch.Tensor, up_weights: torch.Tenso
         up_weights (Tensor[B, 9, 4*h, 4*w]): Softmax weights of the 3x3 neighbourhood.
 
     Returns:
-        Tensor[B, 4*h, 4*w]: The upsampled disparity.
+        Tensor[B, 4*h, 4*w]: The upsampled disparity, in the inputs' promoted dtype (as IGEV++'s).
     """
-    return context_upsample(disp_low, up_weights).squeeze(1)
+    return igevpp_context_upsample(disp_low, up_weights).squeeze(1)
 
 
 @register_fake("context_upsample", check_args)

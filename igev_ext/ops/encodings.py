@@ -169,6 +169,14 @@ def check_coords(op: str, coords, disp) -> None:
                          f"disp {tuple(disp.shape)}")
 
 
+def official_corr(fmap1: torch.Tensor, fmap2: torch.Tensor) -> torch.Tensor:
+    """The official encodings' static ``corr``: ``[B, H, W1, 1, W2]``, ``sum_c fmap1[b, c, h, w1] * fmap2[b, c, h,
+    w2]`` in the features' dtype (and autocast's). The drop-ins carry it because an official class left in
+    place calls it by its module's global name, which :func:`igev_ext.compat.patch` rebinds to the drop-in."""
+    check_feature_pair("Combined_Geo_Encoding_Volume.corr", fmap1, fmap2, right_width_free=True)
+    return torch.matmul(fmap1.permute(0, 2, 3, 1), fmap2.permute(0, 2, 1, 3)).unsqueeze(3)
+
+
 @drop_in("igev++", patch_order=30)
 class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
     """IGEV++'s ``core/geometry.py: Combined_Geo_Encoding_Volume``, backed by the lookup ops.
@@ -179,6 +187,8 @@ class Combined_Geo_Encoding_Volume:  # noqa: N801  (the official name)
     ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV++ passes them); the lookup
     uses each pixel's own column, so its values are not read.
     """
+
+    corr = staticmethod(official_corr)
 
     def __init__(self, geo_volume0, geo_volume1, geo_volume2, init_fmap1, init_fmap2, radius=4, num_levels=2):
         self._encoding = CombinedGeoEncoding((geo_volume0, geo_volume1, geo_volume2), init_fmap1, init_fmap2,
@@ -210,6 +220,8 @@ class Stereo_Combined_Geo_Encoding_Volume:  # noqa: N801  (IGEV-Stereo's officia
     channels for the model's 8-channel volume), ordered per level ``[volume, correlation]``.
     ``coords`` must be the pixel x-coordinates (``arange(W)``, as IGEV-Stereo passes them).
     """
+
+    corr = staticmethod(official_corr)
 
     def __init__(self, init_fmap1, init_fmap2, geo_volume, num_levels=2, radius=4):
         self._encoding = StereoGeoEncoding(geo_volume, init_fmap1, init_fmap2, radius=radius, num_levels=num_levels)
