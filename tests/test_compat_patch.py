@@ -340,10 +340,16 @@ def test_patch_refusals_name_the_module_and_change_nothing():
     del only_upsampling.disparity_regression
     with pytest.raises(ValueError, match="cannot tell which official network module custom belongs to"):
         igev_ext.compat.patch(only_upsampling)
-    # IGEV++'s geometry module with IGEV-Stereo's drop-ins: the encoding's signature differs
-    submodule, geometry = checkouts["igev++"][1], checkouts["igev++"][2]
-    before = [dict(vars(submodule)), dict(vars(geometry))]
-    with pytest.raises(ValueError, match=r"core.geometry.Combined_Geo_Encoding_Volume takes \('geo_volume0'.*"
-                                         r"igev-stereo drop-in .*takes \('init_fmap1'"):
-        igev_ext.compat.patch(submodule, geometry, network="igev-stereo")
-    assert [dict(vars(submodule)), dict(vars(geometry))] == before  # the first module was not patched either
+    with pytest.raises(ValueError, match=r"module core.submodule is igev\+\+'s by its signatures \(disparity_regression "
+                                         r"takes \('prob', 'maxdisp', 'interval'\)\), network='igev-stereo' says"):
+        igev_ext.compat.patch(checkouts["igev++"][1], network="igev-stereo")
+    # an object whose parameters differ from its drop-in's: nothing is patched, the module before it neither
+    submodule = checkouts["igev++"][1]
+    renamed = make_module("core.custom", IGEVPP_SUBMODULE.replace(
+        "def context_upsample(disp_low, up_weights):\n    return _convex(disp_low, up_weights)",
+        "def context_upsample(disp, weights):\n    return _convex(disp, weights)"))
+    before = [dict(vars(submodule)), dict(vars(renamed))]
+    with pytest.raises(ValueError, match=r"core.custom.context_upsample takes \('disp', 'weights'\), the igev\+\+ "
+                                         r"drop-in .*takes \('disp_low', 'up_weights'\)"):
+        igev_ext.compat.patch(submodule, renamed)
+    assert [dict(vars(submodule)), dict(vars(renamed))] == before

@@ -68,6 +68,13 @@ def network_of(module: types.ModuleType) -> Optional[str]:
     return None
 
 
+def _tell_tale(module: types.ModuleType) -> str:
+    """What :func:`network_of` read in ``module``, for a message."""
+    if hasattr(module, "Combined_Geo_Encoding_Volume"):
+        return f"Combined_Geo_Encoding_Volume takes {_parameters(module.Combined_Geo_Encoding_Volume)}"
+    return f"disparity_regression takes {_parameters(module.disparity_regression)}"
+
+
 class Patch:
     """The replacements made by :func:`patch`; calling it (or leaving its ``with`` block) puts the
     originals back, once.
@@ -112,7 +119,8 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
 
     Raises:
         TypeError: An argument is not a module.
-        ValueError: No module given, an unknown ``network``, a module with none of the names, one
+        ValueError: No module given, an unknown ``network`` or one the module's signatures contradict, a
+            module with none of the names, one
             whose network cannot be told while it has a name whose drop-ins differ between the networks
             (``AMBIGUOUS``) to replace, or an object whose parameters differ from its drop-in's (then
             nothing is replaced).
@@ -128,7 +136,11 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
         present = [name for name in NAMES if hasattr(module, name)]
         if not present:
             raise ValueError(f"patch: module {module.__name__} has none of {', '.join(NAMES)}")
-        chosen = network or network_of(module)
+        told = network_of(module)
+        if network is not None and told is not None and FAMILY[network] != FAMILY[told]:
+            raise ValueError(f"patch: module {module.__name__} is {told}'s by its signatures "
+                             f"({_tell_tale(module)}), network={network!r} says otherwise")
+        chosen = network or told
         ambiguous = [name for name in AMBIGUOUS if name in present]
         if chosen is None and ambiguous:
             raise ValueError(f"patch: cannot tell which official network module {module.__name__} belongs to (it "
