@@ -11,6 +11,7 @@
 #include <limits>
 #include <ostream>
 #include <string>
+#include <utility>
 
 namespace igev_ext {
 
@@ -115,5 +116,27 @@ inline int64_t check_levels(const char* op, const std::string& name, int64_t val
 }
 
 inline int64_t check_radius(const char* op, int64_t radius) { return check_int(op, "radius", radius, 0, kMaxRadius); }
+
+// left / right: floating-point [B, C, H, W] tensors of one dtype and device and one shape, or with
+// right_width_free (an all-pairs correlation's [B, C, H, W2] right) one B, C and H; igev_ext/_checks.py's
+// check_feature_pair, in its order and words.
+inline void check_feature_pair(const char* op, const at::Tensor& left, const at::Tensor& right,
+                               bool right_width_free = false) {
+  for (const auto& [name, tensor] : {std::pair<const char*, const at::Tensor&>{"left", left}, {"right", right}}) {
+    TORCH_CHECK_VALUE(tensor.dim() == 4, op, ": ", name, " must be [B, C, H, W], got shape ", py(tensor));
+    check_float_dtype(op, name, tensor);
+  }
+  if (right_width_free) {
+    TORCH_CHECK_VALUE(left.size(0) == right.size(0) && left.size(1) == right.size(1) && left.size(2) == right.size(2),
+                      op, ": left ", py(left), " and right ", py(right), " must agree in B, C, H");
+  } else {
+    TORCH_CHECK_VALUE(left.sizes() == right.sizes(), op, ": left and right must have the same shape, got ", py(left),
+                      " and ", py(right));
+  }
+  TORCH_CHECK_TYPE(left.scalar_type() == right.scalar_type(), op, ": left and right must have the same dtype, got ",
+                   py(left.scalar_type()), " and ", py(right.scalar_type()));
+  TORCH_CHECK_VALUE(left.device() == right.device(), op, ": left and right must be on the same device, got ",
+                    left.device(), " and ", right.device());
+}
 
 }  // namespace igev_ext

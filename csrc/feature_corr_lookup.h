@@ -40,16 +40,8 @@ inline void check_corr_features(const at::Tensor& left, const at::Tensor& right,
                                 int64_t levels, int64_t radius, const char* op = "feature_corr_lookup",
                                 const char* levels_name = "levels") {
   check_disp(disp, op);
-  for (const auto& [name, tensor] : {std::pair<const char*, const at::Tensor&>{"left", left}, {"right", right}}) {
-    TORCH_CHECK_VALUE(tensor.dim() == 4, op, ": ", name, " must be [B, C, H, W], got shape ", py(tensor));
-    check_float_dtype(op, name, tensor);
-  }
-  TORCH_CHECK_TYPE(left.scalar_type() == right.scalar_type(), op, ": left and right must have the same dtype, got ",
-                   py(left.scalar_type()), " and ", py(right.scalar_type()));
-  TORCH_CHECK_VALUE(left.size(0) == right.size(0) && left.size(1) == right.size(1) && left.size(2) == right.size(2),
-                    op, ": left ", py(left), " and right ", py(right), " must agree in B, C, H");
+  check_feature_pair(op, left, right, /*right_width_free=*/true);
   check_matches_disp(op, "left", left, {left.size(0), left.size(2), left.size(3)}, disp);
-  check_matches_disp(op, "right", right, {right.size(0), right.size(2), left.size(3)}, disp);
   check_levels(op, levels_name, levels, right.size(3), "right", pixels(disp));
   check_radius(op, radius);
   check_lookup_output(op, feature_corr_lookup_shape(left, levels, radius), radius);

@@ -32,20 +32,6 @@ inline std::array<int64_t, 5> gwc_volume_shape(const at::Tensor& left, int64_t m
   return {left.size(0), num_groups, max_disp, left.size(2), left.size(3)};
 }
 
-// left / right: floating-point [B, C, H, W] tensors of one shape, dtype and device.
-inline void check_feature_pair(const char* op, const at::Tensor& left, const at::Tensor& right) {
-  for (const auto& [name, tensor] : {std::pair<const char*, const at::Tensor&>{"left", left}, {"right", right}}) {
-    TORCH_CHECK_VALUE(tensor.dim() == 4, op, ": ", name, " must be [B, C, H, W], got shape ", py(tensor));
-    check_float_dtype(op, name, tensor);
-  }
-  TORCH_CHECK_VALUE(left.sizes() == right.sizes(), op, ": left and right must have the same shape, got ", py(left),
-                    " and ", py(right));
-  TORCH_CHECK_TYPE(left.scalar_type() == right.scalar_type(), op, ": left and right must have the same dtype, got ",
-                   py(left.scalar_type()), " and ", py(right.scalar_type()));
-  TORCH_CHECK_VALUE(left.device() == right.device(), op, ": left and right must be on the same device, got ",
-                    left.device(), " and ", right.device());
-}
-
 inline void check_groups(const char* op, const at::Tensor& left, int64_t num_groups) {
   check_int(op, "num_groups", num_groups, 1);
   TORCH_CHECK_VALUE(left.size(1) >= 1 && left.size(1) % num_groups == 0, op, ": channels C = ", left.size(1),

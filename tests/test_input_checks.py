@@ -137,6 +137,17 @@ def test_check_raises_as_documented(case, impl):
     assert str(raised.value) == message
 
 
+@pytest.mark.skipif(not igev_ext.backend().cpu_kernels, reason="needs the compiled library")
+def test_two_faults_raise_the_first_alike():
+    """The Python and the C++ checks run in one order (igev_ext/_checks.py's check_feature_pair and csrc/checks.h's):
+    with the channels and the dtypes both wrong, both name the channels."""
+    message = "feature_corr_lookup: left (1, 8, 3, 5) and right (1, 4, 3, 5) must agree in B, C, H"
+    for impl in (igev_ext, torch.ops.igev_ext):
+        with pytest.raises(ValueError) as raised:
+            impl.feature_corr_lookup(L, R[:, :4].double(), D, 2, 4)
+        assert str(raised.value) == message
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 def test_mismatched_devices_raise():
     with pytest.raises(ValueError, match="left and right must be on the same device"):
