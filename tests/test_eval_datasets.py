@@ -169,6 +169,6 @@ def test_eval_skips_a_nan_prediction_on_scene_flow_only(tmp_path, dataset):
     summary = evaluate.evaluate(dataset, samples, predict, max_disp=None, log=lambda line: None)
     if dataset == "sceneflow":
         assert (summary["images"], summary["skipped"]) == (len(samples) - 1, 1) and np.isfinite(summary["epe"])
-        assert "1 skipped (no pixel counted, or a non-finite EPE)" in evaluate.format_summary(dataset, summary)
+        assert "1 skipped (no pixel counted, or a NaN EPE)" in evaluate.format_summary(dataset, summary)
     else:
         assert (summary["images"], summary["skipped"]) == (len(samples), 0) and np.isnan(summary["epe"])

@@ -215,13 +215,13 @@ def test_accumulator_per_image_and_pooled():
     assert math.isnan(metrics.MetricAccumulator(pool_pixels=True).summary()["epe"])
 
 
-def test_accumulator_skips_non_finite_images_only_when_asked():
-    """The official Scene Flow loop skips an image whose EPE is NaN (here with ``skip_non_finite``); the other
-    official loops keep it, and their metrics turn NaN."""
+def test_accumulator_skips_nan_images_only_when_asked():
+    """The official Scene Flow loop skips an image whose EPE is NaN (here with ``skip_nan``), not an inf one; the
+    other official loops keep every image, and their metrics turn NaN."""
     gt, pred = np.array([1.0, 2.0, 3.0, 4.0]), np.array([1.0, 2.0, 3.0, 8.0])  # EPE 1, bad3 25 %
-    broken = np.array([1.0, np.nan, 3.0, 4.0])
+    broken, far = np.array([1.0, np.nan, 3.0, 4.0]), np.array([1.0, np.inf, 3.0, 4.0])
     for skip in (True, False):
-        acc = metrics.MetricAccumulator(pool_pixels=True, skip_non_finite=skip)
+        acc = metrics.MetricAccumulator(pool_pixels=True, skip_nan=skip)
         for p in (pred, broken, pred):
             acc.update(p, gt, np.ones(4, bool))
         summary = acc.summary()
@@ -230,3 +230,6 @@ def test_accumulator_skips_non_finite_images_only_when_asked():
             assert (summary["images"], summary["skipped"], summary["pixels"]) == (2, 1, 8)
         else:
             assert math.isnan(summary["epe"]) and (summary["images"], summary["skipped"]) == (3, 0)
+    acc = metrics.MetricAccumulator(pool_pixels=True, skip_nan=True)
+    acc.update(far, gt, np.ones(4, bool))
+    assert acc.summary()["epe"] == math.inf and acc.summary()["skipped"] == 0

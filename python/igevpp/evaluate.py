@@ -41,7 +41,7 @@ from .registry import MODELS
 DATASETS = ("middlebury", "sceneflow", "kitti", "kitti2012", "eth3d")
 DENSE_VALID_BOUND = 1024  # IGEV++'s loaders' ``valid = disp < 1024`` (Scene Flow, ETH3D); IGEV-Stereo's: 512
 POOL_PIXELS = {"middlebury": False, "sceneflow": True, "kitti": True, "kitti2012": False, "eth3d": False}
-SKIP_NON_FINITE = ("sceneflow",)  # the official Scene Flow loop skips an image whose EPE is NaN; the others do not
+SKIP_NAN = ("sceneflow",)  # the official Scene Flow loop skips an image whose EPE is NaN; the others do not
 THRESHOLDS = {"kitti2012": (1.0, 2.0, 3.0, 4.0, 5.0)}  # the devkit's; the others metrics.BAD_THRESHOLDS
 REGIONS = {"kitti2012": ("noc", "all")}  # scored separately, their keys suffixed "-noc", "-all"; others one, ""
 HEADLINE = {  # the metrics the paper reports, first
@@ -156,7 +156,7 @@ def evaluate(dataset: str, samples: Sequence[Sample], predict_fn: Callable[[np.n
         UsageError: A prediction or a ground truth has the wrong shape.
     """
     thresholds = THRESHOLDS.get(dataset, metrics.BAD_THRESHOLDS)
-    accumulators = {region: metrics.MetricAccumulator(POOL_PIXELS[dataset], thresholds, dataset in SKIP_NON_FINITE)
+    accumulators = {region: metrics.MetricAccumulator(POOL_PIXELS[dataset], thresholds, dataset in SKIP_NAN)
                     for region in REGIONS.get(dataset, ("",))}
 
     def summary() -> Dict[str, float]:
@@ -199,7 +199,7 @@ def format_summary(dataset: str, summary: Dict[str, float]) -> str:
     """The result lines: the paper's metrics first, then all of them."""
     head = ", ".join(f"{metric_label(k)} {summary[k]:.4f}" for k in HEADLINE[dataset])
     counts = []
-    why = "no pixel counted" + (", or a non-finite EPE" if dataset in SKIP_NON_FINITE else "")
+    why = "no pixel counted" + (", or a NaN EPE" if dataset in SKIP_NAN else "")
     for region in REGIONS.get(dataset, ("",)):
         skipped = summary[region_key("skipped", region)]
         counts.append(f"{region + ': ' if region else ''}{summary[region_key('images', region)]} images, "

@@ -149,28 +149,27 @@ class MetricAccumulator:
     EPE is always the mean of the per-image EPEs. The rates are either the mean of the per-image rates
     (``pool_pixels=False``: the official Middlebury and ETH3D validation) or pooled over every counted
     pixel of the dataset (``pool_pixels=True``: KITTI and Scene Flow). Images with no counted pixel are
-    skipped and counted in :attr:`skipped`; with ``skip_non_finite`` so are those whose EPE is not finite
-    (a NaN or inf prediction: the official Scene Flow loop skips every NaN EPE; the other official loops
-    skip none, so there such an image makes the metrics NaN).
+    skipped and counted in :attr:`skipped`; with ``skip_nan`` so are those whose EPE is NaN (a NaN
+    prediction: the official Scene Flow loop skips every NaN EPE; the other official loops skip none, so
+    there such an image makes the metrics NaN).
 
     Args:
         pool_pixels: How rates are averaged (see above).
         thresholds: The bad-pixel thresholds.
-        skip_non_finite: Also skip images whose EPE is not finite.
+        skip_nan: Also skip images whose EPE is NaN.
     """
 
-    def __init__(self, pool_pixels: bool, thresholds: Iterable[float] = BAD_THRESHOLDS,
-                 skip_non_finite: bool = False):
+    def __init__(self, pool_pixels: bool, thresholds: Iterable[float] = BAD_THRESHOLDS, skip_nan: bool = False):
         self.pool_pixels = pool_pixels
         self.thresholds = tuple(thresholds)
-        self.skip_non_finite = skip_non_finite
+        self.skip_nan = skip_nan
         self.images = []
         self.skipped = 0
 
     def update(self, pred, gt, mask) -> Dict[str, float]:
         """Adds one image; returns its :func:`stereo_metrics`."""
         metrics = stereo_metrics(pred, gt, mask, self.thresholds)
-        if metrics["pixels"] == 0 or self.skip_non_finite and not math.isfinite(metrics["epe"]):
+        if metrics["pixels"] == 0 or self.skip_nan and math.isnan(metrics["epe"]):
             self.skipped += 1
         else:
             self.images.append(metrics)
