@@ -209,7 +209,8 @@ def test_help_gives_every_models_defaults_from_the_registry():
     assert helps["spatial_scale"].endswith("(default: --model's script's, -0.4 0.8 for igev++, -0.4 0.8 for rt-igev, "
                                            "-0.2 0.4 for igev-stereo)")
     assert helps["gt_limits"].endswith("in px: igev++: sceneflow 192/384/700 for the initial disparities and 700 for "
-                                       "the iterations, kitti 192; rt-igev, igev-stereo: 192 in both")
+                                       "the iterations, kitti 192; rt-igev: 192 in both; igev-stereo: --max-disp "
+                                       "(192 by default) in both")
 
 
 def test_ddp_two_processes_gloo(tmp_path):

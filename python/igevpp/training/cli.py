@@ -31,6 +31,8 @@ def _gt_limits_help() -> str:
     texts = {}
     for name, official in OFFICIAL.items():
         branches = {branch: bounds(*limits) for branch, limits in official.gt_limits.items()}
+        if official.loss_bound_is_max_disp:  # the loss takes --max-disp (igevpp.training.loss.loss_limits)
+            branches = {branch: f"--max-disp ({bound} by default)" for branch, bound in branches.items()}
         text = (f"{next(iter(branches.values()))} in both" if len(set(branches.values())) == 1 else
                 ", ".join(f"{branch} {bound}" for branch, bound in branches.items()))
         texts.setdefault(text, []).append(name)
