@@ -285,7 +285,13 @@ def test_undos_in_any_order_restore_the_originals():
     first, second = igev_ext.compat.patch(module), igev_ext.compat.patch(module)
     assert module.context_upsample is igev_ext.compat.context_upsample
     first()
+    assert module.context_upsample is igev_ext.compat.context_upsample  # the second patch is live still
     second()
+    assert vars(module) == original
+    with igev_ext.compat.patch(module):
+        with igev_ext.compat.patch(module):
+            pass
+        assert module.context_upsample is igev_ext.compat.context_upsample  # the outer block's
     assert vars(module) == original
 
 

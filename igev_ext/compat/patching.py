@@ -28,10 +28,10 @@ NAMES = patched_names()
 # the names whose drop-ins differ between the families: a module with one of them needs its network told
 AMBIGUOUS = tuple(name for name in NAMES if all(name in DROP_INS[family] for family in FAMILIES)
                   and len({id(DROP_INS[family][name]) for family in FAMILIES}) > 1)
-# module -> {name: the official object a first patch replaced}: a patch of a name already patched (a script
-# star-importing another that patches) restores that, not the drop-in, whatever order the undos come in
-_ORIGINALS: "weakref.WeakKeyDictionary[types.ModuleType, Dict[str, object]]" = weakref.WeakKeyDictionary()
-_ALL_DROP_INS = {id(obj) for family in FAMILIES for obj in DROP_INS[family].values()}
+# module -> {name: [the object the first live patch replaced, live patches of the name]}: patches of one name
+# (a script star-importing another that patches, nested `with` blocks) share its original, which the last
+# undo to run puts back, whatever order the undos come in
+_LIVE: "weakref.WeakKeyDictionary[types.ModuleType, Dict[str, list]]" = weakref.WeakKeyDictionary()
 
 
 def _drop_ins(network: str) -> Dict[str, object]:
@@ -76,21 +76,24 @@ def _tell_tale(module: types.ModuleType) -> str:
 
 
 class Patch:
-    """The replacements made by :func:`patch`; calling it (or leaving its ``with`` block) puts the
-    originals back, once.
+    """The replacements made by :func:`patch`; calling it (or leaving its ``with`` block), once, puts back the
+    originals of the names that no other live patch holds (the last of them to be undone puts back the rest).
 
     Attributes:
         replaced (list of (str, str)): ``(module name, object name)`` of every replacement, in order.
     """
 
-    def __init__(self, saved: List[Tuple[types.ModuleType, str, object]]):
+    def __init__(self, saved: List[Tuple[types.ModuleType, str]]):
         self._saved = saved
-        self.replaced = [(module.__name__, name) for module, name, _ in saved]
+        self.replaced = [(module.__name__, name) for module, name in saved]
 
     def __call__(self) -> None:
         while self._saved:
-            module, name, original = self._saved.pop()
-            setattr(module, name, original)
+            module, name = self._saved.pop()
+            live = _LIVE[module]
+            live[name][1] -= 1
+            if live[name][1] == 0:  # no other patch of the name is live
+                setattr(module, name, live.pop(name)[0])
 
     def __enter__(self) -> "Patch":
         return self
@@ -157,14 +160,10 @@ def patch(*modules: types.ModuleType, network: Optional[str] = None) -> Patch:
                                  f"{chosen or 'igev++'} drop-in {_path(drop_in)} takes "
                                  f"{_parameters(drop_in)}")
             plan.append((module, name, drop_in))
-    saved = []
     for module, name, drop_in in plan:
-        current, originals = getattr(module, name), _ORIGINALS.setdefault(module, {})
-        if id(current) not in _ALL_DROP_INS or name not in originals:
-            originals[name] = current
-        saved.append((module, name, originals[name]))
+        _LIVE.setdefault(module, {}).setdefault(name, [getattr(module, name), 0])[1] += 1
         setattr(module, name, drop_in)
-    return Patch(saved)
+    return Patch([(module, name) for module, name, _ in plan])
 
 
 __all__ = ["NAMES", "NETWORKS", "Patch", "network_of", "patch"]
