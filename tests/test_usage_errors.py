@@ -137,9 +137,10 @@ def test_bench_threads_ops_and_outputs(tmp_path, capsys):
                     "small: rt-igev B1 64x128, 2 iters)")
     assert refusal(capsys, ["bench", "--json", str(tmp_path)]).endswith("is a directory, expected a file to write")
     for plot, suffix in (("x.foo", ".foo"), ("chart", "no extension")):  # matplotlib's refusal came after the sweep
-        assert refusal(capsys, ["bench", "--quick", "--ops", "gwc_volume", "--plot", str(tmp_path / plot)]) == (
-            f"igev bench: --plot {tmp_path / plot}: the chart is written as .png, .svg, .pdf (by the extension), got "
-            f"{suffix}")
+        line = refusal(capsys, ["bench", "--quick", "--ops", "gwc_volume", "--plot", str(tmp_path / plot)])
+        assert line.startswith(f"igev bench: --plot {tmp_path / plot}: the chart's format is its extension, one of "
+                               f"matplotlib's ") and ".jpg, " in line and ".png, " in line
+        assert line.endswith(f"; got {suffix}")
     assert refusal(capsys, ["bench", "--quick", "--ops", "gwc_volume", "--plot", "/proc/x/chart.png"]).startswith(
         "igev bench: --plot /proc/x/chart.png: cannot write to /proc/x (")
     assert refusal(capsys, ["bench", "--quick", "--full"]) == (

@@ -251,14 +251,14 @@ def main(device: str = "auto", json_path: Optional[str] = None, sweep: str = "de
     if json_path and json_path != "-":
         check_output_path(json_path, "--json")
     if plot:
-        from .figures import CHART_FORMATS
+        from .figures import chart_formats
 
-        # matplotlib would refuse another extension (or pick a format of its own without one) only after the sweep
-        if os.path.splitext(plot)[1].lower() not in CHART_FORMATS:
-            raise UsageError(f"--plot {plot}: the chart is written as {', '.join(CHART_FORMATS)} (by the extension), "
-                             f"got {os.path.splitext(plot)[1] or 'no extension'}")
         check_output_path(plot, "--plot")
         require("matplotlib.figure", "--plot")  # fails now, not after minutes of benchmarks
+        # matplotlib would refuse another extension (or write another file without one) only after the sweep
+        if os.path.splitext(plot)[1].lower() not in chart_formats():
+            raise UsageError(f"--plot {plot}: the chart's format is its extension, one of matplotlib's "
+                             f"{', '.join(chart_formats())}; got {os.path.splitext(plot)[1] or 'no extension'}")
     if threads is not None:
         torch.set_num_threads(threads)
     bandwidth = copy_bandwidth_gbs(device)

@@ -38,7 +38,6 @@ def _bench(args) -> int:
 
 def _add_bench(commands) -> None:
     from .bench import OPS
-    from .figures import CHART_FORMATS
 
     bench = commands.add_parser("bench", help="time every op, native kernels against the pure-torch reference",
                                 description="Times every op at the networks' working points, native kernels "
@@ -65,8 +64,8 @@ def _add_bench(commands) -> None:
                        help="also time torch.compile of the reference (the official formulation) in each op's row, "
                             "after its compiling call, and give native's speed-up over it")
     bench.add_argument("--plot", metavar="PATH",
-                       help="also draw native's speed-up and memory ratio per op and pass "
-                            f"({', '.join(CHART_FORMATS)}; needs matplotlib)")
+                       help="also draw native's speed-up and memory ratio per op and pass, in the format of "
+                            "its extension (.png, .svg, .pdf or another of matplotlib's; needs matplotlib)")
     bench.set_defaults(run=_bench)
 
 

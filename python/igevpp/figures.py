@@ -27,7 +27,12 @@ DISPARITY_COLORMAP = "jet"  # the official demo_imgs.py writes its disparities w
 ERROR_COLORMAP = "inferno"
 INVALID_COLOR = (0.55, 0.55, 0.55)  # pixels without a value (no ground truth, non-finite)
 STACK_ASPECT = 2.0  # images wider than this (W / H) are stacked in a column rather than set in a row
-CHART_FORMATS = (".png", ".svg", ".pdf")  # what save_bench_chart writes, by the path's extension
+
+
+def chart_formats() -> Tuple[str, ...]:
+    """The extensions :func:`save_bench_chart` writes: matplotlib's formats (``.png``, ``.svg``, ``.pdf``, ...)."""
+    canvas = require("matplotlib.backend_bases", "drawing pictures").FigureCanvasBase
+    return tuple(f".{extension}" for extension in sorted(canvas.get_supported_filetypes()))
 
 
 class Panel(NamedTuple):
@@ -186,7 +191,7 @@ def save_bench_chart(path: str, rows: Sequence[dict], title: str = "") -> Tuple[
     peak memory was measured (CUDA), native's peak memory over the reference's.
 
     Args:
-        path: The image to write, in the format of its extension (:data:`CHART_FORMATS`).
+        path: The image to write, in the format of its extension (:func:`chart_formats`).
         rows: :func:`igev_ext.bench.run_case` rows, drawn top to bottom; those without a speed-up (a side ran
             out of memory) show their note instead of a bar.
         title: Above the chart (the device, the date).
