@@ -127,7 +127,7 @@ def export(disp_low: torch.Tensor, up_weights: torch.Tensor) -> torch.Tensor:
     disparity, repeated ``f x f`` with ``Expand`` (instead of ``unfold`` and an index gather), weighted and
     summed."""
     batch, _, height, width = disp_low.shape
-    factor = up_weights.shape[2] // height
+    factor = check_args(disp_low, up_weights)
     padded = F.pad(disp_low, (1, 1, 1, 1))
     neighbours = torch.cat([padded[:, :, i:i + height, j:j + width] for i in range(3) for j in range(3)], dim=1)
     repeated = neighbours.reshape(batch, 9, height, 1, width, 1).expand(batch, 9, height, factor, width, factor)
