@@ -27,6 +27,7 @@ from typing import List, Optional, Sequence
 import torch
 
 from . import _backend, reference
+from ._output_path import check_writable
 from ._registry import OPS, Case
 from .ops.corr_lookup import all_pairs_correlation
 
@@ -223,6 +224,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.json and args.json != "-":
+        try:
+            check_writable(args.json, "--json")  # before minutes of checks, not after them
+        except ValueError as error:
+            print(f"igev verify: {error}", file=sys.stderr)
+            return 2
     info = _backend.backend()
     print(f"igev verify: torch {torch.__version__}, {info}")
     devices = [d for d in native_devices() if not args.device or d.type in args.device]

@@ -19,10 +19,11 @@ from igevpp.training import check_args
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def refusal(capsys, argv, status=2) -> str:
-    """Runs ``igev ARGV``, checks the exit status and that stderr is one line without a traceback; returns it."""
+def refusal(capsys, argv, status=2, main=cli.main) -> str:
+    """Runs ``igev ARGV`` (or another entry's ``main``), checks the exit status and that stderr is one line without
+    a traceback; returns it."""
     try:
-        code = cli.main(argv)
+        code = main(argv)
     except SystemExit as exit_:  # argparse's own refusals
         code = exit_.code
     err = capsys.readouterr().err
@@ -156,8 +157,9 @@ def test_verify_refuses_zero_cases_and_takes_every_op(capsys):
     with pytest.raises(SystemExit):
         verify.main(["--cases", "-3"])
     assert "--cases: must be a whole number >= 1" in capsys.readouterr().err
-    assert refusal(capsys, ["verify", "--quick", "--ops", "context_upsample", "--json", "/proc/x/y.json"]) == (
-        "igev verify: --json /proc/x/y.json: cannot write to /proc/x (No such file or directory)")  # before the checks
+    for main, argv in ((cli.main, ["verify"]), (verify.main, [])):  # before the checks, not after them
+        line = refusal(capsys, argv + ["--quick", "--ops", "context_upsample", "--json", "/proc/x/y.json"], main=main)
+        assert line == "igev verify: --json /proc/x/y.json: cannot write to /proc/x (No such file or directory)"
     args = cli.build_parser().parse_args(["verify", "--ops", "geometry_lookup", "gwc_volume"])
     assert args.ops == ["geometry_lookup", "gwc_volume"] and "geometry_lookup" in verify.OPS
 

@@ -164,14 +164,7 @@ def _add_eval(commands) -> None:
 def _verify(args) -> int:
     from igev_ext import verify
 
-    from .demo import check_output_path
-
-    def run():
-        if args.json and args.json != "-":
-            check_output_path(args.json, "--json")  # before minutes of checks, not after them
-        return verify.run(args)
-
-    return _run_tool("verify", run, args, ())
+    return verify.run(args)
 
 
 def _add_verify(commands) -> None:

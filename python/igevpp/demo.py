@@ -7,7 +7,6 @@ Also the inference helpers ``igev eval`` shares: :class:`InputPadder`, :func:`re
 
 import os
 import sys
-import tempfile
 import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
@@ -15,6 +14,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from igev_ext._output_path import check_writable
 
 from . import figures, io, metrics
 from .extras import require
@@ -29,28 +30,16 @@ class UsageError(ValueError):
 
 
 def check_output_path(path: str, argument: str, folder: bool = False) -> None:
-    """Checks, before any work, that a tool can write ``path``: its folder exists or can be made, and a file
-    can be created in it.
-
-    Args:
-        path: The file to be written (``folder``: the folder files will be written into; it is made).
-        argument: The option that named it, for the message (``"--out"``).
-        folder: Whether ``path`` is a folder.
+    """Checks, before any work, that a tool can write ``path`` (:func:`igev_ext._output_path.check_writable`).
 
     Raises:
         UsageError: ``path`` is a folder where a file is expected (or the other way round), or its folder
             cannot be made or written (e.g. ``/proc``, a read-only mount, a missing permission).
     """
-    if not folder and os.path.isdir(path):
-        raise UsageError(f"{argument} {path} is a directory, expected a file to write")
-    if folder and os.path.exists(path) and not os.path.isdir(path):
-        raise UsageError(f"{argument} {path} is a file, expected a directory to write into")
-    target = path if folder else os.path.dirname(os.path.abspath(path))
     try:
-        os.makedirs(target, exist_ok=True)
-        tempfile.TemporaryFile(dir=target).close()
-    except OSError as error:
-        raise UsageError(f"{argument} {path}: cannot write to {target} ({error.strerror or error})") from None
+        check_writable(path, argument, folder)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
 
 
 def model_iters(model: str, iters: Optional[int], default: str) -> int:
