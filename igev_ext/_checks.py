@@ -38,6 +38,14 @@ def check_float_dtype(op: str, name: str, tensor: torch.Tensor) -> None:
                         f"got dtype {tensor.dtype}")
 
 
+def _check_scalar_tensor(op: str, name: str, value, kind: str) -> None:
+    """A tensor for a number must be 0-dim and not bool: torch converts a one-element tensor of any rank, and a bool
+    one, to an int or a float."""
+    if isinstance(value, torch.Tensor) and (value.dim() != 0 or value.dtype == torch.bool):
+        raise TypeError(f"{op}: {name} must be {kind}, got Tensor of shape {tuple(value.shape)} and dtype "
+                        f"{value.dtype}")
+
+
 def check_int(op: str, name: str, value, low: int, high: int = INT64_MAX, why: str = "") -> int:
     """Checks ``value`` is an int (not a bool) in ``[low, high]``; returns it as a Python int.
 
@@ -45,10 +53,7 @@ def check_int(op: str, name: str, value, low: int, high: int = INT64_MAX, why: s
     """
     if isinstance(value, bool) or not hasattr(type(value), "__index__"):
         raise TypeError(f"{op}: {name} must be an int, got {type(value).__name__}")
-    # torch takes a one-element tensor of any rank, and a bool one, for an index: here only 0-dim integers.
-    if isinstance(value, torch.Tensor) and (value.dim() != 0 or value.dtype == torch.bool):
-        raise TypeError(f"{op}: {name} must be an int, got Tensor of shape {tuple(value.shape)} and dtype "
-                        f"{value.dtype}")
+    _check_scalar_tensor(op, name, value, "an int")
     try:
         value = operator.index(value)
     except TypeError:  # a tensor that is not an integer scalar
@@ -147,9 +152,7 @@ def check_matches_disp(op: str, name: str, tensor: torch.Tensor, bhw, disp: torc
 def check_scale(op: str, name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(type(value), "__float__"):
         raise TypeError(f"{op}: {name} must be a float, got {type(value).__name__}")
-    if isinstance(value, torch.Tensor) and (value.dim() != 0 or value.dtype == torch.bool):
-        raise TypeError(f"{op}: {name} must be a float, got Tensor of shape {tuple(value.shape)} and dtype "
-                        f"{value.dtype}")
+    _check_scalar_tensor(op, name, value, "a float")
     value = float(value)
     if value != value or value in (float("inf"), float("-inf")):
         raise ValueError(f"{op}: {name} must be finite, got {value}")

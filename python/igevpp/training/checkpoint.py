@@ -85,15 +85,12 @@ def read_state(path: str, args) -> dict:
     return state
 
 
-def load_state(path: str, model, optimizer, scheduler, scaler, args, world_size: int,
-               state: Optional[dict] = None) -> Resumed:
-    """Restores a :func:`save_state` file (or ``state``, what :func:`read_state` read from it) into the pieces.
+def load_state(path: str, state: dict, model, optimizer, scheduler, scaler, args, world_size: int) -> Resumed:
+    """Restores ``state``, what :func:`read_state` read from the file ``path``, into the pieces.
 
     Raises:
-        TrainError: No such file, not a training state, or one of other settings or another architecture.
+        TrainError: The state is of another architecture.
     """
-    if state is None:
-        state = read_state(path, args)
     saved, ours = state["config"], _config(args)
     same_batches = state["world_size"] == world_size and saved["batch_size"] == ours["batch_size"]
     try:

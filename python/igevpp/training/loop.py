@@ -1,6 +1,5 @@
 """The training loop of ``igev train``: :func:`train`."""
 
-import os
 import sys
 import time
 from typing import Optional
@@ -128,7 +127,8 @@ def train(args, stream=None) -> dict:
     curves = progress = None
     try:
         full_dataset = data.build_dataset(args)  # first: a wrong --data-root is said before any work
-        resume_path = args.resume or checkpoint.state_path(args.logdir, args.name)
+        state_path = checkpoint.state_path(args.logdir, args.name)
+        resume_path = args.resume or state_path  # a bare --resume: this run's own state
         saved_state = checkpoint.read_state(resume_path, args) if args.resume is not None else None
         torch.manual_seed(args.seed)
         model = build_model(args).to(device)
@@ -145,11 +145,10 @@ def train(args, stream=None) -> dict:
             print(RANDOM_BACKBONE_WARNING, file=sys.stderr)
         optimizer, scheduler = build_optimizer(model, args.lr, args.wdecay, args.num_steps)
         scaler = torch.amp.GradScaler(device.type, enabled=args.precision == "float16")
-        state_path = checkpoint.state_path(args.logdir, args.name)
         resumed = checkpoint.Resumed(0, True, 0)
         if saved_state is not None:
-            resumed = checkpoint.load_state(resume_path, model, optimizer, scheduler, scaler, args,
-                                            ddp.world_size, saved_state)
+            resumed = checkpoint.load_state(resume_path, saved_state, model, optimizer, scheduler, scaler, args,
+                                            ddp.world_size)
             saved_state = None  # frees the file's tensors: the pieces hold copies
             if resumed.step >= stop:
                 raise TrainError(f"--resume: the state is at step {resumed.step}, nothing left to do up to step {stop}")
@@ -172,8 +171,7 @@ def train(args, stream=None) -> dict:
             model = nn.parallel.DistributedDataParallel(
                 core, device_ids=[device.index] if device.type == "cuda" else None, static_graph=True)
 
-        if ddp.is_main:
-            os.makedirs(args.logdir, exist_ok=True)
+        if ddp.is_main:  # check_output_path made the logdir
             curves = CurveLog(args.logdir, args.name, step)
         guard = NonFiniteSteps(args.max_nonfinite_steps, core, device, resumed.skipped)
         progress = Progress(args.num_steps, stop, step, args.log_every, ddp, guard, stream, curves)
