@@ -346,8 +346,9 @@ def test_patch_refusals_name_the_module_and_change_nothing():
     del only_upsampling.disparity_regression
     with pytest.raises(ValueError, match="cannot tell which official network module custom belongs to"):
         igev_ext.compat.patch(only_upsampling)
-    with pytest.raises(ValueError, match=r"module core.submodule is igev\+\+'s by its signatures \(disparity_regression "
-                                         r"takes \('prob', 'maxdisp', 'interval'\)\), network='igev-stereo' says"):
+    with pytest.raises(ValueError, match=r"module core.submodule is igev\+\+'s by its signatures "
+                                         r"\(disparity_regression takes \('prob', 'maxdisp', 'interval'\)\), "
+                                         r"network='igev-stereo' says"):
         igev_ext.compat.patch(checkouts["igev++"][1], network="igev-stereo")
     # an object whose parameters differ from its drop-in's: nothing is patched, the module before it neither
     submodule = checkouts["igev++"][1]

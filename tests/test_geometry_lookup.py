@@ -61,7 +61,6 @@ def test_reference_is_the_official_grid_sample_path(generator):
     torch.testing.assert_close(out.double(), oracle_geo(volume, disp, 1.0, 2, 4), rtol=0, atol=2e-5)
 
 
-
 def test_one_bin_lines_match_float64_math_on_both_backends(generator):
     """A pyramid's deepest level at ``levels == D.bit_length()`` and a one-column right image have one bin a
     line, where the official sampler divides by ``len - 1 = 0`` (docs/ops.md §4 keeps the one-bin ramp)."""
@@ -80,6 +79,7 @@ def test_one_bin_lines_match_float64_math_on_both_backends(generator):
     # Hand-computed: a one-bin line S is (1 - |x|) * S[0] for |x| < 1, zero beyond.
     out = reference.corr_lookup(corr, torch.zeros(1, 1, 3, 5, dtype=torch.float64), 1, 0)
     assert out[0, 0, :, 0].tolist() == corr[0, :, 0, 0].tolist() and out[0, 0, :, 1:].abs().max() == 0
+
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32])
 def test_half_volumes_are_read_in_place(dtype, device, generator):
@@ -271,6 +271,8 @@ def test_encodings_check_their_features_and_intervals_when_built(corr_mode):
         igev_ext.CombinedGeoEncoding([volume] * 3, left, left, corr_mode=corr_mode, intervals=(0, 2, 4))
     with pytest.raises(ValueError, match=re.escape("CombinedGeoEncoding: expected an interval per volume (3), got 2")):
         igev_ext.CombinedGeoEncoding([volume] * 3, left, left, corr_mode=corr_mode, intervals=(1, 2))
+    with pytest.raises(ValueError, match=re.escape("CombinedGeoEncodingVolume: intervals[0] must be a positive int")):
+        reference.CombinedGeoEncodingVolume([volume] * 3, left, left, intervals=(0, 2, 4))  # the official structure
 
 
 @pytest.mark.parametrize("corr_mode", ["stored", "features"])

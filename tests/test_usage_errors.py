@@ -99,7 +99,7 @@ def test_train_refuses_unusable_numbers_before_building(tmp_path, capsys):
         "igev train: error: --max-disp must be 768 for igev++ (its large-range volume has max_disp // 16 bins, which "
         "must be the 48 of its l_disp_range; 768 to 783 give the same network), got 100")
     for model, value in (("rt-igev", 32), ("rt-igev", 35), ("igev-stereo", 96), ("igev++", 768), ("igev++", 783)):
-        check_args(parse_train(*TINY_TRAIN, "--model", model, "--max-disp", str(value)))  # accepted: they train
+        check_args(parse_train(*TINY_TRAIN, "--model", model, "--max-disp", str(value)))  # values the check accepts
 
 
 def test_train_checks_its_logdir_and_resume_state_first(tmp_path, capsys):

@@ -85,10 +85,7 @@ class CombinedGeoEncoding:
             raise ValueError(f"CombinedGeoEncoding: expected the small, medium and large volumes, got {len(volumes)}")
         self.volumes = volumes
         self.radius, self.num_levels = _check_encoding_ints("CombinedGeoEncoding", radius, num_levels)
-        intervals = check_sequence("CombinedGeoEncoding", "intervals", intervals)
-        if len(intervals) != 3:
-            raise ValueError(f"CombinedGeoEncoding: expected an interval per volume (3), got {len(intervals)}")
-        intervals = [check_int("CombinedGeoEncoding", f"intervals[{i}]", v, 1) for i, v in enumerate(intervals)]
+        intervals = multi_range.check_intervals("CombinedGeoEncoding", intervals)
         self.corr, self.features = _correlation_source(left, right, corr_mode, "CombinedGeoEncoding")
         self._lookup = _SourceLookup(self.volumes, lookup_scales(intervals), (num_levels, 1, 1), radius, self.corr,
                                      self.features, num_levels)

@@ -22,6 +22,14 @@ def intervals(ranges: Sequence[int]) -> tuple:
     return tuple(value // ranges[0] for value in ranges)
 
 
+def check_intervals(owner: str, intervals) -> tuple:
+    """An encoding's three volume intervals (:func:`intervals`): positive ints; returns them."""
+    intervals = check_sequence(owner, "intervals", intervals)
+    if len(intervals) != 3:
+        raise ValueError(f"{owner}: expected an interval per volume (3), got {len(intervals)}")
+    return tuple(check_int(owner, f"intervals[{i}]", v, 1) for i, v in enumerate(intervals))
+
+
 def check_args(left, right, weights, ranges, num_groups) -> tuple:
     """Checks the multi-range arguments; returns ``(weights, ranges, num_groups)`` normalized."""
     op = "multi_range_volumes"

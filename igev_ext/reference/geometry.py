@@ -125,6 +125,7 @@ class CombinedGeoEncodingVolume:
 
     def __init__(self, volumes: Sequence[torch.Tensor], left: torch.Tensor, right: torch.Tensor, radius: int = 4,
                  num_levels: int = 2, intervals: Sequence[int] = multi_range_op.intervals(multi_range_op.RANGES)):
+        intervals = multi_range_op.check_intervals("CombinedGeoEncodingVolume", intervals)
         self.radius, self.num_levels, self.scales = radius, num_levels, lookup_scales(intervals)
         batch, _, _, height, width = volumes[0].shape
         self.shape = (batch, height, width)
