@@ -205,20 +205,22 @@ def test_compat_with_the_official_modules(device, generator):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
-def test_cuda_never_allocates_the_full_volume(generator):
-    """Forward allocates its outputs only; backward the feature gradients and a few per-row partials."""
-    left, right = features((2, 96, 32, 96), torch.float32, "cuda", generator)
-    weights = make_weights((0, 0, 0, 0, 8, (48, 96, 192), 8), torch.float32, "cuda", generator)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_cuda_never_allocates_the_full_volume(dtype, generator):
+    """Forward allocates its outputs only; backward the feature gradients, an fp32 chunk of V's gradient over 1/8
+    of the rows and a few per-row partials."""
+    left, right = features((2, 96, 32, 96), dtype, "cuda", generator)
+    weights = make_weights((0, 0, 0, 0, 8, (48, 96, 192), 8), dtype, "cuda", generator)
     inputs = [t.requires_grad_() for t in (left, right, *weights)]
-    full_volume_bytes = 2 * 8 * 192 * 32 * 96 * 4
-    feature_bytes = left.numel() * 4
+    full_volume_bytes = 2 * 8 * 192 * 32 * 96 * left.element_size()
+    feature_bytes = left.numel() * left.element_size()
 
     torch.cuda.synchronize()
     base = torch.cuda.memory_allocated()
     torch.cuda.reset_peak_memory_stats()
     outputs = igev_ext.multi_range_volumes(left, right, weights)
     torch.cuda.synchronize()
-    outputs_bytes = sum(o.numel() * 4 for o in outputs)
+    outputs_bytes = sum(o.numel() * o.element_size() for o in outputs)
     assert torch.cuda.max_memory_allocated() - base <= outputs_bytes + 2**20
 
     grads = [torch.ones_like(o) for o in outputs]
@@ -228,7 +230,8 @@ def test_cuda_never_allocates_the_full_volume(generator):
     torch.autograd.grad(outputs, inputs, grads)
     torch.cuda.synchronize()
     extra = torch.cuda.max_memory_allocated() - base
-    # The feature gradients, one chunk of V's gradient (at most 1/8 of V) and the weight partials.
+    # The feature gradients (2 F), the fp32 chunk (2 * 8 * 192 * 4 * 96 * 4 bytes: 2 F in fp32, 4 F in bf16) and the
+    # weight partials.
     assert extra <= 8 * feature_bytes + 2**20 < full_volume_bytes, (extra, full_volume_bytes)
 
 

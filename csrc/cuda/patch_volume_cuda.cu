@@ -225,8 +225,8 @@ std::tuple<at::Tensor, at::Tensor, std::vector<at::Tensor>> multi_range_volumes_
                               : RangeGradient<scalar_t, acc_t>{grad, wts[i - 1].const_data_ptr<acc_t>(),
                                                                wts[i - 1].size(0), wts[i - 1].size(2)};
     }
-    // V's gradient in chunks of image rows (in the accumulation dtype, at most 1/kChunkFraction of V's rows),
-    // each chunk's rows of the feature gradients gathered from it.
+    // V's gradient in chunks of image rows (in the accumulation dtype, 1/kChunkFraction of V's rows, at least
+    // one), each chunk's rows of the feature gradients gathered from it.
     const auto acc_options = l.options().dtype(c10::CppTypeToScalarType<acc_t>::value);
     const int64_t bins = std::min(ranges.back(), W);
     const int64_t chunk_rows = multi_range_chunk_rows(H);

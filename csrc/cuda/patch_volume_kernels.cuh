@@ -347,7 +347,7 @@ struct MultiRangeGradients {
   int64_t G, J;
 };
 
-constexpr int kChunkFraction = 8;   // a chunk of V's gradient holds at most 1/8 of V's image rows
+constexpr int kChunkFraction = 8;   // a chunk of V's gradient holds 1/8 of V's image rows (at least one)
 constexpr int kChunkGroups = 8;     // groups per thread of the chunk kernel
 constexpr int kChunkThreads = 64;   // threads along w, 4 pixels each (IGEV++ rows are 180-200 px at 1/4)
 
